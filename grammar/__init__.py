@@ -1,0 +1,1 @@
+"""The .qfp project-file grammar, installed as the package ``qfit.grammar``."""

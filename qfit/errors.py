@@ -1,0 +1,91 @@
+"""Error types of qfit.
+
+Every error a user can cause derives from :class:`QfitError`.  Its ``str()``
+is the complete user message (without the ``qfit: error:`` prefix the CLI
+adds); ``exit_status`` is the process exit code the CLI uses for it.  Only
+``qfit.cli`` prints or exits; everything else raises.
+"""
+
+from __future__ import annotations
+
+
+class QfitError(Exception):
+    """Base class: a problem the user can fix.  Exit status 2 (bad input)."""
+
+    exit_status = 2
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def caret_excerpt(source_line: str, col: int, width: int = 1) -> str:
+    """The offending source line and a caret under column ``col`` (1-based)."""
+    line = source_line.rstrip("\r\n").expandtabs(1)
+    pad = " " * max(col - 1, 0)
+    return f"    {line}\n    {pad}{'^' * max(width, 1)}"
+
+
+class ProjectError(QfitError):
+    """A malformed or inconsistent project file, with a source position.
+
+    ``line`` and ``col`` are 1-based.  When ``source_line`` is known the message
+    shows it with a caret under the offending column, as lark does.
+    """
+
+    def __init__(self, path, line: int | None, col: int | None, message: str,
+                 source_line: str | None = None, width: int = 1):
+        self.path = str(path)
+        self.line = line
+        self.col = col
+        self.source_line = source_line
+        self.width = width
+        self.detail = message
+        super().__init__(self._compose())
+
+    def _compose(self) -> str:
+        where = self.path
+        if self.line is not None:
+            where += f":{self.line}"
+            if self.col is not None:
+                where += f":{self.col}"
+        text = f"{where}: {self.detail}"
+        if self.source_line is not None and self.col is not None:
+            text += "\n" + caret_excerpt(self.source_line, self.col, self.width)
+        return text
+
+
+class DataError(QfitError):
+    """A measurement data file that cannot be used (names file and line)."""
+
+    def __init__(self, path, message: str, line: int | None = None):
+        self.path = str(path)
+        self.line = line
+        self.detail = message
+        where = self.path if line is None else f"{self.path}:{line}"
+        super().__init__(f"{where}: {message}")
+
+
+class ModelError(QfitError):
+    """A model that cannot be found, loaded, or does not fit the project."""
+
+
+class OptionError(QfitError):
+    """A command-line option or setting with an invalid value."""
+
+
+class IntegrationError(QfitError):
+    """The integrator could not continue (step size underflow, too many steps,
+    a switching event it cannot resolve).  Names trajectory and time."""
+
+    exit_status = 1
+
+    def __init__(self, message: str, trajectory: int | None = None,
+                 time: float | None = None, status=None):
+        self.trajectory = trajectory
+        self.time = time
+        self.status = status
+        super().__init__(message)

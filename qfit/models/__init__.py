@@ -1,0 +1,5 @@
+"""ODE models: the Model API (:mod:`qfit.models.base`) and the registry."""
+
+from qfit.models.base import Model
+
+__all__ = ["Model"]

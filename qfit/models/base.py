@@ -1,0 +1,130 @@
+"""The Model API: what a user implements to put an ODE model into qfit.
+
+A model is a class with four tuples of names and two methods::
+
+    class Decay(Model):
+        states = ("c",)
+        params = ("k",)
+        controls = ()
+        outputs = ("z_c",)
+
+        def rhs(self, t, x, p, u):          # x: (n_states, N), p: (n_params, N)
+            (c,), (k,) = x, p               # u: (n_controls, N), t: (N,)
+            return [-k * c]                 # n_states rows; scalars broadcast
+
+        def output(self, t, x, p, u):
+            return [x[0]]
+
+Arrays are component-first so that a model reads like its equations; N is a
+batch of independent trajectories (all shooting intervals and sensitivity
+directions of one Gauss-Newton iteration travel through one call).
+
+Models with implicit switches (seed 4.3) also declare ``switches`` (names),
+implement ``switch(t, x, p, u)`` returning the switching functions
+sigma (n_switches, N), and take an extra argument ``sign`` (n_switches, N) of
++1/-1 in ``rhs`` and ``output``: the integrator owns the current mode, the
+model never re-derives it from the state.  ``jump(index, t, x, p, u, sign)``
+may return new states after switch ``index`` fired (default: no jump); there
+``sign`` is already the mode *after* the switch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Model:
+    """Base class of all qfit models.  Subclasses override the name tuples,
+    :meth:`rhs` and :meth:`output`, and for switched models :meth:`switch`
+    (and optionally :meth:`jump`)."""
+
+    states: tuple[str, ...] = ()
+    params: tuple[str, ...] = ()
+    controls: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    switches: tuple[str, ...] = ()
+    #: optional units, name -> unit string, used for plot labels
+    units: dict[str, str] = {}
+
+    @property
+    def n_states(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params)
+
+    @property
+    def n_controls(self) -> int:
+        return len(self.controls)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.outputs)
+
+    @property
+    def n_switches(self) -> int:
+        return len(self.switches)
+
+    @property
+    def name(self) -> str:
+        return type(self).__name__
+
+    # -- what the user implements -------------------------------------------
+    def rhs(self, t, x, p, u, sign=None):  # pragma: no cover - abstract
+        raise NotImplementedError(f"model {self.name} does not implement rhs()")
+
+    def output(self, t, x, p, u, sign=None):  # pragma: no cover - abstract
+        raise NotImplementedError(f"model {self.name} does not implement output()")
+
+    def switch(self, t, x, p, u):
+        """Switching functions sigma_i(t, x, p, u), shape (n_switches, N)."""
+        return np.zeros((0, np.shape(t)[0]))
+
+    def jump(self, index, t, x, p, u, sign):
+        """States right after switch ``index`` fired (default: continuous)."""
+        return x
+
+    # -- what qfit calls: normalised to float arrays of fixed shape ----------
+    def eval_rhs(self, t, x, p, u, sign=None) -> np.ndarray:
+        if self.switches:
+            value = self.rhs(t, x, p, u, sign)
+        else:
+            value = self.rhs(t, x, p, u)
+        return as_rows(value, self.n_states, np.shape(t)[0], self.name, "rhs")
+
+    def eval_output(self, t, x, p, u, sign=None) -> np.ndarray:
+        if self.switches:
+            value = self.output(t, x, p, u, sign)
+        else:
+            value = self.output(t, x, p, u)
+        return as_rows(value, self.n_outputs, np.shape(t)[0], self.name, "output")
+
+    def eval_switch(self, t, x, p, u) -> np.ndarray:
+        value = self.switch(t, x, p, u)
+        return as_rows(value, self.n_switches, np.shape(t)[0], self.name, "switch")
+
+    def eval_jump(self, index, t, x, p, u, sign) -> np.ndarray:
+        value = self.jump(index, t, x, p, u, sign)
+        return as_rows(value, self.n_states, np.shape(t)[0], self.name, "jump")
+
+
+def as_rows(value, n_rows: int, n_batch: int, model_name: str, what: str) -> np.ndarray:
+    """Turn a model's return value (sequence of rows or array; scalar rows
+    broadcast) into a float array of shape (n_rows, n_batch)."""
+    if isinstance(value, np.ndarray) and value.shape == (n_rows, n_batch):
+        return value.astype(float, copy=False)
+    if isinstance(value, np.ndarray) and value.ndim == 2:
+        rows = list(value)
+    else:
+        rows = list(value)
+    if len(rows) != n_rows:
+        from qfit.errors import ModelError
+
+        raise ModelError(
+            f"model {model_name}: {what}() returned {len(rows)} rows, "
+            f"expected {n_rows}")
+    out = np.empty((n_rows, n_batch))
+    for i, row in enumerate(rows):
+        out[i] = row
+    return out
