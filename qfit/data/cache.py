@@ -1,0 +1,335 @@
+"""HDF5 read-through cache of processed measurement data.
+
+The cache is never the source of truth: a cache entry is used only if its key
+matches exactly, otherwise the text file is parsed again.
+
+Key
+---
+* the content digest of the data file (see :func:`digest_bytes`; SHA-256 over
+  the bytes, never the mtime) and its size,
+* every processing option: smoothing on/off and, when on, sigma and truncation,
+* :data:`FORMAT_VERSION` of the cache layout and of the processing code.
+
+The key is stored in the HDF5 file's attributes and compared on every load.
+A CRC-32 of the stored values guards against corruption inside the data
+block; a file HDF5 cannot open, with missing attributes or a wrong shape or
+checksum is reported with a warning and rebuilt.
+
+Location (first match wins)
+---------------------------
+1. ``$QFIT_CACHE_DIR`` if set and non-empty -- overrides everything; files are
+   named ``<data file name>-<16 hex digits of SHA-256 of its absolute path>.<variant>.h5``;
+2. ``<data dir>/.qfit-cache/<data file name>.<variant>.h5``;
+3. if (2) cannot be written (read-only folder, full disk ...):
+   ``${XDG_CACHE_HOME:-~/.cache}/qfit/`` with the path-derived name as in (1).
+
+``<variant>`` is ``raw`` or ``gauss<sigma>`` (``gauss2``), so a project that
+uses the same file smoothed and unsmoothed keeps both entries.  Readers look
+at every candidate; writers try them in order.  Writes go to a temporary file
+in the target directory followed by :func:`os.replace`, so concurrent
+processes (``make -j``) never see a partial file and the last writer wins.
+Failure to write any cache is a warning; the data is still returned.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "FORMAT_VERSION", "CacheKey", "cache_candidates", "digest_bytes",
+    "digest_file", "read_cache", "write_cache",
+]
+
+log = logging.getLogger("qfit.data")
+
+FORMAT_VERSION = 1
+CACHE_SUBDIR = ".qfit-cache"
+ENV_CACHE_DIR = "QFIT_CACHE_DIR"
+
+# --------------------------------------------------------------------------
+# Content digest
+# --------------------------------------------------------------------------
+# Files of at least _SPLIT_MIN bytes are hashed as _SEGMENTS independent
+# segments (in threads: hashlib releases the GIL) and the segment digests are
+# hashed again together with the size.  The definition is fixed, the number of
+# threads is not, so the digest is the same on every machine.
+_SEGMENTS = 4
+_SPLIT_MIN = 1 << 20
+_READ_BLOCK = 1 << 20
+_DIGEST_TAG = b"qfit-sha256x4-v1"
+
+
+def _segment_bounds(size: int) -> list[tuple[int, int]]:
+    if size < _SPLIT_MIN:
+        return [(0, size)]
+    cuts = [size * i // _SEGMENTS for i in range(_SEGMENTS + 1)]
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
+def _combine(size: int, parts: list[bytes]) -> str:
+    h = hashlib.sha256(_DIGEST_TAG)
+    h.update(size.to_bytes(8, "little"))
+    for part in parts:
+        h.update(part)
+    return h.hexdigest()
+
+
+def _map(fn, items):
+    if len(items) == 1:
+        return [fn(items[0])]
+    workers = min(len(items), os.cpu_count() or 1)
+    if workers <= 1:
+        return [fn(item) for item in items]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(fn, items))
+
+
+def digest_bytes(data) -> str:
+    """Content digest (hex) of an in-memory file content."""
+    view = memoryview(data).cast("B")
+    size = len(view)
+    parts = _map(lambda ab: hashlib.sha256(view[ab[0]:ab[1]]).digest(),
+                 _segment_bounds(size))
+    return _combine(size, parts)
+
+
+def digest_file(path) -> tuple[str, int]:
+    """``(digest, size)`` of the file at ``path``, streamed in blocks.
+
+    Equal to ``digest_bytes(open(path, 'rb').read())`` for a file that does not
+    change while it is read.
+    """
+    size = os.stat(path).st_size
+
+    def segment(ab):
+        start, stop = ab
+        h = hashlib.sha256()
+        buf = bytearray(min(_READ_BLOCK, max(stop - start, 1)))
+        view = memoryview(buf)
+        with open(path, "rb", buffering=0) as fh:
+            fh.seek(start)
+            remaining = stop - start
+            while remaining > 0:
+                got = fh.readinto(view[:min(remaining, len(buf))])
+                if not got:
+                    break
+                h.update(view[:got])
+                remaining -= got
+        return h.digest()
+
+    return _combine(size, _map(segment, _segment_bounds(size))), size
+
+
+# --------------------------------------------------------------------------
+# Key and location
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CacheKey:
+    """Everything the cached values depend on."""
+
+    digest: str
+    size: int
+    smooth: bool
+    sigma: float | None = None
+    truncate: float | None = None
+
+    @property
+    def variant(self) -> str:
+        return f"gauss{self.sigma:g}" if self.smooth else "raw"
+
+    def options(self) -> str:
+        """The processing options as a canonical JSON string."""
+        return json.dumps({
+            "format": FORMAT_VERSION,
+            "digest": "sha256x4",
+            "smooth": self.smooth,
+            "sigma": self.sigma if self.smooth else None,
+            "truncate": self.truncate if self.smooth else None,
+        }, sort_keys=True)
+
+
+def _path_tag(path: Path) -> str:
+    absolute = str(Path(path).resolve())
+    return hashlib.sha256(absolute.encode("utf-8", "surrogateescape")).hexdigest()[:16]
+
+
+def cache_candidates(path, variant: str, env=None) -> list[Path]:
+    """Cache file locations for data file ``path``, in order of preference.
+
+    ``env`` defaults to ``os.environ`` (a mapping, for tests).
+    """
+    env = os.environ if env is None else env
+    path = Path(path)
+    absolute = path.resolve()
+    tagged = f"{absolute.name}-{_path_tag(absolute)}.{variant}.h5"
+    override = env.get(ENV_CACHE_DIR)
+    if override:
+        return [Path(override).expanduser() / tagged]
+    beside = absolute.parent / CACHE_SUBDIR / f"{absolute.name}.{variant}.h5"
+    xdg = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return [beside, Path(xdg) / "qfit" / tagged]
+
+
+# --------------------------------------------------------------------------
+# Reading and writing
+# --------------------------------------------------------------------------
+
+class CorruptCache(Exception):
+    """A cache file that exists but cannot be trusted."""
+
+
+def _h5file(name, mode):
+    import h5py
+
+    # No HDF5 file locks: atomic os.replace makes them unnecessary, and they
+    # fail on some network file systems.
+    return h5py.File(name, mode, locking=False)
+
+
+def _checksum(values: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(values, dtype="<f8").view(np.uint8))
+
+
+def _read_one(target: Path, key: CacheKey) -> np.ndarray | None:
+    """Values from ``target`` if it matches ``key``; None if absent or stale.
+
+    Raises CorruptCache for a file that is present but unusable.
+    """
+    if not target.is_file():
+        return None
+    try:
+        with _h5file(target, "r") as fh:
+            attrs = fh.attrs
+            try:
+                version = int(attrs["qfit_format"])
+            except KeyError:
+                raise CorruptCache("not a qfit cache file (no format attribute)")
+            if version != FORMAT_VERSION:
+                log.debug("cache %s has format %s, want %s", target, version,
+                          FORMAT_VERSION)
+                return None
+            try:
+                options = attrs["options"]
+                digest = attrs["content_digest"]
+                size = int(attrs["source_size"])
+                checksum = int(attrs["values_crc32"])
+                dataset = fh["values"]
+            except KeyError as exc:
+                raise CorruptCache(f"missing entry {exc}") from None
+            if isinstance(options, bytes):
+                options = options.decode()
+            if isinstance(digest, bytes):
+                digest = digest.decode()
+            if options != key.options() or digest != key.digest or size != key.size:
+                log.debug("cache %s is stale", target)
+                return None
+            if dataset.ndim != 1 or dataset.dtype != np.float64:
+                raise CorruptCache(f"values have shape {dataset.shape} and "
+                                   f"type {dataset.dtype}")
+            values = dataset[()]
+    except CorruptCache:
+        raise
+    except FileNotFoundError:
+        return None
+    except Exception as exc:  # h5py raises OSError, KeyError, RuntimeError ...
+        raise CorruptCache(f"{type(exc).__name__}: {exc}") from None
+    if _checksum(values) != checksum:
+        raise CorruptCache("checksum mismatch in the stored values")
+    return values
+
+
+def read_cache(path, key: CacheKey, env=None) -> tuple[np.ndarray, Path] | None:
+    """The cached values for data file ``path`` and ``key``, or None.
+
+    A corrupt cache file is logged as a warning and skipped (the caller
+    rebuilds and overwrites it).
+    """
+    for target in cache_candidates(path, key.variant, env):
+        try:
+            values = _read_one(target, key)
+        except CorruptCache as exc:
+            log.warning("cache file %s is corrupt (%s); rebuilding it", target, exc)
+            continue
+        except OSError as exc:  # e.g. permission denied on stat
+            log.debug("cannot read cache %s: %s", target, exc)
+            continue
+        if values is not None:
+            return values, target
+    return None
+
+
+def _make_temp(directory: Path, name: str) -> str:
+    """Create the cache directory and a temporary file in it; return its name."""
+    directory.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    return tmp
+
+
+def _current_umask() -> int:
+    try:  # Linux: read it without changing it (os.umask is not thread-safe)
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
+def _write_one(target: Path, key: CacheKey, values: np.ndarray, source) -> None:
+    tmp = _make_temp(target.parent, target.name)
+    try:
+        with _h5file(tmp, "w") as fh:
+            fh.attrs["qfit_format"] = FORMAT_VERSION
+            fh.attrs["options"] = key.options()
+            fh.attrs["content_digest"] = key.digest
+            fh.attrs["source_size"] = key.size
+            fh.attrs["source_path"] = str(source)
+            fh.attrs["values_crc32"] = _checksum(values)
+            fh.create_dataset("values", data=np.asarray(values, dtype=np.float64))
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; share like a normal file
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_cache(path, key: CacheKey, values: np.ndarray, env=None) -> Path | None:
+    """Store ``values`` in the first writable candidate; return where, or None.
+
+    Never raises for I/O problems: if no location can be written a warning is
+    logged and None returned.
+    """
+    failures = []
+    for target in cache_candidates(path, key.variant, env):
+        try:
+            _write_one(target, key, values, path)
+        except Exception as exc:  # OSError, or h5py errors while writing
+            log.debug("cannot write cache %s: %s", target, exc)
+            failures.append(f"{target.parent}: {exc}")
+            continue
+        return target
+    log.warning("could not write a data cache for %s (%s); continuing without "
+                "it (set %s to a writable folder)", path, "; ".join(failures),
+                ENV_CACHE_DIR)
+    return None
