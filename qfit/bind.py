@@ -1,0 +1,108 @@
+"""Bind a parsed project to its model and its measurement data.
+
+This is the step between the project file and everything that computes:
+``check``, ``simulate`` and ``fit`` all start from a :class:`BoundProject`.
+It loads the model named by the ``model`` key, checks that the project's
+names match the model's, and loads (through the HDF5 cache) every control
+and output data file, checking that each covers the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from qfit.errors import ModelError, ProjectError
+from qfit.project.transform import suggest
+from qfit.project.types import Project
+
+#: A data file may end up to this many sample times before the horizon (the
+#: last sample of a 43 s file at 100 Hz lies at 42.99 s).
+END_TOLERANCE_SAMPLES = 1.0
+
+
+@dataclass(frozen=True)
+class BoundProject:
+    project: Project
+    model: object
+    controls: tuple        # Series per control, in project order
+    outputs: tuple         # Series per output, in project order
+
+    @property
+    def state_order(self) -> list[int]:
+        """Project state index for each model state."""
+        return _order(self.model.states, self.project.states)
+
+    @property
+    def param_order(self) -> list[int]:
+        return _order(self.model.params, self.project.params)
+
+    @property
+    def control_order(self) -> list[int]:
+        return _order(self.model.controls, self.project.controls)
+
+    @property
+    def output_order(self) -> list[int]:
+        """Model output index for each project output."""
+        names = list(self.model.outputs)
+        return [names.index(o.name) for o in self.project.outputs]
+
+
+def _order(model_names, rows) -> list[int]:
+    index = {row.name: i for i, row in enumerate(rows)}
+    return [index[name] for name in model_names]
+
+
+def load_model_for(project: Project):
+    """The project's model, with its names checked against the project's."""
+    from qfit.models.registry import check_model_names, load_model
+
+    try:
+        model = load_model(project.model, project.base_dir)
+    except ModelError as exc:
+        raise project.error_at(project.model_span, str(exc)) from None
+    spans = dict(project.block_spans)
+    for kind, rows in (("states", project.states), ("params", project.params),
+                       ("controls", project.controls)):
+        try:
+            check_model_names(model, kind, [row.name for row in rows])
+        except ModelError as exc:
+            raise project.error_at(spans.get(kind, project.model_span), str(exc)) from None
+    # A project may fit a subset of the model's outputs (not every signal is
+    # measured), but every output it names must exist.
+    for row in project.outputs:
+        if row.name not in model.outputs:
+            raise project.error(row, "name", f"model {model.name} has no output "
+                                f"'{row.name}'{suggest(row.name, model.outputs)} (outputs: "
+                                f"{', '.join(model.outputs)})")
+    return model
+
+
+def bind(project: Project, *, force: bool = False,
+         progress: Callable[[str], Callable[[float], None] | None] | None = None) -> BoundProject:
+    """Load model and data.  ``progress(label)`` may return a callback for
+    long cache builds."""
+    from qfit.data import load_series
+    from qfit.errors import DataError
+
+    model = load_model_for(project)
+    horizon = project.horizon
+    loaded = {}
+    for block, rows in (("control", project.controls), ("output", project.outputs)):
+        series = []
+        for row in rows:
+            path = project.resolve(row.file)
+            callback = progress(row.file) if progress else None
+            try:
+                data = load_series(path, row.sample_time, row.smooth, force=force,
+                                   progress=callback)
+            except FileNotFoundError:
+                raise project.error(row, "file", f"data file of {block} '{row.name}' not "
+                                    f"found: {path}") from None
+            if data.t_end < horizon - END_TOLERANCE_SAMPLES * row.sample_time - 1e-12:
+                raise DataError(path, f"{block} '{row.name}': {data.n_samples} samples at "
+                                f"{row.sample_time:g} s cover 0 .. {data.t_end:g} s, shorter "
+                                f"than the horizon {horizon:g} s of the timing block")
+            series.append(data)
+        loaded[block] = tuple(series)
+    return BoundProject(project, model, loaded["control"], loaded["output"])

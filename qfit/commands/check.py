@@ -1,0 +1,48 @@
+"""``qfit check project.qfp``: parse, validate, bind model and data, summarise."""
+
+from __future__ import annotations
+
+from qfit.bind import BoundProject, bind
+from qfit.project import load_project
+
+
+def _free_fixed(flags) -> str:
+    flags = list(flags)
+    return f"{sum(1 for f in flags if not f)} free, {sum(1 for f in flags if f)} fixed"
+
+
+def summary(bound: BoundProject) -> str:
+    project = bound.project
+    model = bound.model
+    lines = [
+        f"project  {project.path}",
+        f"model    {project.model} ({model.n_states} states, {model.n_params} params, "
+        f"{model.n_controls} controls, {model.n_outputs} outputs"
+        + (f", {model.n_switches} switches)" if model.n_switches else ")"),
+        f"horizon  0 .. {project.horizon:g} s in {len(project.timing)} time slice"
+        f"{'s' if len(project.timing) != 1 else ''}, {project.n_intervals} shooting intervals",
+        f"states   {_free_fixed(s.fix for s in project.states)}",
+        f"params   {_free_fixed(p.fix for p in project.params)}",
+        f"delays   {_free_fixed(g.delay_fix for g in project.geometry)}",
+        f"offsets  {_free_fixed(g.offset_fix for g in project.geometry)}",
+        f"fitted   {sum(o.use for o in project.outputs)} of {len(project.outputs)} outputs",
+        "data",
+    ]
+    rows = [("control", c, s) for c, s in zip(project.controls, bound.controls)]
+    rows += [("output", o, s) for o, s in zip(project.outputs, bound.outputs)]
+    width = max((len(r[1].name) for r in rows), default=0)
+    for kind, row, series in rows:
+        n_missing = int((series.values != series.values).sum())
+        missing = f", {n_missing} missing" if n_missing else ""
+        lines.append(f"  {kind:7s} {row.name:{width}s}  {row.file}: {series.n_samples} samples "
+                     f"at {row.sample_time:g} s{missing}, 0 .. {series.t_end:g} s "
+                     f"(horizon {project.horizon:g} s)")
+    return "\n".join(lines)
+
+
+def run(args, progress_factory) -> tuple[int, str]:
+    """Exit status and the text to print."""
+    project = load_project(args.project)
+    bound = bind(project, force=args.force,
+                 progress=lambda label: progress_factory(label, not args.quiet))
+    return 0, summary(bound)

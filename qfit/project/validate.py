@@ -1,0 +1,98 @@
+"""Semantic checks of a parsed project, each pointing at the offending token.
+
+* states, params: min <= init <= max; sigma > 0 (``inf`` = no prior);
+  scale > 0;
+* geometry: min <= init <= max for delay and offset;
+* controls, outputs: sample time > 0; outputs: sigma > 0, curvature factor
+  f >= 0;
+* timing: end times > 0 and strictly increasing, at least one shooting
+  interval per slice;
+* objective: nstop >= 0;
+* names unique within states, params, controls and outputs;
+* every referenced data file exists (paths relative to the project file).
+"""
+
+from __future__ import annotations
+
+import math
+
+from qfit.project.types import Project
+
+
+def validate(project: Project, check_files: bool = True) -> None:
+    err = project.error
+
+    previous = 0.0
+    for piece in project.timing:
+        if not (piece.t_end > 0 and math.isfinite(piece.t_end)):
+            raise err(piece, "t_end", f"end time of time slice {piece.number} must be a finite "
+                      f"number > 0, found {piece.t_end:g}")
+        if piece.t_end <= previous:
+            raise err(piece, "t_end", f"end times must increase strictly: time slice "
+                      f"{piece.number} ends at {piece.t_end:g}, not after the previous slice's "
+                      f"end {previous:g}")
+        if piece.n_intervals < 1:
+            raise err(piece, "#shoot", f"time slice {piece.number} needs at least one shooting "
+                      f"interval, found {piece.n_intervals}")
+        previous = piece.t_end
+
+    if project.objective.nstop < 0:
+        raise err(project.objective, "nstop", f"nstop must be >= 0 (0: one residual per "
+                  f"measurement sample), found {project.objective.nstop}")
+
+    for block, rows in (("state", project.states), ("parameter", project.params)):
+        for row in rows:
+            _check_range(project, row, "min", "init", "max", row.min, row.init, row.max,
+                         f"{block} '{row.name}'")
+            if not row.sigma > 0:
+                raise err(row, "sigma", f"sigma of {block} '{row.name}' must be > 0 "
+                          f"(inf switches the prior off), found {row.sigma:g}")
+            if not (row.scale > 0 and math.isfinite(row.scale)):
+                raise err(row, "sca", f"scale of {block} '{row.name}' must be a finite number "
+                          f"> 0, found {row.scale:g}")
+
+    for out, geo in zip(project.outputs, project.geometry):
+        _check_range(project, geo, "min_d", "init_d", "max_d", geo.delay_min, geo.delay_init,
+                     geo.delay_max, f"delay of output '{out.name}'")
+        _check_range(project, geo, "min_o", "init_o", "max_o", geo.offset_min, geo.offset_init,
+                     geo.offset_max, f"offset of output '{out.name}'")
+
+    for block, rows in (("control", project.controls), ("output", project.outputs)):
+        for row in rows:
+            if not (row.sample_time > 0 and math.isfinite(row.sample_time)):
+                raise err(row, "sampletime", f"sample time of {block} '{row.name}' must be a "
+                          f"finite number > 0, found {row.sample_time:g}")
+    for row in project.outputs:
+        if not (row.sigma > 0 and math.isfinite(row.sigma)):
+            raise err(row, "sigma", f"sigma of output '{row.name}' must be a finite number > 0, "
+                      f"found {row.sigma:g}")
+        if not (row.curvature >= 0 and math.isfinite(row.curvature)):
+            raise err(row, "f", f"curvature factor f of output '{row.name}' must be >= 0 "
+                      f"(0: no weighting), found {row.curvature:g}")
+
+    for block, rows in (("state", project.states), ("parameter", project.params),
+                        ("control", project.controls), ("output", project.outputs)):
+        seen = {}
+        for row in rows:
+            if row.name in seen:
+                raise err(row, "name", f"{block} name '{row.name}' is used twice (first as "
+                          f"{block} {seen[row.name]})")
+            seen[row.name] = row.number
+
+    if check_files:
+        for block, rows in (("control", project.controls), ("output", project.outputs)):
+            for row in rows:
+                path = project.resolve(row.file)
+                if not path.is_file():
+                    raise err(row, "file", f"data file of {block} '{row.name}' not found: "
+                              f"{path} (paths are relative to the project file)")
+
+
+def _check_range(project, row, c_min, c_init, c_max, lo, init, hi, what):
+    if math.isnan(lo) or math.isnan(hi) or lo > hi:
+        raise project.error(row, c_min, f"bounds of {what} are empty: min {lo:g} > max {hi:g}")
+    if not lo <= init <= hi:
+        raise project.error(row, c_init, f"initial value of {what} lies outside its bounds: "
+                            f"{init:g} is not in [{lo:g}, {hi:g}]")
+    if not math.isfinite(init):
+        raise project.error(row, c_init, f"initial value of {what} must be finite")

@@ -1,0 +1,44 @@
+"""Project -> .qfp text (the inverse of parsing, used for round trips and by
+tools that generate projects).  Doubles are written with ``repr`` so they
+read back bit for bit."""
+
+from __future__ import annotations
+
+from qfit.project.columns import BLOCKS, BOOL, DOUBLE
+from qfit.project.types import Project
+
+
+def _field(value, kind: str) -> str:
+    if kind == BOOL:
+        return "y" if value else "n"
+    if kind == DOUBLE:
+        return repr(float(value))
+    return str(value)
+
+
+def _block(signature: str, rows) -> list[str]:
+    spec = BLOCKS[signature]
+    lines = [f"{signature}: {len(rows)}",
+             "** " + "  ".join(c.name for c in spec.columns)]
+    for row in rows:
+        fields = [str(row.number)] + [_field(getattr(row, c.attr), c.kind) for c in spec.columns]
+        lines.append("  " + "  ".join(fields))
+    return lines + [""]
+
+
+def format_project(project: Project) -> str:
+    lines = [f"model = {project.model}", ""]
+    lines += _block("timing", project.timing)
+    lines += _block("objective", (project.objective,))
+    lines += _block("states", project.states)
+    lines += _block("params", project.params)
+    lines += _block("controls", project.controls)
+    lines += _block("outputs", project.outputs)
+    geometry = [g for g in project.geometry if not _is_default(g)]
+    lines += _block("geometry", geometry)
+    return "\n".join(lines)
+
+
+def _is_default(geo) -> bool:
+    return (geo.delay_fix and geo.offset_fix and geo.delay_init == 0 and geo.offset_init == 0
+            and geo.delay_min == geo.delay_max == 0 and geo.offset_min == geo.offset_max == 0)
