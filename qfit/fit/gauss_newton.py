@@ -1,0 +1,404 @@
+r"""Constrained Gauss–Newton over direct multiple shooting (thesis 3.3, 6.2).
+
+Problem
+-------
+.. math::
+
+    \min_{s_0..s_m,\,q} \tfrac12\|r(s,q)\|_2^2 \quad\text{s.t.}\quad
+    c_k(s,q) = x(t_{k+1}; s_k, q) - s_{k+1} = 0,\qquad
+    \ell \le y := (s_0[\text{free}], q) \le u .
+
+All of the solver works in scaled unknowns :math:`\tilde v = v/\text{scale}`.
+
+Descent: the linearized subproblem (3.23)
+-----------------------------------------
+At the iterate :math:`x^j` the step :math:`\Delta` solves
+
+.. math::
+
+    \min_\Delta \|r + J\Delta\|^2 + \lambda\|\Delta\tilde y\|^2 \quad\text{s.t.}\quad
+    c + C\Delta = 0,\quad \ell \le y + \Delta y \le u ,
+
+:math:`J = \partial r/\partial(s,q)`, :math:`C = \partial c/\partial(s,q)`.
+:mod:`qfit.fit.condensing` eliminates the interior nodes and the linearized
+matching conditions exactly, leaving :math:`\min \|z + R\Delta\tilde y\|^2 +
+\lambda\|\Delta\tilde y\|^2` over the box :math:`(\ell-y)/d_y \le \Delta\tilde y
+\le (u-y)/d_y` with only :math:`n_y = n_{s_0,\text{free}} + n_q` columns.  That
+box-constrained linear least-squares problem is solved *exactly* (up to
+rounding) by a primal active-set method (:func:`bounded_least_squares`,
+Lawson–Hanson/BVLS: solve on the free variables, walk to the first blocking
+bound, release the bound with the most negative multiplier, stop when all
+multipliers have the right sign).  Interior nodes then follow from
+:math:`\Delta s_{k+1} = c_k + G_k\Delta s_k + P_k\Delta q`, so the full step
+satisfies the linearized matching conditions.
+
+Levenberg–Marquardt (3.30): ``levenberg`` :math:`=\lambda>0` adds
+:math:`\lambda I` to the condensed Gauss–Newton Hessian in *scaled* variables,
+i.e. :math:`(A^\top A + \lambda I)\Delta\tilde y = -A^\top b` when no bound is
+active — an ellipsoidal trust region whose axes are the scales (the diagonal
+:math:`D` of 3.3.3 is :math:`\text{diag}(1/\text{scale}^2)` in unscaled
+variables).  :math:`\lambda` is kept fixed: the fixed point is still a KKT
+point, the term only damps steps in poorly determined directions.  It acts on
+:math:`y` only: interior nodes are not free directions of the condensed
+problem.
+
+Search: line search on an exact L1 merit function
+--------------------------------------------------
+.. math::
+
+    \varphi_\mu(x) = \tfrac12\|r(x)\|^2 + \mu\,\|D_s^{-1}c(x)\|_1 .
+
+Along the step, :math:`D\varphi_\mu = r^\top J\Delta - \mu\|\tilde c\|_1`
+(the linearized constraints give :math:`C\Delta = -c`).  The penalty is
+updated by the standard rule (Nocedal & Wright (18.36), with the Gauss–Newton
+Hessian :math:`J^\top J`): if
+:math:`\mu < \mu_\text{req} = (r^\top J\Delta + \tfrac12\|J\Delta\|^2) /
+((1-\rho)\|\tilde c\|_1)` then :math:`\mu \leftarrow 1.5\,\mu_\text{req}`
+(:math:`\rho = \tfrac12`), which guarantees
+:math:`D\varphi_\mu \le -\rho\mu\|\tilde c\|_1 - \tfrac12\|J\Delta\|^2 \le 0`;
+:math:`\mu` never decreases.  Backtracking from :math:`\alpha = 1` accepts the
+first :math:`\alpha` with the Armijo condition
+:math:`\varphi(x+\alpha\Delta) \le \varphi(x) + 10^{-4}\alpha D\varphi + \epsilon`
+(:math:`\epsilon = 10^{-12}|\varphi(x)|` absorbs rounding so that full steps
+near the solution, whose decrease is below working precision, are not
+refused).  Rejected :math:`\alpha` shrink by safeguarded quadratic
+interpolation into :math:`[0.1\alpha, 0.5\alpha]`; a trial point where
+``evaluate``/``linearize`` raises :class:`~qfit.errors.IntegrationError` is a
+failed trial and shrinks :math:`\alpha` by 0.3.  Below :math:`\alpha =
+10^{-10}` the search fails (status LINE_SEARCH_FAILED, or INTEGRATION_FAILED
+if every trial raised).  The full step is tried with ``linearize`` directly
+(accepted full steps, the common case near the solution, then cost one
+callback); shorter trials use the cheaper ``evaluate``.  Bounds hold at every
+trial point because the box is convex.
+
+Termination: KKT measure
+------------------------
+The KKT measure at an iterate is the max-norm of the full *scaled*
+Gauss–Newton step :math:`\|(\Delta\tilde s_0..\Delta\tilde s_m,
+\Delta\tilde q)\|_\infty` of the subproblem *without* the Levenberg term.  It
+vanishes exactly at KKT points: :math:`\Delta = 0` forces every
+:math:`c_k = 0` through the recursion, and :math:`\Delta\tilde y = 0` solving
+the bounded subproblem means the projected gradient of the condensed problem
+is zero.  It also measures infeasibility (a defect :math:`c_k` shows up in
+:math:`\Delta\tilde s_{k+1}`).  Converged when it is :math:`\le` ``kkt_tol``;
+the returned point is the one where that step was computed (the tiny step is
+not applied, so the returned linearization belongs to the returned point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from qfit.errors import IntegrationError
+from qfit.fit.condensing import (CondensedProblem, ShootingEvaluation,
+                                 ShootingLinearization, condense,
+                                 linearized_residual_change)
+from qfit.fit.status import FitStatus
+
+__all__ = ["ShootingEvaluation", "ShootingLinearization", "IterationInfo",
+           "SolveResult", "bounded_least_squares", "solve"]
+
+_ARMIJO = 1e-4
+_PENALTY_RHO = 0.5
+_ALPHA_MIN = 1e-10
+_ROUNDING_SLACK = 1e-12
+_CONTRACTION = 0.9
+
+
+@dataclass
+class IterationInfo:
+    """What ``on_iteration`` receives at every iterate (0 = initial point).
+
+    ``step_norm`` is the scaled max-norm of the step computed at this iterate,
+    ``step_length`` the line-search factor α of the step that led here
+    (0 at iteration 0), ``kkt`` the KKT measure, ``n_active`` the number of
+    bounds active in this iterate's subproblem.
+    """
+
+    iteration: int
+    objective: float
+    infeasibility: float
+    step_norm: float
+    step_length: float
+    n_active: int
+    kkt: float
+    merit_weight: float
+    failed_trials: int
+
+
+@dataclass
+class SolveResult:
+    """Outcome of :func:`solve`.
+
+    ``active_bounds`` is a mask over y = (s_0[s0_free], q); ``active_side`` is
+    -1 (at lower), +1 (at upper) or 0.  ``linearization`` and ``condensed``
+    belong to the returned point; ``kkt_history[j]`` is the KKT measure at
+    iterate j.
+    """
+
+    s: np.ndarray
+    q: np.ndarray
+    status: FitStatus
+    converged: bool
+    iterations: int
+    objective: float
+    infeasibility: float
+    linearization: ShootingLinearization
+    condensed: CondensedProblem
+    active_bounds: np.ndarray
+    active_side: np.ndarray
+    kkt_history: np.ndarray
+    integration_failures: int = 0
+    s0_free: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def y(self) -> np.ndarray:
+        """The bounded unknowns (s_0[s0_free], q)."""
+        return np.concatenate([self.s[0, self.s0_free], self.q])
+
+
+def bounded_least_squares(R: np.ndarray, z: np.ndarray, lo: np.ndarray,
+                          hi: np.ndarray, levenberg: float = 0.0,
+                          rcond: float = 1e-12, max_iter: int | None = None):
+    r"""min ‖z + R x‖² + λ‖x‖² subject to lo ≤ x ≤ hi (primal active set).
+
+    Returns ``(x, side)`` with ``side[i]`` = -1/+1 when x_i is held at its
+    lower/upper bound by a multiplier of the right sign, else 0.  Free
+    subproblems use a minimum-norm least-squares solve, so rank-deficient R
+    gives the step of least norm instead of failing.  Requires lo ≤ hi.
+    """
+    R = np.asarray(R, dtype=float)
+    z = np.asarray(z, dtype=float)
+    n = R.shape[1]
+    if levenberg > 0.0:
+        M = np.vstack([R, np.sqrt(levenberg) * np.eye(n)])
+        v = np.concatenate([z, np.zeros(n)])
+    else:
+        M, v = R, z
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    x = np.clip(np.zeros(n), lo, hi)
+    side = np.zeros(n, dtype=int)
+    side[x == lo] = -1
+    side[(x == hi) & (side == 0)] = 1
+    fixed = lo == hi  # never released: they cannot move
+    norm_m = np.linalg.norm(M)
+    feas_tol = 1e-13 * (1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0))
+                        + np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+    max_iter = 5 * n + 20 if max_iter is None else max_iter
+
+    for _ in range(max_iter):
+        free = side == 0
+        candidate = x.copy()
+        if free.any():
+            rhs = -(v + M[:, ~free] @ x[~free])
+            candidate[free] = np.linalg.lstsq(M[:, free], rhs, rcond=rcond)[0]
+        below = free & (candidate < lo - feas_tol)
+        above = free & (candidate > hi + feas_tol)
+        if not (below.any() or above.any()):
+            x = np.clip(candidate, lo, hi)
+            grad = M.T @ (M @ x + v)
+            # KKT: at lower the gradient must be >= 0, at upper <= 0.
+            wrong_sign = np.where(side == -1, -grad, np.where(side == 1, grad, 0.0))
+            wrong_sign[fixed] = 0.0
+            tol = 1e-12 * norm_m * (norm_m * np.linalg.norm(x) + np.linalg.norm(v)) + 1e-300
+            j = int(np.argmax(wrong_sign))
+            if wrong_sign[j] <= tol:
+                return x, side
+            side[j] = 0
+            continue
+        # Walk from x towards the candidate up to the first blocking bound.
+        d = candidate - x
+        ratio = np.full(n, np.inf)
+        ratio[below] = (lo[below] - x[below]) / d[below]
+        ratio[above] = (hi[above] - x[above]) / d[above]
+        alpha = float(np.clip(ratio.min(), 0.0, 1.0))
+        x = np.where(free, x + alpha * d, x)
+        blocking = (below | above) & (ratio <= alpha + 1e-14)
+        side[blocking & below] = -1
+        side[blocking & above] = 1
+        x[side == -1] = lo[side == -1]
+        x[side == 1] = hi[side == 1]
+    return np.clip(x, lo, hi), side
+
+
+@dataclass
+class _Subproblem:
+    condensed: CondensedProblem
+    dy: np.ndarray          # scaled step of y (with the Levenberg term)
+    side: np.ndarray        # active bounds of that step
+    kkt: float              # KKT measure: full scaled GN step, no Levenberg
+    step_norm: float        # full scaled step actually taken (max-norm)
+
+
+def _full_step_norm(cond: CondensedProblem, dy_scaled: np.ndarray) -> float:
+    ds_scaled = cond.node_offset + cond.node_sensitivity @ dy_scaled
+    return float(max(np.max(np.abs(ds_scaled), initial=0.0),
+                     np.max(np.abs(dy_scaled), initial=0.0)))
+
+
+def _scaled_l1(defect: np.ndarray, scale_s: np.ndarray) -> float:
+    d = np.asarray(defect, dtype=float)
+    return float(np.sum(np.abs(d / scale_s[None, :]))) if d.size else 0.0
+
+
+def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
+          linearize: Callable[[np.ndarray, np.ndarray], ShootingLinearization],
+          s_init: np.ndarray, q_init: np.ndarray, s0_free: np.ndarray,
+          lower: np.ndarray, upper: np.ndarray,
+          scale_s: np.ndarray, scale_q: np.ndarray,
+          kkt_tol: float = 1e-6, max_iter: int = 100, levenberg: float = 0.0,
+          on_iteration: Callable[[IterationInfo], None] | None = None
+          ) -> SolveResult:
+    """Constrained Gauss–Newton with L1-merit line search (see module doc).
+
+    ``s_init`` (m+1, nx) node states, ``q_init`` (nq,), ``s0_free`` (nx,) mask
+    of the unknown initial-state components, ``lower``/``upper`` bounds of
+    y = (s_0[s0_free], q) (±inf allowed; a start outside is projected onto
+    the box), ``scale_s`` (nx,) and ``scale_q`` (nq,) positive scales.  An
+    IntegrationError at the initial point propagates; at trial points it
+    shortens the step.
+    """
+    s = np.array(s_init, dtype=float, copy=True)
+    q = np.array(q_init, dtype=float, copy=True).ravel()
+    s0_free = np.asarray(s0_free, dtype=bool)
+    scale_s = np.asarray(scale_s, dtype=float)
+    scale_q = np.asarray(scale_q, dtype=float)
+    free_index = np.flatnonzero(s0_free)
+    n0 = free_index.size
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    if np.any(lower > upper):
+        raise ValueError("lower bound above upper bound")
+    if np.any(scale_s <= 0) or np.any(scale_q <= 0):
+        raise ValueError("scales must be positive")
+    scale_y = np.concatenate([scale_s[free_index], scale_q])
+
+    y = np.clip(np.concatenate([s[0, free_index], q]), lower, upper)
+    s[0, free_index], q = y[:n0], y[n0:].copy()
+
+    def point(alpha, ds, dy_scaled, side):
+        y_new = np.clip(y + alpha * dy_scaled * scale_y, lower, upper)
+        if alpha == 1.0:  # land exactly on the bounds the subproblem activated
+            y_new[side == -1] = lower[side == -1]
+            y_new[side == 1] = upper[side == 1]
+        s_new = s + alpha * ds
+        s_new[0] = s[0]
+        s_new[0, free_index] = y_new[:n0]
+        return s_new, y_new[n0:].copy()
+
+    def subproblem(lin_here, y_here):
+        cond_here = condense(lin_here, s0_free, scale_s, scale_q)
+        lo = (lower - y_here) / scale_y
+        hi = (upper - y_here) / scale_y
+        dy_here, side_here = bounded_least_squares(cond_here.R, cond_here.z,
+                                                   lo, hi, levenberg)
+        if levenberg > 0.0:
+            dy_gn = bounded_least_squares(cond_here.R, cond_here.z, lo, hi, 0.0)[0]
+        else:
+            dy_gn = dy_here
+        return _Subproblem(cond_here, dy_here, side_here,
+                           _full_step_norm(cond_here, dy_gn),
+                           _full_step_norm(cond_here, dy_here))
+
+    lin = linearize(s, q)
+    sub = subproblem(lin, y)
+    mu = 0.0
+    alpha_prev = 0.0
+    failures_prev = 0
+    integration_failures = 0
+    kkt_history: list[float] = []
+    status = FitStatus.MAX_ITER
+    iteration = 0
+
+    while True:
+        cond, dy, side, kkt = sub.condensed, sub.dy, sub.side, sub.kkt
+        kkt_history.append(kkt)
+        objective = lin.objective()
+        if on_iteration is not None:
+            on_iteration(IterationInfo(
+                iteration=iteration, objective=objective,
+                infeasibility=lin.infeasibility(), step_norm=sub.step_norm,
+                step_length=alpha_prev, n_active=int(np.count_nonzero(side)),
+                kkt=kkt, merit_weight=mu, failed_trials=failures_prev))
+        if kkt <= kkt_tol:
+            status = FitStatus.CONVERGED
+            break
+        if iteration >= max_iter:
+            status = FitStatus.MAX_ITER
+            break
+
+        ds, dq = cond.expand(dy)
+        r = lin.residual_vector()
+        jd = linearized_residual_change(lin, ds, dq)
+        slope = float(r @ jd)
+        curvature = float(jd @ jd)
+        c1 = _scaled_l1(lin.defect, scale_s)
+        if c1 > 0.0:
+            mu_required = (slope + 0.5 * curvature) / ((1.0 - _PENALTY_RHO) * c1)
+            if mu < mu_required:
+                mu = 1.5 * mu_required
+        derivative = min(slope - mu * c1, 0.0)
+        merit0 = objective + mu * c1
+
+        alpha = 1.0
+        failures = 0
+        trials = 0
+        accepted = None
+        while alpha >= _ALPHA_MIN:
+            trials += 1
+            s_try, q_try = point(alpha, ds, dy, side)
+            try:
+                trial = (linearize if alpha == 1.0 else evaluate)(s_try, q_try)
+                merit = trial.objective() + mu * _scaled_l1(trial.defect, scale_s)
+                finite = bool(np.isfinite(merit))
+                # Strict decrease too: steps whose gain is lost in rounding
+                # would otherwise be accepted forever without progress.
+                ok = finite and merit < merit0 and (
+                    merit <= merit0 + _ARMIJO * alpha * derivative)
+                next_sub = None
+                if finite and not ok and alpha == 1.0 and (
+                        merit <= merit0 + _ROUNDING_SLACK * abs(merit0)):
+                    # The decrease is lost in rounding: accept the full step
+                    # only if it contracts (natural monotonicity).
+                    next_sub = subproblem(trial, np.concatenate(
+                        [s_try[0, free_index], q_try]))
+                    ok = next_sub.kkt <= _CONTRACTION * kkt
+                if ok and not isinstance(trial, ShootingLinearization):
+                    trial = linearize(s_try, q_try)
+            except IntegrationError:
+                failures += 1
+                alpha *= 0.3
+                continue
+            if ok:
+                accepted = (s_try, q_try, trial, next_sub)
+                break
+            # Safeguarded minimizer of the quadratic through φ(0), φ'(0), φ(α).
+            excess = merit - merit0 - derivative * alpha if finite else np.inf
+            if np.isfinite(excess) and excess > 0.0 and derivative < 0.0:
+                alpha_quad = -derivative * alpha * alpha / (2.0 * excess)
+            else:
+                alpha_quad = 0.1 * alpha
+            alpha = float(np.clip(alpha_quad, 0.1 * alpha, 0.5 * alpha))
+        integration_failures += failures
+        if accepted is None:
+            status = (FitStatus.INTEGRATION_FAILED if failures == trials
+                      else FitStatus.LINE_SEARCH_FAILED)
+            break
+        s, q, lin, next_sub = accepted
+        y = np.concatenate([s[0, free_index], q])
+        sub = next_sub if next_sub is not None else subproblem(lin, y)
+        alpha_prev = alpha
+        failures_prev = failures
+        iteration += 1
+
+    return SolveResult(
+        s=s, q=q, status=status, converged=status.converged,
+        iterations=iteration, objective=lin.objective(),
+        infeasibility=lin.infeasibility(), linearization=lin, condensed=cond,
+        active_bounds=side != 0, active_side=side,
+        kkt_history=np.asarray(kkt_history),
+        integration_failures=integration_failures, s0_free=s0_free.copy())
