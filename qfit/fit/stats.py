@@ -1,0 +1,226 @@
+r"""Statistics of a least-squares estimate (thesis 5.1.5, 5.2).
+
+Input: a matrix :math:`J` with :math:`J^\top J = A^\top A`, where :math:`A` is
+the *condensed* Jacobian of the weighted residuals (data and prior residuals,
+5.1.6) with respect to the bounded unknowns :math:`y = (s_0[\text{free}], q)`
+at the solution — the full matrix or its triangular QR factor both do — the
+residual vector :math:`r`, and the mask of unknowns held at an active bound.
+
+Covariance (5.26)
+    Condensing eliminated the matching conditions exactly, so the generalized
+    inverse of (5.26) restricted to :math:`y` is
+    :math:`C = (A_F^\top A_F)^{-1}` on the free (not at bound) unknowns
+    :math:`F`; an active bound acts as an equality constraint, so the rows and
+    columns of unknowns at a bound are **0** (``at_bound`` marks them; their
+    std dev is 0 and their interval degenerate: writers print "at bound").
+    Computed by SVD of the column-equilibrated :math:`A_F D` (unit column
+    norms, so the result does not depend on the user's scales):
+    :math:`C = D V \Sigma^{-2} V^\top D`.
+
+Rank deficiency
+    Singular values :math:`\sigma_i \le` ``rank_rtol`` :math:`\cdot\,\sigma_\max`
+    of :math:`A_F D` are near-null directions :math:`v_i`: combinations of
+    unknowns the data cannot determine.  Each is reported as a unit vector
+    over :math:`y` and as the indices (and names) of the unknowns with
+    :math:`|v_{ij}| \ge` ``involvement`` (in equilibrated coordinates).  Those
+    unknowns are *not identifiable*: std dev ``inf``, interval
+    :math:`(-\infty, \infty)`.  The remaining unknowns get the truncated
+    (pseudo-inverse) covariance — the limit of the covariance of the
+    regularized problem as the regularization vanishes, for unknowns outside
+    the null directions.
+
+Variance factor (5.28)
+    :math:`\hat\beta^2 = \|r\|^2 / (n_r - n_\text{est})` with
+    :math:`n_\text{est}` the number of estimated directions (the rank of
+    :math:`A_F`, = number of free unknowns when full rank; this is
+    :math:`n_x - n_c` of (5.28) because condensing removed the matching
+    conditions and active bounds).  :math:`n_r` counts prior residuals too.
+
+Which covariance the std devs use
+    Both are reported: ``covariance_apriori`` :math:`C` (the sigmas of the
+    project taken as exact) and ``covariance_scaled`` :math:`\hat\beta^2 C`
+    (5.30).  By default (``scale_by_variance_factor=True``) the std devs,
+    correlations and intervals use :math:`\hat\beta^2 C`: project sigmas are
+    usually guesses, and only the scaled covariance stays honest when they are
+    wrong by a common factor; when they are right :math:`\hat\beta^2 \approx 1`
+    and little changes.  With ``False`` (sigmas truly known) :math:`C` is used.
+    With no degrees of freedom left the variance factor is undefined
+    (``None``) and :math:`C` is used.
+
+Confidence intervals (5.39)
+    :math:`y_i \pm t\,\sigma_i`.  With the variance factor estimated, the
+    one-dimensional case of (5.39), :math:`\gamma = F_{1,\nu}(1-\alpha)`, is
+    exactly :math:`t_\nu(1-\alpha/2)^2`, so :math:`t` is Student's quantile with
+    :math:`\nu = n_r - n_\text{est}` degrees of freedom (it tends to the normal
+    quantile for large :math:`\nu`, and is wider — correctly — for few data).
+    With the a-priori covariance, (5.35) with one unknown gives the normal
+    quantile.  ``joint_quantile`` is :math:`\gamma(\alpha)` of (5.39) /
+    (5.35) for the joint ellipsoid
+    :math:`(y-y^*)^\top \Sigma^{-1}(y-y^*) \le \gamma` of all estimated unknowns.
+
+Goodness of fit (5.16)
+    :math:`Q = P(\chi^2_\nu \ge \|r\|^2)`, the chi-square survival function
+    with :math:`\nu` degrees of freedom; meaningful only when the sigmas are
+    known (a large Q with guessed sigmas may mean overestimated sigmas).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as _dist
+
+
+@dataclass
+class FitStatistics:
+    names: list
+    values: np.ndarray
+    at_bound: np.ndarray            # bool mask: held at an active bound
+    identifiable: np.ndarray        # bool mask: free and outside null directions
+    covariance_apriori: np.ndarray  # C, generalized inverse (5.26)
+    covariance_scaled: np.ndarray | None  # β̂² C (5.30); None if β̂² undefined
+    covariance: np.ndarray          # the one std devs / intervals use
+    variance_factor: float | None   # β̂² (5.28)
+    variance_factor_applied: bool
+    std_dev: np.ndarray
+    rel_std_dev_percent: np.ndarray
+    correlation: np.ndarray
+    confidence_level: float
+    quantile: float                 # t or normal quantile of the intervals
+    confidence_lower: np.ndarray
+    confidence_upper: np.ndarray
+    joint_quantile: float | None    # γ(α) of the joint ellipsoid
+    chi2: float                     # ‖r‖² (twice the objective)
+    n_residuals: int
+    n_free: int                     # unknowns not at a bound
+    n_estimated: int                # rank: directions the data determine
+    dof: int                        # n_residuals - n_estimated
+    goodness_of_fit: float | None   # Q (5.16)
+    singular_values: np.ndarray     # of the equilibrated free Jacobian
+    condition_number: float
+    null_directions: list           # unit vectors over y
+    null_unknowns: list             # index arrays into y, one per direction
+
+    @property
+    def rank_deficient(self) -> bool:
+        return bool(self.null_directions)
+
+    def null_names(self) -> list:
+        return [[self.names[i] for i in idx] for idx in self.null_unknowns]
+
+
+def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
+                   scale_by_variance_factor: bool = True,
+                   confidence: float = 0.95, rank_rtol: float = 1e-8,
+                   involvement: float = 0.01) -> FitStatistics:
+    """Covariance, variance factor, intervals and Q (see module doc).
+
+    ``jacobian``: any (rows, ny) matrix whose Gram matrix is the condensed
+    Fisher matrix AᵀA in unscaled y (A itself or its R factor);
+    ``residuals``: the weighted residual vector (its length is n_r);
+    ``values``: y at the solution; ``at_bound``: mask of active bounds.
+    """
+    J = np.atleast_2d(np.asarray(jacobian, dtype=float))
+    r = np.asarray(residuals, dtype=float).ravel()
+    values = np.asarray(values, dtype=float).ravel()
+    ny = J.shape[1]
+    if values.size != ny:
+        raise ValueError(f"{values.size} values for {ny} Jacobian columns")
+    names = [f"y{i}" for i in range(ny)] if names is None else list(names)
+    at_bound = (np.zeros(ny, bool) if at_bound is None
+                else np.asarray(at_bound, dtype=bool).copy())
+    free_idx = np.flatnonzero(~at_bound)
+    n_free = free_idx.size
+
+    # Equilibrate columns: the rank decision must not depend on user scales.
+    Jf = J[:, free_idx]
+    col_norm = np.linalg.norm(Jf, axis=0)
+    zero_col = col_norm == 0.0
+    d = np.where(zero_col, 1.0, 1.0 / np.where(zero_col, 1.0, col_norm))
+    if n_free:
+        _, sv, vt = np.linalg.svd(Jf * d[None, :], full_matrices=True)
+        sv = np.concatenate([sv, np.zeros(n_free - sv.size)])
+    else:
+        sv, vt = np.zeros(0), np.zeros((0, 0))
+    sv_max = float(sv.max(initial=0.0))
+    keep = sv > rank_rtol * sv_max if sv_max > 0 else np.zeros(n_free, bool)
+    rank = int(np.count_nonzero(keep))
+
+    null_directions, null_unknowns = [], []
+    unidentifiable = np.zeros(ny, bool)
+    for i in np.flatnonzero(~keep):
+        v_local = vt[i]
+        v = np.zeros(ny)
+        v[free_idx] = v_local
+        involved = free_idx[np.abs(v_local) >= involvement * np.abs(v_local).max()]
+        null_directions.append(v)
+        null_unknowns.append(involved)
+        unidentifiable[involved] = True
+    identifiable = ~at_bound & ~unidentifiable
+
+    # Truncated generalized inverse on the free unknowns, back to unscaled y.
+    cov = np.zeros((ny, ny))
+    if rank:
+        v_keep = vt[keep].T / sv[keep][None, :]
+        cov_f = (d[:, None] * v_keep) @ (d[:, None] * v_keep).T
+        cov[np.ix_(free_idx, free_idx)] = cov_f
+    diag_idx = np.flatnonzero(unidentifiable)
+    cov[diag_idx, diag_idx] = np.inf
+
+    n_res = r.size
+    chi2 = float(r @ r)
+    dof = n_res - rank
+    variance_factor = chi2 / dof if dof > 0 else None
+    cov_scaled = None
+    if variance_factor is not None:  # inf · 0 must stay inf, not NaN
+        cov_scaled = np.where(np.isinf(cov), np.inf, cov * variance_factor)
+    applied = scale_by_variance_factor and variance_factor is not None
+    cov_used = cov_scaled if applied else cov
+
+    alpha = 1.0 - confidence
+    if applied:
+        quantile = float(_dist.t.ppf(1.0 - alpha / 2.0, dof))
+        joint = float(rank * _dist.f.ppf(1.0 - alpha, rank, dof)) if rank else None
+    else:
+        quantile = float(_dist.norm.ppf(1.0 - alpha / 2.0))
+        joint = float(_dist.chi2.ppf(1.0 - alpha, rank)) if rank else None
+
+    std = np.sqrt(np.diag(cov_used).copy())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(values != 0.0, 100.0 * std / np.abs(values), np.inf)
+    rel[at_bound] = 0.0
+    lower = values - quantile * std
+    upper = values + quantile * std
+
+    corr = np.zeros((ny, ny))
+    ok = np.flatnonzero(identifiable)
+    if ok.size:
+        s_ok = std[ok]
+        outer = np.outer(s_ok, s_ok)
+        block = np.divide(cov_used[np.ix_(ok, ok)], outer,
+                          out=np.zeros_like(outer), where=outer > 0)
+        corr[np.ix_(ok, ok)] = np.clip(block, -1.0, 1.0)
+        corr[ok, ok] = 1.0
+
+    positive = sv[sv > 0]
+    condition = float(sv_max / positive.min()) if rank == n_free and n_free else np.inf
+
+    return FitStatistics(
+        names=names, values=values, at_bound=at_bound, identifiable=identifiable,
+        covariance_apriori=cov, covariance_scaled=cov_scaled, covariance=cov_used,
+        variance_factor=variance_factor, variance_factor_applied=applied,
+        std_dev=std, rel_std_dev_percent=rel, correlation=corr,
+        confidence_level=confidence, quantile=quantile,
+        confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
+        chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
+        goodness_of_fit=float(_dist.chi2.sf(chi2, dof)) if dof > 0 else None,
+        singular_values=sv, condition_number=condition,
+        null_directions=null_directions, null_unknowns=null_unknowns)
+
+
+def statistics_of(result, names=None, **options) -> FitStatistics:
+    """:func:`fit_statistics` at the solution of :func:`gauss_newton.solve`."""
+    return fit_statistics(result.condensed.jacobian_factor(),
+                          result.linearization.residual_vector(),
+                          result.y, names, result.active_bounds, **options)
