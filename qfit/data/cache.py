@@ -40,14 +40,14 @@ import os
 import tempfile
 import zlib
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 __all__ = [
     "FORMAT_VERSION", "CacheKey", "cache_candidates", "digest_bytes",
-    "digest_file", "read_cache", "write_cache",
+    "digest_file", "lookup", "read_cache", "start_digest", "write_cache",
 ]
 
 log = logging.getLogger("qfit.data")
@@ -103,31 +103,48 @@ def digest_bytes(data) -> str:
     return _combine(size, parts)
 
 
+def _segment_digest(path, start: int, stop: int) -> bytes:
+    h = hashlib.sha256()
+    buf = bytearray(min(_READ_BLOCK, max(stop - start, 1)))
+    view = memoryview(buf)
+    with open(path, "rb", buffering=0) as fh:
+        fh.seek(start)
+        remaining = stop - start
+        while remaining > 0:
+            got = fh.readinto(view[:min(remaining, len(buf))])
+            if not got:
+                break
+            h.update(view[:got])
+            remaining -= got
+    return h.digest()
+
+
+def start_digest(path):
+    """Start hashing the file at ``path`` in background threads.
+
+    Returns a function that waits and returns ``(digest, size)``, so the
+    caller can do other work (read the cache) meanwhile.  OSError (file
+    missing, unreadable) is raised either here or by the returned function.
+    """
+    size = os.stat(path).st_size
+    bounds = _segment_bounds(size)
+    workers = min(len(bounds), os.cpu_count() or 1)
+    if workers <= 1:
+        parts = [_segment_digest(path, a, b) for a, b in bounds]
+        return lambda: (_combine(size, parts), size)
+    pool = ThreadPoolExecutor(max_workers=workers)
+    futures = [pool.submit(_segment_digest, path, a, b) for a, b in bounds]
+    pool.shutdown(wait=False)
+    return lambda: (_combine(size, [f.result() for f in futures]), size)
+
+
 def digest_file(path) -> tuple[str, int]:
     """``(digest, size)`` of the file at ``path``, streamed in blocks.
 
-    Equal to ``digest_bytes(open(path, 'rb').read())`` for a file that does not
-    change while it is read.
+    Equal to ``(digest_bytes(data), len(data))`` for its content ``data`` if
+    the file does not change while it is read.
     """
-    size = os.stat(path).st_size
-
-    def segment(ab):
-        start, stop = ab
-        h = hashlib.sha256()
-        buf = bytearray(min(_READ_BLOCK, max(stop - start, 1)))
-        view = memoryview(buf)
-        with open(path, "rb", buffering=0) as fh:
-            fh.seek(start)
-            remaining = stop - start
-            while remaining > 0:
-                got = fh.readinto(view[:min(remaining, len(buf))])
-                if not got:
-                    break
-                h.update(view[:got])
-                remaining -= got
-        return h.digest()
-
-    return _combine(size, _map(segment, _segment_bounds(size))), size
+    return start_digest(path)()
 
 
 # --------------------------------------------------------------------------
@@ -201,8 +218,9 @@ def _checksum(values: np.ndarray) -> int:
     return zlib.crc32(np.ascontiguousarray(values, dtype="<f8").view(np.uint8))
 
 
-def _read_one(target: Path, key: CacheKey) -> np.ndarray | None:
-    """Values from ``target`` if it matches ``key``; None if absent or stale.
+def _read_one(target: Path, options: str, size: int):
+    """``(values, digest)`` from ``target`` if its options and source size
+    match; None if it is absent or stale.
 
     Raises CorruptCache for a file that is present but unusable.
     """
@@ -220,18 +238,14 @@ def _read_one(target: Path, key: CacheKey) -> np.ndarray | None:
                           FORMAT_VERSION)
                 return None
             try:
-                options = attrs["options"]
-                digest = attrs["content_digest"]
-                size = int(attrs["source_size"])
+                stored_options = _text(attrs["options"])
+                digest = _text(attrs["content_digest"])
+                stored_size = int(attrs["source_size"])
                 checksum = int(attrs["values_crc32"])
                 dataset = fh["values"]
             except KeyError as exc:
                 raise CorruptCache(f"missing entry {exc}") from None
-            if isinstance(options, bytes):
-                options = options.decode()
-            if isinstance(digest, bytes):
-                digest = digest.decode()
-            if options != key.options() or digest != key.digest or size != key.size:
+            if stored_options != options or stored_size != size:
                 log.debug("cache %s is stale", target)
                 return None
             if dataset.ndim != 1 or dataset.dtype != np.float64:
@@ -246,7 +260,28 @@ def _read_one(target: Path, key: CacheKey) -> np.ndarray | None:
         raise CorruptCache(f"{type(exc).__name__}: {exc}") from None
     if _checksum(values) != checksum:
         raise CorruptCache("checksum mismatch in the stored values")
-    return values
+    return values, digest
+
+
+def _text(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def _entries(path, key: CacheKey, size: int, env):
+    """Usable ``(values, digest, target)`` entries for ``path`` (any digest)."""
+    found = []
+    for target in cache_candidates(path, key.variant, env):
+        try:
+            entry = _read_one(target, key.options(), size)
+        except CorruptCache as exc:
+            log.warning("cache file %s is corrupt (%s); rebuilding it", target, exc)
+            continue
+        except OSError as exc:  # e.g. permission denied on stat
+            log.debug("cannot read cache %s: %s", target, exc)
+            continue
+        if entry is not None:
+            found.append((entry[0], entry[1], target))
+    return found
 
 
 def read_cache(path, key: CacheKey, env=None) -> tuple[np.ndarray, Path] | None:
@@ -255,17 +290,28 @@ def read_cache(path, key: CacheKey, env=None) -> tuple[np.ndarray, Path] | None:
     A corrupt cache file is logged as a warning and skipped (the caller
     rebuilds and overwrites it).
     """
-    for target in cache_candidates(path, key.variant, env):
-        try:
-            values = _read_one(target, key)
-        except CorruptCache as exc:
-            log.warning("cache file %s is corrupt (%s); rebuilding it", target, exc)
-            continue
-        except OSError as exc:  # e.g. permission denied on stat
-            log.debug("cannot read cache %s: %s", target, exc)
-            continue
-        if values is not None:
+    for values, digest, target in _entries(path, key, key.size, env):
+        if digest == key.digest:
             return values, target
+    return None
+
+
+def lookup(path, key: CacheKey, env=None):
+    """Hash ``path`` and find its cache entry at the same time.
+
+    ``key`` gives the processing options (its digest and size are ignored).
+    Returns ``(values, target, full_key)`` on a hit, None on a miss.  The
+    file is hashed in background threads while the candidate cache files are
+    read and checksummed, which is most of the cost of a cached load.
+    OSError from reading ``path`` propagates.
+    """
+    pending = start_digest(path)
+    size = os.stat(path).st_size
+    entries = _entries(path, key, size, env)
+    digest, size = pending()
+    for values, stored, target in entries:
+        if stored == digest:
+            return values, target, replace(key, digest=digest, size=size)
     return None
 
 

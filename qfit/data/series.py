@@ -114,15 +114,13 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
 
     if not force:
         try:
-            digest, size = _cache.digest_file(path)
+            hit = _cache.lookup(path, key_for("", 0))
         except OSError:
-            digest = None  # read_bytes below reports the problem properly
-        if digest is not None:
-            hit = _cache.read_cache(path, key_for(digest, size))
-            if hit is not None:
-                values, where = hit
-                log.debug("loaded %s from cache %s", path, where)
-                return Series(_readonly(values), sample_time, path, smooth, True)
+            hit = None  # read_bytes below reports the problem properly
+        if hit is not None:
+            values, where, _ = hit
+            log.debug("loaded %s from cache %s", path, where)
+            return Series(_readonly(values), sample_time, path, smooth, True)
 
     data = read_bytes(path)
     key = key_for(_cache.digest_bytes(data), len(data))  # what we actually parse

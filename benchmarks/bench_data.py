@@ -1,0 +1,99 @@
+"""Benchmark qfit.data: first load (parse + smooth + write cache) vs cached load.
+
+Writes a data file of N lines (default 2,000,000) in a temporary directory and
+measures, in one run and side by side:
+
+* first load:  ``load_series(..., smooth=True, force=True)`` -- read, hash,
+  parse, smooth, write the HDF5 cache (median of --repeat runs);
+* cached load: ``load_series(..., smooth=True)`` -- hash the file, read and
+  verify the cache (median of --repeat runs).
+
+Targets: first load <= 3 s, cached load >= 20x faster.
+
+    python benchmarks/bench_data.py [--lines N] [--format %.9g] [--repeat 5]
+
+The default number format ``%.9g`` (about 12 bytes per line) is typical of
+logged measurement data; ``--format repr`` writes full 17-digit precision
+(about 20 bytes per line), which makes hashing -- the floor of a cached
+load -- proportionally more expensive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from qfit.data import load_series  # noqa: E402
+
+
+def write_data(path: str, n: int, fmt: str) -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(n) * 1e-3
+    y = np.sin(t) + 0.05 * rng.standard_normal(n)
+    y[rng.integers(0, n, size=max(n // 10000, 1))] = np.nan  # some missing samples
+    if fmt == "repr":
+        text = "\n".join(map(repr, y.tolist()))
+    else:
+        text = "\n".join(fmt % v for v in y.tolist())
+    text = text.replace("-nan", "nan")
+    with open(path, "w") as fh:
+        fh.write(text + "\n")
+
+
+def timed(fn):
+    t0 = time.perf_counter()
+    result = fn()
+    return time.perf_counter() - t0, result
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lines", type=int, default=2_000_000)
+    ap.add_argument("--format", default="%.9g")
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ.pop("QFIT_CACHE_DIR", None)
+        path = os.path.join(tmp, "signal.txt")
+        write_data(path, args.lines, args.format)
+        size = os.path.getsize(path)
+        # Warm imports (h5py, scipy) and the page cache once, outside timing.
+        load_series(path, 1e-3, smooth=True, force=True)
+
+        first = []
+        for _ in range(args.repeat):
+            dt, s = timed(lambda: load_series(path, 1e-3, smooth=True, force=True))
+            assert not s.from_cache
+            first.append(dt)
+        cached = []
+        for _ in range(args.repeat):
+            dt, s2 = timed(lambda: load_series(path, 1e-3, smooth=True))
+            assert s2.from_cache
+            cached.append(dt)
+        assert np.array_equal(s.values, s2.values, equal_nan=True)
+
+    t_first = statistics.median(first)
+    t_cached = statistics.median(cached)
+    ratio = t_first / t_cached
+    print(f"data file: {args.lines:,} lines, {size / 1e6:.1f} MB, format {args.format}")
+    print(f"first load  (parse+smooth+write cache): {t_first * 1e3:8.1f} ms "
+          f"(median of {args.repeat}; target <= 3000 ms)")
+    print(f"cached load (hash+read cache)         : {t_cached * 1e3:8.1f} ms "
+          f"(median of {args.repeat})")
+    print(f"speed-up: {ratio:.1f}x (target >= 20x)")
+    ok = t_first <= 3.0 and ratio >= 20
+    print("targets met" if ok else "TARGETS MISSED")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
