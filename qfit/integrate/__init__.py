@@ -1,0 +1,20 @@
+"""Batched RKF4(5) integration with implicit switches and sensitivities.
+
+Re-creates RKFSWT (seed chapter 4).  Public API::
+
+    from qfit.integrate import integrate, SampledControl
+    sol = integrate(model, t0, t1, x0, p, control=None, sign0=None,
+                    rtol=1e-8, atol=1e-8, sensitivities=False,
+                    sens_params=None, max_steps=100_000, h_min=None)
+    sol.x_end, sol.sign_end, sol.Gx_end, sol.Gp_end, sol.events
+    sol.states(t, traj), sol.outputs(t, traj, sensitivities, time_derivative)
+"""
+
+from qfit.integrate.control import StepSizeController
+from qfit.integrate.controls import SampledControl
+from qfit.integrate.solve import Solution, integrate
+from qfit.integrate.status import IntegrationStatus
+from qfit.integrate.tableau import RKF45, ButcherTableau
+
+__all__ = ["integrate", "Solution", "SampledControl", "IntegrationStatus",
+           "StepSizeController", "RKF45", "ButcherTableau"]

@@ -1,0 +1,69 @@
+"""Step-size control, separate from the stepper (diffrax style).
+
+Error norm (seed Sec. 4.2.3): the scaled maximum norm
+
+    err = max_i |est_i| / (atol + rtol * max(|y_i^(k)|, |y_i^(k+1)|)),
+
+where est is the embedded difference h sum_j (c5_j - c4_j) k_j (eq. 4.14).
+A step is accepted when err <= 1 (eq. 4.15 with TOL folded into the scale).
+
+New step (Algorithm 4.2, "adjust step size"):
+
+    h_new = h * clip(safety * err**(-1/5), factor_min, factor_max).
+
+The exponent is 1/5 because est is the local error of the embedded 4th-order
+solution, O(h^5).  After a rejection the step is not allowed to grow.
+Only the nominal trajectory of a group is controlled; its sensitivity
+directions follow its steps (internal numerical differentiation, seed 4.4.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def scaled_error_norm(est, y_old, y_new, rtol, atol) -> np.ndarray:
+    """err (N,) from est, y_old, y_new of shape (n_states, N)."""
+    scale = atol + rtol * np.maximum(np.abs(y_old), np.abs(y_new))
+    if est.shape[0] == 0:
+        return np.zeros(est.shape[1])
+    return np.max(np.abs(est) / scale, axis=0)
+
+
+@dataclass(frozen=True)
+class StepSizeController:
+    """Elementary (integral) controller of Algorithm 4.2."""
+
+    safety: float = 0.9
+    factor_min: float = 0.2
+    factor_max: float = 5.0
+    exponent: float = 1.0 / 5.0
+
+    def factor(self, err: np.ndarray, accepted: np.ndarray) -> np.ndarray:
+        """Factor for the next step size from the error norms err (N,)."""
+        with np.errstate(divide="ignore"):
+            raw = self.safety * np.where(err > 0, err, 1e-300) ** (-self.exponent)
+        fac = np.clip(raw, self.factor_min, self.factor_max)
+        return np.where(accepted, fac, np.minimum(fac, self.safety))
+
+
+def initial_step(f0, y0, f1_of, span, rtol, atol, order=5):
+    """Starting step size (Hairer, Norsett & Wanner, Sec. II.4), vectorized.
+
+    ``f1_of(h)`` returns the rhs at y0 + h f0 (used for a 2nd-derivative
+    estimate).  Result is clipped to the interval length ``span`` (N,)."""
+    scale = atol + rtol * np.abs(y0)
+    if y0.shape[0] == 0:
+        return np.abs(span)
+    d0 = np.sqrt(np.mean((y0 / scale) ** 2, axis=0))
+    d1 = np.sqrt(np.mean((f0 / scale) ** 2, axis=0))
+    h0 = np.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / np.maximum(d1, 1e-300))
+    h0 = np.minimum(h0, np.abs(span))
+    f1 = f1_of(h0)
+    d2 = np.sqrt(np.mean(((f1 - f0) / scale) ** 2, axis=0)) / h0
+    dmax = np.maximum(d1, d2)
+    h1 = np.where(dmax <= 1e-15, np.maximum(1e-6, h0 * 1e-3),
+                  (0.01 / np.maximum(dmax, 1e-300)) ** (1.0 / order))
+    return np.minimum(np.minimum(100 * h0, h1), np.abs(span))
