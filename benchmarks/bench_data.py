@@ -3,8 +3,9 @@
 Writes a data file of N lines (default 2,000,000) in a temporary directory and
 measures, in one run and side by side:
 
-* first load:  ``load_series(..., smooth=True, force=True)`` -- read, hash,
-  parse, smooth, write the HDF5 cache (median of --repeat runs);
+* first load:  ``load_series(..., smooth=True)`` with no cache present --
+  look up (hash), read, parse, smooth, write the HDF5 cache (median of
+  --repeat runs); a forced rebuild (``force=True``, no lookup) is shown too;
 * cached load: ``load_series(..., smooth=True)`` -- hash the file, read and
   verify the cache (median of --repeat runs).
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -32,6 +34,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from qfit.data import load_series  # noqa: E402
+from qfit.data.cache import digest_file  # noqa: E402
 
 
 def write_data(path: str, n: int, fmt: str) -> None:
@@ -69,26 +72,38 @@ def main(argv=None) -> int:
         # Warm imports (h5py, scipy) and the page cache once, outside timing.
         load_series(path, 1e-3, smooth=True, force=True)
 
-        first = []
+        cache_dir = os.path.join(tmp, ".qfit-cache")
+        first, forced, cached = [], [], []
+        for _ in range(args.repeat):
+            # A genuine first run: no cache at all (lookup misses, then build).
+            shutil.rmtree(cache_dir, ignore_errors=True)
+            dt, s = timed(lambda: load_series(path, 1e-3, smooth=True))
+            assert not s.from_cache
+            first.append(dt)
         for _ in range(args.repeat):
             dt, s = timed(lambda: load_series(path, 1e-3, smooth=True, force=True))
             assert not s.from_cache
-            first.append(dt)
-        cached = []
+            forced.append(dt)
         for _ in range(args.repeat):
             dt, s2 = timed(lambda: load_series(path, 1e-3, smooth=True))
             assert s2.from_cache
             cached.append(dt)
+        # The floor of a cached load: hashing the text file (content key).
+        t_hash = statistics.median(timed(lambda: digest_file(path))[0]
+                                   for _ in range(args.repeat))
         assert np.array_equal(s.values, s2.values, equal_nan=True)
 
     t_first = statistics.median(first)
+    t_forced = statistics.median(forced)
     t_cached = statistics.median(cached)
     ratio = t_first / t_cached
-    print(f"data file: {args.lines:,} lines, {size / 1e6:.1f} MB, format {args.format}")
-    print(f"first load  (parse+smooth+write cache): {t_first * 1e3:8.1f} ms "
+    print(f"data file: {args.lines:,} lines, {size / 1e6:.1f} MB, format {args.format}; "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print(f"first load  (no cache: parse+smooth+write): {t_first * 1e3:8.1f} ms "
           f"(median of {args.repeat}; target <= 3000 ms)")
-    print(f"cached load (hash+read cache)         : {t_cached * 1e3:8.1f} ms "
-          f"(median of {args.repeat})")
+    print(f"forced rebuild (-F)                       : {t_forced * 1e3:8.1f} ms")
+    print(f"cached load (hash+read+verify cache)      : {t_cached * 1e3:8.1f} ms "
+          f"(of which hashing the text file {t_hash * 1e3:.1f} ms)")
     print(f"speed-up: {ratio:.1f}x (target >= 20x)")
     ok = t_first <= 3.0 and ratio >= 20
     print("targets met" if ok else "TARGETS MISSED")

@@ -45,7 +45,6 @@ own value.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 __all__ = ["SIGMA", "TRUNCATE", "gaussian_kernel", "gaussian_smooth"]
 
@@ -77,6 +76,8 @@ def gaussian_smooth(values, sigma: float = SIGMA,
         raise ValueError(f"sigma must be positive, got {sigma!r}")
     if y.size == 0:
         return y.copy()
+    from scipy.ndimage import gaussian_filter1d  # lazy: scipy is slow to import
+
     missing = np.isnan(y)
     weights = (~missing).astype(np.float64)
     filled = np.where(missing, 0.0, y)
