@@ -79,9 +79,11 @@ def load_model_for(project: Project):
 
 
 def bind(project: Project, *, force: bool = False,
-         progress: Callable[[str], Callable[[float], None] | None] | None = None) -> BoundProject:
+         progress: Callable[[str], Callable[[float], None] | None] | None = None,
+         outputs_required: bool = True) -> BoundProject:
     """Load model and data.  ``progress(label)`` may return a callback for
-    long cache builds."""
+    long cache builds.  With ``outputs_required=False`` (simulate, which may
+    be about to create them) a missing output data file gives ``None``."""
     from qfit.data import load_series
     from qfit.errors import DataError
 
@@ -92,6 +94,9 @@ def bind(project: Project, *, force: bool = False,
         series = []
         for row in rows:
             path = project.resolve(row.file)
+            if block == "output" and not outputs_required and not path.is_file():
+                series.append(None)
+                continue
             callback = progress(row.file) if progress else None
             try:
                 data = load_series(path, row.sample_time, row.smooth, force=force,

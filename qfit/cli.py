@@ -57,6 +57,42 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qfit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
 
+    fit = sub.add_parser("fit", help="fit the project (the default command: 'qfit p.qfp')",
+                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common(fit)
+    fit.add_argument("-R", "--residuals", action="store_true",
+                     help="print the l1 and l2 residual norms per output")
+    fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
+                     help="KKT tolerance: the fit converged when the scaled Gauss-Newton step "
+                     "is below TOL (default 1e-6)")
+    fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
+                     help="warm start from the previous solution (the restart file beside "
+                     "the results)")
+    fit.add_argument("-i", "--max-iter", type=int, default=100, metavar="N",
+                     help="maximum number of Gauss-Newton iterations (default 100)")
+    fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
+                     help="Levenberg-Marquardt regularisation factor (default 0)")
+    fit.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                     help="integrator tolerance (default 1e-8)")
+    fit.add_argument("-o", "--output-dir", metavar="DIR",
+                     help="folder for the result files (default: beside the project file)")
+
+    simulate = sub.add_parser("simulate", help="integrate with the initial values, write the "
+                              ".plot file and optionally synthetic measurements",
+                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common(simulate)
+    simulate.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                          help="integrator tolerance (default 1e-8)")
+    simulate.add_argument("-o", "--output-dir", metavar="DIR",
+                          help="folder for PROJECT.sim.plot (default: beside the project)")
+    simulate.add_argument("--write-measurements", metavar="DIR",
+                          help="write synthetic measurement files (named as in the outputs "
+                          "block) into DIR")
+    simulate.add_argument("--noise", type=float, default=0.0, metavar="REL",
+                          help="Gaussian noise, standard deviation REL times the signal's "
+                          "peak-to-peak range (default 0)")
+    simulate.add_argument("--seed", type=int, default=0, help="random seed for the noise")
+
     check = sub.add_parser("check", help="parse and validate a project, load its data, "
                            "print a summary", epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -129,16 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     from qfit.errors import QfitError
 
     try:
-        if args.command == "check":
-            from qfit.commands import check
+        if args.command == "fit":
+            from qfit.commands import fit
 
-            status, text = check.run(args, Progress)
-            if not args.quiet:
-                print(text)
-            return status
-        from qfit.errors import OptionError
+            return fit.run(args, Progress)
+        from qfit.commands import check, simulate
 
-        raise OptionError(f"the '{args.command}' command is not available in this version")
+        status, text = {"check": check.run, "simulate": simulate.run}[args.command](args, Progress)
+        if not args.quiet:
+            print(text)
+        return status
     except QfitError as exc:
         if args.debug:
             raise

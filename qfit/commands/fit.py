@@ -1,0 +1,126 @@
+"""``qfit [options] project.qfp``: fit, write project.m / project.plot / restart."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from qfit.bind import bind
+from qfit.errors import OptionError
+from qfit.project import load_project
+
+
+def result_paths(project_path: Path, output_dir: str | None) -> dict[str, Path]:
+    folder = Path(output_dir) if output_dir else project_path.parent
+    stem = project_path.stem
+    return {"m": folder / f"{stem}.m", "plot": folder / f"{stem}.plot",
+            "restart": folder / f"{stem}.restart.json"}
+
+
+def check_options(args) -> None:
+    if not args.kkt_tol > 0:
+        raise OptionError(f"-a (KKT tolerance) must be > 0, got {args.kkt_tol:g}")
+    if args.max_iter < 0:
+        raise OptionError(f"-i (maximum iterations) must be >= 0, got {args.max_iter}")
+    if not args.levenberg >= 0:
+        raise OptionError(f"-l (Levenberg-Marquardt factor) must be >= 0, got {args.levenberg:g}")
+    if not (0 < args.tol < 1):
+        raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+
+
+def iteration_line(info) -> str:
+    return (f"{info.iteration:4d}  {info.objective:13.6e}  {info.infeasibility:10.3e}  "
+            f"{info.step_norm:10.3e}  {info.step_length:7.4f}  {info.n_active:6d}")
+
+
+ITERATION_HEADER = (" it     objective      infeas.   step norm    alpha  active")
+
+
+def format_estimates(result) -> str:
+    rows = [e for e in result.estimates if not e.fixed]
+    if not rows:
+        return "no free unknowns"
+    width = max(len(e.label) for e in rows)
+    lines = [f"{'unknown':{width}s}  {'value':>14s}  {'std dev':>11s}  {'rel':>8s}  "
+             f"{'95% interval':>29s}  unit"]
+    for e in rows:
+        if e.at_bound:
+            note = "at lower bound" if e.value <= e.lower else "at upper bound"
+            lines.append(f"{e.label:{width}s}  {e.value:14.7g}  {'':>11s}  {'':>8s}  "
+                         f"{note:>29s}  {e.unit}")
+            continue
+        if not e.identifiable:
+            lines.append(f"{e.label:{width}s}  {e.value:14.7g}  {'':>11s}  {'':>8s}  "
+                         f"{'not identifiable':>29s}  {e.unit}")
+            continue
+        rel = f"{e.rel_std_percent:7.2f}%" if math.isfinite(e.rel_std_percent) else "    inf"
+        lines.append(f"{e.label:{width}s}  {e.value:14.7g}  {e.std:11.4g}  {rel:>8s}  "
+                     f"[{e.ci_lower:13.6g}, {e.ci_upper:13.6g}]  {e.unit}")
+    return "\n".join(lines)
+
+
+def format_norms(result) -> str:
+    from qfit.fit.result import OutputNorms
+
+    width = max((len(o.name) for o in result.outputs), default=6)
+    lines = [f"{'output':{width}s}  used  {'n':>7s}  {'weighted l1':>12s}  {'l2':>11s}  "
+             f"{'l2/sample':>10s}  {'unweighted l1':>13s}  {'l2':>11s}  {'l2/sample':>10s}"]
+    for o in result.outputs:
+        lines.append(
+            f"{o.name:{width}s}  {'yes' if o.used else 'no ':4s}  {o.n:7d}  {o.weighted_l1:12.5g}  "
+            f"{o.weighted_l2:11.5g}  {OutputNorms.per_sample(o.weighted_l2, o.n, True):10.4g}  "
+            f"{o.unweighted_l1:13.5g}  {o.unweighted_l2:11.5g}  "
+            f"{OutputNorms.per_sample(o.unweighted_l2, o.n, True):10.4g}")
+    return "\n".join(lines)
+
+
+def run(args, progress_factory) -> int:
+    from qfit.fit.driver import FitOptions, fit_problem, unknown_labels
+    from qfit.fit.problem import build_problem
+    from qfit.io.matlab import write_matlab
+    from qfit.io.plotfile import write_plot
+    from qfit.io.restart import read_restart, write_restart
+
+    check_options(args)
+    project_path = Path(args.project)
+    project = load_project(project_path)
+    paths = result_paths(project_path, args.output_dir)
+    bound = bind(project, force=args.force,
+                 progress=lambda label: progress_factory(label, not args.quiet))
+    problem = build_problem(bound)
+    restart = read_restart(paths["restart"]) if args.continue_ else None
+    options = FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
+                         levenberg=args.levenberg, rtol=args.tol)
+    out = sys.stdout
+
+    def on_iteration(info):
+        if info.iteration == 0:
+            out.write(ITERATION_HEADER + "\n")
+        out.write(iteration_line(info) + "\n")
+        out.flush()
+
+    result = fit_problem(problem, options, restart=restart,
+                         on_iteration=None if args.quiet else on_iteration)
+    write_matlab(result, paths["m"])
+    write_plot(result, paths["plot"])
+    write_restart(result, unknown_labels(problem), paths["restart"])
+    if not args.quiet:
+        out.write(f"\n{result.message}\n")
+        vf = ("undefined" if result.variance_factor is None
+              else f"{result.variance_factor:.4g}")
+        q = "undefined" if result.goodness_of_fit is None else f"{result.goodness_of_fit:.3g}"
+        out.write(f"objective {result.objective:.6e}, chi2 {result.chi2:.6e}, "
+                  f"{result.n_residuals} residuals, {result.dof} degrees of freedom, "
+                  f"variance factor {vf}, Q {q}\n\n")
+        out.write(format_estimates(result) + "\n")
+        if result.null_directions:
+            for names in result.null_directions:
+                out.write(f"not identifiable from the data together: {', '.join(names)}\n")
+    if args.residuals:
+        out.write("\n" + format_norms(result) + "\n")
+    if not args.quiet:
+        out.write(f"\nwrote {paths['m']}, {paths['plot']}\n")
+    if not result.converged:
+        sys.stderr.write(f"qfit: {result.message}\n")
+    return result.exit_status

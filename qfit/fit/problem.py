@@ -1,0 +1,275 @@
+r"""The estimation problem of a project: unknowns, bounds, scales, residuals.
+
+Unknowns (seed 5.3, 6.2.3)
+--------------------------
+Multiple-shooting nodes :math:`s_0,\dots,s_m` on the grid of the ``timing``
+block and the global unknowns
+
+.. math::  q = (p_\text{free},\; d_\text{free},\; o_\text{free})
+
+(free parameters in model order, then the free delays and the free offsets in
+output order).  Fixed entries (``y`` in the fix column) are not unknowns.
+The state block's [min, max] bounds the *initial* value :math:`s_0` only;
+interior nodes are free (a state such as engine speed varies far beyond the
+bounds of its initial value over a drive).  Parameters, delays and offsets
+are bounded by [min, max].  The ``sca`` column scales the unknowns inside the
+solver; delays are scaled by their range (or 10 ms if fixed range is 0),
+offsets by the output's sigma.
+
+Residuals
+---------
+For every output with ``use = y`` and every selected measurement sample
+:math:`\tau_j = j\,\Delta t` (missing samples skipped):
+
+.. math::
+
+    r_{ij} = \frac{w_{ij}}{\sigma_i}\,\bigl(z_i(\tau_j + d_i) - \xi_i(\tau_j) - o_i\bigr)
+
+which is :math:`z_i(t) - (\xi_i(t - d_i) + o_i)` at :math:`t = \tau_j + d_i`:
+a negative delay means the measurement lags the model.  The model's smooth
+dense output is evaluated at the shifted time, so no measurement is ever
+interpolated and the objective is smooth in :math:`d` (interpolating noisy
+samples at shifted times makes it ripple with the sample period).
+
+* ``nstop = 0``: one residual at every measurement sample;
+  ``nstop = n > 0``: per shooting interval the samples nearest to ``n``
+  equidistant times :math:`t_k + l (t_{k+1}-t_k)/n`, :math:`l=0..n-1`
+  (duplicates dropped, so coarse data can give fewer).
+* Horizon rule: a sample is used only if :math:`\tau_j + d` lies in
+  :math:`[t_0, t_m]` for *every* allowed delay (``[min_d, max_d]`` if the
+  delay is free, its value if fixed).  The residual set then never changes
+  while the delay moves, which keeps the objective continuous.
+
+Curvature weights (factor ``f`` of the outputs block): with
+:math:`\tilde\xi` the observation smoothed by a Gaussian of
+:data:`CURVATURE_SIGMA` samples and
+:math:`\kappa_j = |\tilde\xi_{j+1} - 2\tilde\xi_j + \tilde\xi_{j-1}|`,
+
+.. math::  w_{ij} = 1 + f\,\kappa_j / \bar\kappa
+
+where :math:`\bar\kappa` is the mean of :math:`\kappa` over the signal; so the
+mean weight is :math:`1+f` and weights grow where the observed trajectory
+bends (oscillations).  ``f = 0`` gives :math:`w = 1`.
+
+Priors (5.1.6): a free parameter or free initial state whose sigma is finite
+adds :math:`(v - v_\text{init})/\sigma`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qfit.bind import BoundProject
+
+CURVATURE_SIGMA = 5.0
+
+
+@dataclass(frozen=True)
+class ResidualSet:
+    """Residual rows of one fitted output."""
+
+    output: int              # project output index
+    model_output: int        # index into the model's outputs
+    tau: np.ndarray          # measurement times of the residuals
+    observed: np.ndarray     # xi at tau
+    factor: np.ndarray       # w / sigma per residual
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """One component of y = (free s_0, q) for reports."""
+
+    kind: str                # "state", "param", "delay", "offset"
+    name: str                # state/param name, or output name for delay/offset
+    unit: str
+    init: float
+    lower: float
+    upper: float
+    scale: float
+    sigma: float             # prior sigma (inf: no prior)
+
+
+@dataclass(frozen=True)
+class Problem:
+    bound: BoundProject
+    nodes: np.ndarray                # (m+1,)
+    s0_init: np.ndarray              # (nx,) model state order
+    s0_free: np.ndarray              # (nx,) bool
+    s_scale: np.ndarray              # (nx,)
+    p_init: np.ndarray               # (np,) model parameter order
+    free_params: np.ndarray          # model parameter indices in q
+    delay_outputs: np.ndarray        # project output indices with free delay
+    offset_outputs: np.ndarray       # project output indices with free offset
+    delays: np.ndarray               # (n_outputs,) initial/fixed delays
+    offsets: np.ndarray              # (n_outputs,)
+    unknowns: tuple[Unknown, ...]    # y = (free s_0, q)
+    residual_sets: tuple[ResidualSet, ...]
+    control: object = field(repr=False)
+
+    @property
+    def model(self):
+        return self.bound.model
+
+    @property
+    def project(self):
+        return self.bound.project
+
+    @property
+    def n_s0_free(self) -> int:
+        return int(self.s0_free.sum())
+
+    @property
+    def nq(self) -> int:
+        return len(self.free_params) + len(self.delay_outputs) + len(self.offset_outputs)
+
+    @property
+    def q_init(self) -> np.ndarray:
+        return np.array([u.init for u in self.unknowns[self.n_s0_free:]])
+
+    @property
+    def y_lower(self) -> np.ndarray:
+        return np.array([u.lower for u in self.unknowns])
+
+    @property
+    def y_upper(self) -> np.ndarray:
+        return np.array([u.upper for u in self.unknowns])
+
+    @property
+    def q_scale(self) -> np.ndarray:
+        return np.array([u.scale for u in self.unknowns[self.n_s0_free:]])
+
+    # -- views of q -----------------------------------------------------------
+    def params(self, q) -> np.ndarray:
+        p = self.p_init.copy()
+        p[self.free_params] = q[:len(self.free_params)]
+        return p
+
+    def delay_values(self, q) -> np.ndarray:
+        d = self.delays.copy()
+        start = len(self.free_params)
+        d[self.delay_outputs] = q[start:start + len(self.delay_outputs)]
+        return d
+
+    def offset_values(self, q) -> np.ndarray:
+        o = self.offsets.copy()
+        start = len(self.free_params) + len(self.delay_outputs)
+        o[self.offset_outputs] = q[start:start + len(self.offset_outputs)]
+        return o
+
+    @property
+    def delay_column(self) -> dict[int, int]:
+        """Project output index -> column of q."""
+        start = len(self.free_params)
+        return {int(o): start + i for i, o in enumerate(self.delay_outputs)}
+
+    @property
+    def offset_column(self) -> dict[int, int]:
+        start = len(self.free_params) + len(self.delay_outputs)
+        return {int(o): start + i for i, o in enumerate(self.offset_outputs)}
+
+    @property
+    def n_residuals(self) -> int:
+        return sum(len(r.tau) for r in self.residual_sets)
+
+    @property
+    def n_priors(self) -> int:
+        return sum(1 for u in self.unknowns if math.isfinite(u.sigma))
+
+
+def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
+    """w_j = 1 + f * kappa_j / mean(kappa) (module docstring)."""
+    if factor == 0 or observed.size < 3:
+        return np.ones_like(observed)
+    from qfit.data.smooth import gaussian_smooth
+
+    smooth = gaussian_smooth(observed, CURVATURE_SIGMA)
+    kappa = np.zeros_like(smooth)
+    kappa[1:-1] = np.abs(smooth[2:] - 2 * smooth[1:-1] + smooth[:-2])
+    kappa[0], kappa[-1] = kappa[1], kappa[-2]
+    valid = np.isfinite(kappa)
+    mean = kappa[valid].mean() if valid.any() else 0.0
+    if not mean > 0:
+        return np.ones_like(observed)
+    kappa[~valid] = 0.0
+    return 1.0 + factor * kappa / mean
+
+
+def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_init) -> np.ndarray:
+    """Indices of the measurement samples that carry residuals."""
+    n = series.n_samples
+    dt = series.sample_time
+    if nstop == 0:
+        index = np.arange(n)
+    else:
+        h = np.diff(nodes)
+        grid = (nodes[:-1, None] + h[:, None] * (np.arange(nstop) / nstop)[None, :]).ravel()
+        index = np.unique(np.clip(np.rint((grid - delay_init) / dt).astype(np.int64), 0, n - 1))
+    tau = index * dt
+    eps = 1e-9 * max(nodes[-1] - nodes[0], 1.0)
+    keep = (tau + delay_lo >= nodes[0] - eps) & (tau + delay_hi <= nodes[-1] + eps)
+    keep &= np.isfinite(series.values[index])
+    return index[keep]
+
+
+def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
+    """Lay out the unknowns and residuals of a bound project.  Without
+    ``require_outputs`` (simulation), outputs whose data is missing carry no
+    residuals."""
+    from qfit.integrate import SampledControl
+
+    project, model = bound.project, bound.model
+    states = [project.states[i] for i in bound.state_order]
+    params = [project.params[i] for i in bound.param_order]
+    s0_free = np.array([not s.fix for s in states], dtype=bool)
+    unknowns = [Unknown("state", s.name, s.unit, s.init, s.min, s.max, s.scale, s.sigma)
+                for s in states if not s.fix]
+    free_params = np.array([i for i, p in enumerate(params) if not p.fix], dtype=np.int64)
+    unknowns += [Unknown("param", params[i].name, params[i].unit, params[i].init,
+                         params[i].min, params[i].max, params[i].scale, params[i].sigma)
+                 for i in free_params]
+    outputs, geometry = project.outputs, project.geometry
+    delay_outputs = np.array([i for i, g in enumerate(geometry) if not g.delay_fix], dtype=np.int64)
+    offset_outputs = np.array([i for i, g in enumerate(geometry) if not g.offset_fix],
+                              dtype=np.int64)
+    for i in delay_outputs:
+        g = geometry[i]
+        width = g.delay_max - g.delay_min
+        scale = width if math.isfinite(width) and width > 0 else 0.01
+        unknowns.append(Unknown("delay", outputs[i].name, "s", g.delay_init, g.delay_min,
+                                g.delay_max, scale, math.inf))
+    for i in offset_outputs:
+        g = geometry[i]
+        unknowns.append(Unknown("offset", outputs[i].name, outputs[i].unit, g.offset_init,
+                                g.offset_min, g.offset_max, outputs[i].sigma, math.inf))
+
+    nodes = project.shooting_grid()
+    nstop = project.objective.nstop
+    model_outputs = list(model.outputs)
+    residual_sets = []
+    for i, (out, geo, series) in enumerate(zip(outputs, geometry, bound.outputs)):
+        if not out.use or (series is None and not require_outputs):
+            continue
+        lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
+                  else (geo.delay_init, geo.delay_init))
+        weights = curvature_weights(np.asarray(series.values, dtype=float), out.curvature)
+        index = _selected_samples(series, nodes, nstop, lo, hi, geo.delay_init)
+        residual_sets.append(ResidualSet(
+            output=i, model_output=model_outputs.index(out.name), tau=index * series.sample_time,
+            observed=np.asarray(series.values, dtype=float)[index],
+            factor=weights[index] / out.sigma))
+
+    control = None
+    if model.n_controls:
+        order = bound.control_order
+        control = SampledControl([(np.asarray(bound.controls[j].values, dtype=float),
+                                   project.controls[j].sample_time) for j in order])
+    return Problem(
+        bound=bound, nodes=nodes, s0_init=np.array([s.init for s in states]), s0_free=s0_free,
+        s_scale=np.array([s.scale for s in states]), p_init=np.array([p.init for p in params]),
+        free_params=free_params, delay_outputs=delay_outputs, offset_outputs=offset_outputs,
+        delays=np.array([g.delay_init for g in geometry]),
+        offsets=np.array([g.offset_init for g in geometry]), unknowns=tuple(unknowns),
+        residual_sets=tuple(residual_sets), control=control)

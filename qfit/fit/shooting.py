@@ -1,0 +1,174 @@
+r"""Residuals, matching conditions and their derivatives over multiple shooting.
+
+One Gauss–Newton iteration integrates all m shooting intervals in **one**
+batched integrator call: trajectory k starts at node time :math:`t_k` from
+:math:`s_k` with parameters :math:`p(q)` and ends at :math:`t_{k+1}`, giving
+
+.. math::
+
+    c_k = x(t_{k+1}; s_k, p) - s_{k+1}, \quad
+    G_k = \partial x(t_{k+1})/\partial s_k, \quad
+    P_k = \partial x(t_{k+1})/\partial q
+
+(:math:`P_k` is zero in the delay and offset columns: they do not enter the
+dynamics).  Every residual (see :mod:`qfit.fit.problem`) lies at model time
+:math:`t = \tau + d` and belongs to the interval that contains it; the dense
+output of that interval gives :math:`z`, :math:`\partial z/\partial s_k`,
+:math:`\partial z/\partial p` and :math:`\dot z` in one vectorized call, so
+
+.. math::
+
+    \partial r/\partial s_k = \tfrac{w}{\sigma}\,\partial z/\partial s_k,\quad
+    \partial r/\partial p = \tfrac{w}{\sigma}\,\partial z/\partial p,\quad
+    \partial r/\partial d = \tfrac{w}{\sigma}\,\dot z,\quad
+    \partial r/\partial o = -\tfrac{w}{\sigma}.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from qfit.errors import IntegrationError
+from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
+from qfit.fit.problem import Problem
+
+
+class Shooting:
+    """The evaluate/linearize callbacks of the Gauss–Newton solver for a Problem."""
+
+    def __init__(self, problem: Problem, rtol: float = 1e-8, atol: float | None = None):
+        self.problem = problem
+        self.rtol = rtol
+        self.atol = rtol if atol is None else atol
+        model = problem.model
+        self.n_intervals = len(problem.nodes) - 1
+        sets = problem.residual_sets
+        self.res_output = np.concatenate([np.full(len(r.tau), r.output, dtype=np.int64)
+                                          for r in sets]) if sets else np.zeros(0, np.int64)
+        self.res_model_output = np.concatenate([np.full(len(r.tau), r.model_output, np.int64)
+                                                for r in sets]) if sets else np.zeros(0, np.int64)
+        self.res_tau = np.concatenate([r.tau for r in sets]) if sets else np.zeros(0)
+        self.res_observed = np.concatenate([r.observed for r in sets]) if sets else np.zeros(0)
+        self.res_factor = np.concatenate([r.factor for r in sets]) if sets else np.zeros(0)
+        self.n_outputs_model = model.n_outputs
+        prior_rows = [i for i, u in enumerate(problem.unknowns) if math.isfinite(u.sigma)]
+        self.prior_index = np.array(prior_rows, dtype=np.int64)
+        self.prior_init = np.array([problem.unknowns[i].init for i in prior_rows])
+        self.prior_sigma = np.array([problem.unknowns[i].sigma for i in prior_rows])
+        self.last_solution = None
+
+    # -- integration ----------------------------------------------------------
+    def _integrate(self, s, q, sensitivities: bool):
+        from qfit.integrate import integrate
+
+        problem = self.problem
+        nodes = problem.nodes
+        p = problem.params(q)
+        m = self.n_intervals
+        return integrate(problem.model, nodes[:-1], nodes[1:], np.ascontiguousarray(s[:-1].T),
+                         np.repeat(p[:, None], m, axis=1), control=problem.control,
+                         rtol=self.rtol, atol=self.atol, sensitivities=sensitivities,
+                         sens_params=problem.free_params if sensitivities else None)
+
+    def residual_times(self, q):
+        """Model times of all residuals and the interval each belongs to."""
+        delays = self.problem.delay_values(q)
+        t = self.res_tau + delays[self.res_output]
+        nodes = self.problem.nodes
+        t = np.clip(t, nodes[0], nodes[-1])
+        k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, self.n_intervals - 1)
+        return t, k
+
+    def _prior(self, s, q):
+        y = np.concatenate([s[0, self.problem.s0_free], q])
+        return (y[self.prior_index] - self.prior_init) / self.prior_sigma
+
+    def _split(self, values, k):
+        """Per-interval pieces of residual arrays ordered by interval."""
+        bounds = np.searchsorted(k, np.arange(self.n_intervals + 1))
+        return [values[bounds[i]:bounds[i + 1]] for i in range(self.n_intervals)]
+
+    # -- the solver's callbacks -------------------------------------------------
+    def evaluate(self, s, q) -> ShootingEvaluation:
+        sol = self._integrate(s, q, sensitivities=False)
+        t, k = self.residual_times(q)
+        order = np.argsort(k, kind="stable")
+        t, k = t[order], k[order]
+        y = sol.outputs(t, k)
+        r = self._residual(y, q, order)
+        defect = sol.x_end.T - s[1:]
+        return ShootingEvaluation(residuals=self._split(r, k), prior=self._prior(s, q),
+                                  defect=defect)
+
+    def _residual(self, y, q, order):
+        cols = np.arange(len(order))
+        z = y[self.res_model_output[order], cols]
+        offsets = self.problem.offset_values(q)[self.res_output[order]]
+        return self.res_factor[order] * (z - self.res_observed[order] - offsets)
+
+    def linearize(self, s, q) -> ShootingLinearization:
+        problem = self.problem
+        sol = self._integrate(s, q, sensitivities=True)
+        self.last_solution = sol
+        t, k = self.residual_times(q)
+        order = np.argsort(k, kind="stable")
+        t, k = t[order], k[order]
+        y, hx, hp, dydt = sol.outputs(t, k, sensitivities=True, time_derivative=True)
+        r = self._residual(y, q, order)
+        cols = np.arange(len(order))
+        rows = self.res_model_output[order]
+        factor = self.res_factor[order]
+        dr_ds = (hx[rows, :, cols] * factor[:, None])
+        nq, npf = problem.nq, len(problem.free_params)
+        dr_dq = np.zeros((len(order), nq))
+        if npf:
+            dr_dq[:, :npf] = hp[rows, :, cols] * factor[:, None]
+        outputs = self.res_output[order]
+        for output, column in problem.delay_column.items():
+            mask = outputs == output
+            dr_dq[mask, column] = dydt[rows[mask], cols[mask]] * factor[mask]
+        for output, column in problem.offset_column.items():
+            mask = outputs == output
+            dr_dq[mask, column] = -factor[mask]
+
+        m, nx = self.n_intervals, problem.model.n_states
+        G = np.moveaxis(sol.Gx_end, 2, 0)
+        P = np.zeros((m, nx, nq))
+        if npf:
+            P[:, :, :npf] = np.moveaxis(sol.Gp_end, 2, 0)
+        n0 = problem.n_s0_free
+        prior_y = np.zeros((len(self.prior_index), n0 + nq))
+        prior_y[np.arange(len(self.prior_index)), self.prior_index] = 1.0 / self.prior_sigma
+        prior_ds0 = np.zeros((len(self.prior_index), nx))
+        prior_ds0[:, np.flatnonzero(problem.s0_free)] = prior_y[:, :n0]
+        return ShootingLinearization(
+            residuals=self._split(r, k), prior=self._prior(s, q), defect=sol.x_end.T - s[1:],
+            dr_ds=self._split(dr_ds, k), dr_dq=self._split(dr_dq, k), G=G, P=P,
+            prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:])
+
+    # -- starting nodes -----------------------------------------------------------
+    def initial_nodes(self, q) -> np.ndarray:
+        """Nodes from a forward simulation with the initial guesses, interval by
+        interval; where an interval cannot be integrated, the next node
+        restarts from the previous node's values."""
+        from qfit.integrate import integrate
+
+        problem = self.problem
+        nodes = problem.nodes
+        p = problem.params(q)[:, None]
+        s = np.empty((len(nodes), problem.model.n_states))
+        s[0] = problem.s0_init
+        sign = None
+        for k in range(self.n_intervals):
+            try:
+                sol = integrate(problem.model, nodes[k:k + 1], nodes[k + 1:k + 2], s[k][:, None],
+                                p, control=problem.control, sign0=sign, rtol=self.rtol,
+                                atol=self.atol)
+                s[k + 1] = sol.x_end[:, 0]
+                sign = sol.sign_end if problem.model.n_switches else None
+            except IntegrationError:
+                s[k + 1] = s[k]
+                sign = None
+        return s

@@ -1,0 +1,21 @@
+"""Deterministic number formatting shared by the writers."""
+
+from __future__ import annotations
+
+import math
+
+
+def matlab_number(value) -> str:
+    """Shortest text that reads back to the same double; Inf/NaN as MATLAB spells them."""
+    if value is None:
+        return "[]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    x = float(value)
+    if math.isnan(x):
+        return "NaN"
+    if math.isinf(x):
+        return "Inf" if x > 0 else "-Inf"
+    if isinstance(value, int) or (x.is_integer() and abs(x) < 1e15):
+        return str(int(x))
+    return repr(x)

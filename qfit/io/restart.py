@@ -1,0 +1,40 @@
+"""Warm-start file ``project.restart.json`` written beside the results: the
+final multiple-shooting nodes and global unknowns with the layout they
+belong to, so ``-c``/``-w`` continues from the previous solution."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from qfit.errors import QfitError
+from qfit.fit.result import FitResult
+from qfit.io.atomic import write_text_atomic
+
+
+def format_restart(result: FitResult, unknowns) -> str:
+    data = {"format": "qfit-restart-1", "project": result.project,
+            "unknowns": list(unknowns),
+            "node_times": [float(t) for t in result.node_times],
+            "nodes": [[float(v) for v in row] for row in result.nodes],
+            "q": [float(v) for v in result.q]}
+    return json.dumps(data, indent=1) + "\n"
+
+
+def write_restart(result: FitResult, unknowns, path):
+    return write_text_atomic(path, format_restart(result, unknowns))
+
+
+def read_restart(path) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise QfitError(f"{path}: no restart file to continue from; run the fit once "
+                        f"without -c/-w") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise QfitError(f"{path}: the restart file is damaged ({exc}); run without -c/-w") from None
+    if not isinstance(data, dict) or data.get("format") != "qfit-restart-1":
+        raise QfitError(f"{path}: not a qfit restart file; run without -c/-w")
+    data["path"] = str(path)
+    return data
