@@ -8,7 +8,7 @@ Each control may have its own sample time and length.
 
 Called on times t of shape (N,) it returns u of shape (n_controls, N), the
 layout models receive.  The interpolant has kinks at the samples, which the
-error-controlled integrator resolves with shorter steps.
+integrator does not step across: it ends steps at :attr:`breakpoints`.
 """
 
 from __future__ import annotations
@@ -30,6 +30,12 @@ class SampledControl:
                 raise ValueError(f"control {index}: sample_time must be positive, got {sample_time}")
             self._grids.append(np.arange(values.size) * float(sample_time))
             self._values.append(values)
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Sorted sample times of all controls, where u has kinks; the
+        integrator ends steps there so the error control sees smooth pieces."""
+        return np.unique(np.concatenate(self._grids)) if self._grids else np.zeros(0)
 
     @property
     def n_controls(self) -> int:

@@ -38,7 +38,7 @@ from qfit.integrate.tableau import interpolant_weights
 
 #: consecutive switches of one trajectory closer than this (times the interval
 #: length) belong to one burst; more than MAX_BURST of them is chattering
-BURST_WINDOW = 1e-9
+BURST_WINDOW = 1e-6
 MAX_BURST = 64
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
@@ -128,6 +128,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     ctx = SwitchContext(model, rhs, p, E, span_scale)
 
     all_cols = np.arange(N)
+    breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)), dtype=float).reshape(-1)
     if nsw:
         sigma0 = model.eval_switch(t0, x0, p, rhs.controls(t0))
         side = np.where(sigma0 >= 0, 1.0, -1.0)
@@ -153,9 +154,16 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         if act.size == 0:
             break
         ta, ha = t[act], h[act]
-        remaining = t1[act] - ta
+        target = t1[act]
+        if breakpoints.size:
+            # end steps at kinks of the controls (sample times)
+            nxt = np.searchsorted(breakpoints, ta, side="right")
+            bp = breakpoints[np.minimum(nxt, breakpoints.size - 1)]
+            target = np.where((nxt < breakpoints.size) & (bp < target), bp, target)
+        remaining = target - ta
         land = ha * (1.0 + 1e-6) >= remaining
         ha = np.where(land, remaining, ha)
+        finish = land & (target == t1[act])
         Xa, K1a, sa = X[:, act], K1[:, act], sign[:, act]
         Da = KD1a = None
         if nd:
@@ -190,7 +198,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         # ---- accepted steps ------------------------------------------------
         ia = np.flatnonzero(acc)
         cols = act[ia]
-        tb = np.where(land[ia], t1[cols], ta[ia] + ha[ia])
+        tb = np.where(land[ia], target[ia], ta[ia] + ha[ia])
         hb = ha[ia]
         xa, k1a, x5a, x35a, sab = Xa[:, ia], K1a[:, ia], x5[:, ia], x35[:, ia], sa[:, ia]
         Dq = KDq = D5a = D35a = None
@@ -220,7 +228,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                 KD1[:, :, c] = KD1n[:, :, plain]
             h[c] = h_next[ia[plain]]
             accepted_steps[c] += 1
-            active[c] = ~land[ia[plain]]
+            active[c] = ~finish[ia[plain]]
             if store is not None:
                 sel = (lambda a: None if a is None else a[..., plain])
                 store.add(c, ta[ia[plain]], hb[plain], sab[:, plain], xa[:, plain], k1a[:, plain],

@@ -166,7 +166,7 @@ def fire_switch(ctx, j, cols, traj_ids, ts, x_minus, f_minus, D_minus, sign, sid
 
     vanish = np.abs(sdot_minus) <= threshold
     if ctx.has_jump:
-        theta = 1e-8 * ctx.span[cols]
+        theta = 1e-10 * ctx.span[cols]
         after = ctx.sigma(j, cols, ts, x_plus) + theta * sdot_plus
         vanish |= np.abs(after) <= theta * threshold
         if vanish.any():
