@@ -131,7 +131,7 @@ def check_model_names(model: Model, kind: str, given_names) -> None:
     if extra:
         described = []
         for name in extra:
-            close = difflib.get_close_matches(name, missing, n=1)
+            close = difflib.get_close_matches(name, missing, n=1, cutoff=0.5)
             described.append(f"{name} (did you mean {close[0]}?)" if close else name)
         parts.append("not in the model: " + ", ".join(described))
     if duplicates:
