@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import expm, expm_frechet
+from scipy.linalg import expm
 from scipy.optimize import lsq_linear
 
 from qfit.errors import IntegrationError
@@ -21,7 +21,8 @@ class LinearOdeProblem:
 
     q = (p, offsets).  Residuals (model - data)/sigma; a measurement at t
     belongs to the interval [t_k, t_{k+1}) containing it (the last interval
-    is closed).  Sensitivities w.r.t. p via the Fréchet derivative of expm.
+    is closed).  Sensitivities w.r.t. p from one exponential of the
+    variational system d/dt (x, ∂x/∂p_j) = [[A, 0], [∂A/∂p_j, A]] (x, ∂x/∂p_j).
     """
 
     def __init__(self, A_of, dA_of, C, node_times, times, data, sigma,
@@ -38,6 +39,19 @@ class LinearOdeProblem:
         self.interval = np.clip(k, 0, m - 1)
         self.calls = 0
 
+    @staticmethod
+    def _flow_and_derivatives(A, dA, tau):
+        """expm(A τ) and its derivatives along each ∂A/∂p_j."""
+        nx, n_par = A.shape[0], len(dA)
+        big = np.zeros((nx * (1 + n_par),) * 2)
+        for j in range(n_par + 1):
+            big[j * nx:(j + 1) * nx, j * nx:(j + 1) * nx] = A
+        for j, E in enumerate(dA):
+            big[(j + 1) * nx:(j + 2) * nx, :nx] = E
+        flow = expm(big * tau)
+        return flow[:nx, :nx], [flow[(j + 1) * nx:(j + 2) * nx, :nx]
+                                 for j in range(n_par)]
+
     def _compute(self, s, q, with_derivatives):
         self.calls += 1
         n_par = q.size - self.n_offsets
@@ -49,13 +63,15 @@ class LinearOdeProblem:
             rows, ds_rows, dq_rows = [], [], []
             for i in np.flatnonzero(self.interval == k):
                 tau = self.times[i] - self.nodes[k]
-                flow = expm(A * tau)
+                if with_derivatives:
+                    flow, dflow = self._flow_and_derivatives(A, dA, tau)
+                else:
+                    flow = expm(A * tau)
                 out = self.C @ flow @ s[k] + (offsets if self.n_offsets else 0.0)
                 rows.append((out - self.data[i]) / self.sigma)
                 if with_derivatives:
                     ds_rows.append(self.C @ flow / self.sigma)
-                    cols = [self.C @ expm_frechet(A * tau, E * tau, compute_expm=False)
-                            @ s[k] / self.sigma for E in dA]
+                    cols = [self.C @ D @ s[k] / self.sigma for D in dflow]
                     dq = np.column_stack(cols) if cols else np.zeros((no, 0))
                     if self.n_offsets:
                         dq = np.hstack([dq, np.eye(no) / self.sigma])
@@ -71,8 +87,8 @@ class LinearOdeProblem:
             return ShootingEvaluation(residuals, np.zeros(0), defect)
         P = np.zeros((m, nx, q.size))
         for k, h in enumerate(steps):
-            for j, E in enumerate(dA):
-                P[k, :, j] = expm_frechet(A * h, E * h, compute_expm=False) @ s[k]
+            for j, D in enumerate(self._flow_and_derivatives(A, dA, h)[1]):
+                P[k, :, j] = D @ s[k]
         return ShootingLinearization(residuals, np.zeros(0), defect, dr_ds, dr_dq,
                                      G, P, np.zeros((0, nx)), np.zeros((0, q.size)))
 
@@ -146,6 +162,20 @@ def test_recovers_decay_parameters_from_exact_data():
                                atol=1e-9)
 
 
+def test_noisy_data_converges_below_the_rounding_level_of_the_objective():
+    problem = decay_problem()
+    rng = np.random.default_rng(0)
+    problem.data = problem.data + 0.1 * rng.normal(size=problem.data.shape)
+    seen = []
+    result = run_decay(problem, decay_start(problem), k_start=0.5,
+                       kkt_tol=1e-14, on_iteration=seen.append)
+    # Late steps change ½‖r‖² by less than its rounding error; they are
+    # accepted because they contract (linear Gauss-Newton convergence).
+    assert result.converged
+    assert all(info.step_length == 1.0 for info in seen[-3:])
+    assert result.objective > 1.0
+
+
 def test_scaling_does_not_change_the_solution():
     problem = decay_problem()
     result = run_decay(problem, decay_start(problem), k_start=0.5,
@@ -163,8 +193,11 @@ def test_multiple_shooting_converges_where_single_shooting_does_not():
                 np.array([True, True]), np.array([-10, -10, 0.1, -5]),
                 np.array([10, 10, 10, 5]), np.ones(2), np.ones(2),
                 kkt_tol=1e-10, max_iter=50)
-    # Single shooting from the wrong frequency ends in a local minimum.
+    # Single shooting from the wrong frequency ends in a local minimum, where
+    # the large residual makes full Gauss-Newton steps expand: the solver
+    # must stop there rather than drift on steps accepted within rounding.
     assert abs(one.q[0] - 2.0) > 0.1
+    assert one.status in (FitStatus.CONVERGED, FitStatus.LINE_SEARCH_FAILED)
 
     multi, s_multi = oscillator_problem(20)
     many = solve(multi.evaluate, multi.linearize, s_multi, np.array([1.0, 0.0]),

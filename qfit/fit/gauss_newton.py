@@ -57,19 +57,24 @@ Hessian :math:`J^\top J`): if
 (:math:`\rho = \tfrac12`), which guarantees
 :math:`D\varphi_\mu \le -\rho\mu\|\tilde c\|_1 - \tfrac12\|J\Delta\|^2 \le 0`;
 :math:`\mu` never decreases.  Backtracking from :math:`\alpha = 1` accepts the
-first :math:`\alpha` with the Armijo condition
-:math:`\varphi(x+\alpha\Delta) \le \varphi(x) + 10^{-4}\alpha D\varphi + \epsilon`
-(:math:`\epsilon = 10^{-12}|\varphi(x)|` absorbs rounding so that full steps
-near the solution, whose decrease is below working precision, are not
-refused).  Rejected :math:`\alpha` shrink by safeguarded quadratic
-interpolation into :math:`[0.1\alpha, 0.5\alpha]`; a trial point where
-``evaluate``/``linearize`` raises :class:`~qfit.errors.IntegrationError` is a
-failed trial and shrinks :math:`\alpha` by 0.3.  Below :math:`\alpha =
-10^{-10}` the search fails (status LINE_SEARCH_FAILED, or INTEGRATION_FAILED
-if every trial raised).  The full step is tried with ``linearize`` directly
-(accepted full steps, the common case near the solution, then cost one
-callback); shorter trials use the cheaper ``evaluate``.  Bounds hold at every
-trial point because the box is convex.
+first :math:`\alpha` with strict decrease and the Armijo condition
+:math:`\varphi(x+\alpha\Delta) \le \varphi(x) + 10^{-4}\alpha D\varphi`.
+Near the solution of a nonzero-residual problem the predicted decrease falls
+below the rounding level of :math:`\varphi`; then the *full* step is still
+accepted if :math:`\varphi` did not grow by more than :math:`10^{-12}|\varphi|`
+and the step contracts: the KKT measure at the trial point is at most 0.9
+times the current one (natural monotonicity, Bock).  Without that test the
+iteration either stalls on rounding or, where the Gauss–Newton contraction
+rate exceeds 1 (large residuals), drifts on accepted noise.  Rejected
+:math:`\alpha` shrink by safeguarded quadratic interpolation into
+:math:`[0.1\alpha, 0.5\alpha]`; a trial point where ``evaluate``/``linearize``
+raises :class:`~qfit.errors.IntegrationError` is a failed trial and shrinks
+:math:`\alpha` by 0.3.  Below :math:`\alpha = 10^{-10}` the search fails
+(status LINE_SEARCH_FAILED, or INTEGRATION_FAILED if every trial raised).
+The full step is tried with ``linearize`` directly (accepted full steps, the
+common case near the solution, then cost one callback); shorter trials use the
+cheaper ``evaluate`` and ``linearize`` only once accepted.  Bounds hold at
+every trial point because the box is convex.
 
 Termination: KKT measure
 ------------------------
@@ -173,6 +178,8 @@ def bounded_least_squares(R: np.ndarray, z: np.ndarray, lo: np.ndarray,
     R = np.asarray(R, dtype=float)
     z = np.asarray(z, dtype=float)
     n = R.shape[1]
+    if n == 0:  # nothing free to estimate
+        return np.zeros(0), np.zeros(0, dtype=int)
     if levenberg > 0.0:
         M = np.vstack([R, np.sqrt(levenberg) * np.eye(n)])
         v = np.concatenate([z, np.zeros(n)])
