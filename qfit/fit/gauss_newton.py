@@ -278,6 +278,14 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
     n0 = free_index.size
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
+    if s.ndim != 2 or s.shape[1] != scale_s.size or s0_free.size != scale_s.size:
+        raise ValueError(f"s_init {s.shape}, s0_free {s0_free.shape} and scale_s "
+                         f"{scale_s.shape} disagree on the number of states")
+    if q.size != scale_q.size:
+        raise ValueError(f"{q.size} global unknowns but {scale_q.size} scales")
+    if lower.shape != (n0 + q.size,) or upper.shape != (n0 + q.size,):
+        raise ValueError(f"bounds must have {n0 + q.size} entries "
+                         "(free initial states, then global unknowns)")
     if np.any(lower > upper):
         raise ValueError("lower bound above upper bound")
     if np.any(scale_s <= 0) or np.any(scale_q <= 0):
