@@ -406,14 +406,18 @@ class Solution:
             self._tstart = tst[order]
             self._h = np.concatenate(store.h)[order]
             self._sign = np.concatenate(store.sign, axis=1)[:, order]
-            self._V = np.concatenate(store.V)[order]
-            self._VD = np.concatenate(store.VD)[order] if store.VD else None
+            # the big coefficient arrays stay in storage order; queries go
+            # through the permutation (gathers only the pieces asked for)
+            self._perm = order
+            self._V = np.concatenate(store.V)
+            self._VD = np.concatenate(store.VD) if store.VD else None
         else:
             self._traj = np.zeros(0, int)
             self._tstart = self._h = np.zeros(0)
             self._sign = np.zeros((nsw, 0))
             self._V = np.zeros((0, 5, nx))
             self._VD = None
+            self._perm = np.zeros(0, int)
         counts = np.bincount(self._traj, minlength=N)
         self._first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         self._count = counts
@@ -448,10 +452,11 @@ class Solution:
         idx = self._locate(t, traj)
         tau = (t - self._tstart[idx]) / self._h[idx]
         w = interpolant_weights(tau)
-        x = np.einsum("im,mix->xm", w, self._V[idx])
+        piece = self._perm[idx]
+        x = np.einsum("im,mix->xm", w, self._V[piece])
         D = None
         if sensitivities:
-            D = np.einsum("im,mixd->xdm", w, self._VD[idx])
+            D = np.einsum("im,mixd->xdm", w, self._VD[piece])
         return idx, x, D
 
     def states(self, t, traj, sensitivities=None):
