@@ -17,11 +17,15 @@ from qfit import __version__
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
 
+#: command name -> module in qfit.commands with HELP, add_arguments(parser)
+#: and run(args, progress_factory) returning an exit status or (status, text)
 COMMANDS = ("fit", "check", "simulate")
 
-#: options of the fit command that take a value (needed to find the command word)
-_VALUE_OPTIONS = {"-a", "-i", "-l", "-t", "-o", "--output-dir", "--write-measurements",
-                  "--noise", "--seed", "--kkt-tol", "--max-iter", "--levenberg", "--tol"}
+
+def command_module(name: str):
+    import importlib
+
+    return importlib.import_module(f"qfit.commands.{name}")
 
 EPILOG = """\
 exit status: 0 success (fit converged), 2 bad input (project, data, model or
@@ -57,60 +61,37 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qfit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
 
-    fit = sub.add_parser("fit", help="fit the project (the default command: 'qfit p.qfp')",
-                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    _common(fit)
-    fit.add_argument("-R", "--residuals", action="store_true",
-                     help="print the l1 and l2 residual norms per output")
-    fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
-                     help="KKT tolerance: the fit converged when the scaled Gauss-Newton step "
-                     "is below TOL (default 1e-6)")
-    fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
-                     help="warm start from the previous solution (the restart file beside "
-                     "the results)")
-    fit.add_argument("-i", "--max-iter", type=int, default=100, metavar="N",
-                     help="maximum number of Gauss-Newton iterations (default 100)")
-    fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
-                     help="Levenberg-Marquardt regularisation factor (default 0)")
-    fit.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                     help="integrator tolerance (default 1e-8)")
-    fit.add_argument("-o", "--output-dir", metavar="DIR",
-                     help="folder for the result files (default: beside the project file)")
-
-    simulate = sub.add_parser("simulate", help="integrate with the initial values, write the "
-                              ".plot file and optionally synthetic measurements",
-                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    _common(simulate)
-    simulate.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                          help="integrator tolerance (default 1e-8)")
-    simulate.add_argument("-o", "--output-dir", metavar="DIR",
-                          help="folder for PROJECT.sim.plot (default: beside the project)")
-    simulate.add_argument("--write-measurements", metavar="DIR",
-                          help="write synthetic measurement files (named as in the outputs "
-                          "block) into DIR")
-    simulate.add_argument("--noise", type=float, default=0.0, metavar="REL",
-                          help="Gaussian noise, standard deviation REL times the signal's "
-                          "peak-to-peak range (default 0)")
-    simulate.add_argument("--seed", type=int, default=0, help="random seed for the noise")
-
-    check = sub.add_parser("check", help="parse and validate a project, load its data, "
-                           "print a summary", epilog=EPILOG,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
-    _common(check)
+    for name in COMMANDS:
+        module = command_module(name)
+        command = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=EPILOG,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+        _common(command)
+        module.add_arguments(command)
     return parser
 
 
-def _arrange(argv: list[str]) -> list[str]:
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Option strings of all commands that take a value."""
+    options = set()
+    for action in parser._subparsers._group_actions[0].choices.values():
+        for sub_action in action._actions:
+            if sub_action.option_strings and sub_action.nargs != 0:
+                options.update(sub_action.option_strings)
+    return options
+
+
+def _arrange(argv: list[str], parser: argparse.ArgumentParser) -> list[str]:
     """Put the command word first, inserting 'fit' when none is given, so that
     'qfit -q check p.qfp' and 'qfit -a 1e-8 p.qfp' both work."""
     if not argv or argv[0] in ("-h", "--help", "--version"):
         return argv
+    value_options = _value_options(parser)
     skip = False
     for i, word in enumerate(argv):
         if skip:
             skip = False
             continue
-        if word in _VALUE_OPTIONS:
+        if word in value_options:
             skip = True
             continue
         if word.startswith("-"):
@@ -157,24 +138,25 @@ class Progress:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(_arrange(argv))
+    if argv == ["--version"]:  # answered before any command module is imported
+        print(f"qfit {__version__}")
+        return EXIT_OK
+    parser = build_parser()
+    args = parser.parse_args(_arrange(argv, parser))
     if args.command is None:
-        build_parser().print_help()
+        parser.print_help()
         return EXIT_BAD_INPUT
     _setup_logging(args.quiet, args.verbose)
     from qfit.errors import QfitError
 
     try:
-        if args.command == "fit":
-            from qfit.commands import fit
-
-            return fit.run(args, Progress)
-        from qfit.commands import check, simulate
-
-        status, text = {"check": check.run, "simulate": simulate.run}[args.command](args, Progress)
-        if not args.quiet:
-            print(text)
-        return status
+        outcome = command_module(args.command).run(args, Progress)
+        if isinstance(outcome, tuple):
+            status, text = outcome
+            if text and not args.quiet:
+                print(text)
+            return status
+        return outcome
     except QfitError as exc:
         if args.debug:
             raise

@@ -6,6 +6,13 @@ from qfit.bind import BoundProject, bind
 from qfit.project import load_project
 
 
+HELP = "parse and validate a project, load its data, print a summary"
+
+
+def add_arguments(parser) -> None:
+    """check takes only the common options"""
+
+
 def _free_fixed(flags) -> str:
     flags = list(flags)
     return f"{sum(1 for f in flags if not f)} free, {sum(1 for f in flags if f)} fixed"

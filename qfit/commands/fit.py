@@ -11,6 +11,28 @@ from qfit.errors import OptionError
 from qfit.project import load_project
 
 
+HELP = "fit the project (the default command: 'qfit project.qfp')"
+
+
+def add_arguments(fit) -> None:
+    fit.add_argument("-R", "--residuals", action="store_true",
+                     help="print the l1 and l2 residual norms per output")
+    fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
+                     help="KKT tolerance: the fit converged when the scaled Gauss-Newton step "
+                     "is below TOL (default 1e-6)")
+    fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
+                     help="warm start from the previous solution (the restart file beside "
+                     "the results)")
+    fit.add_argument("-i", "--max-iter", type=int, default=100, metavar="N",
+                     help="maximum number of Gauss-Newton iterations (default 100)")
+    fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
+                     help="Levenberg-Marquardt regularisation factor (default 0)")
+    fit.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                     help="integrator tolerance (default 1e-8)")
+    fit.add_argument("-o", "--output-dir", metavar="DIR",
+                     help="folder for the result files (default: beside the project file)")
+
+
 def result_paths(project_path: Path, output_dir: str | None) -> dict[str, Path]:
     folder = Path(output_dir) if output_dir else project_path.parent
     stem = project_path.stem

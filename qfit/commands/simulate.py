@@ -9,6 +9,24 @@ from qfit.errors import OptionError
 from qfit.project import load_project
 
 
+HELP = ("integrate with the initial values, write PROJECT.sim.plot and optionally synthetic "
+        "measurements")
+
+
+def add_arguments(simulate) -> None:
+    simulate.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                          help="integrator tolerance (default 1e-8)")
+    simulate.add_argument("-o", "--output-dir", metavar="DIR",
+                          help="folder for PROJECT.sim.plot (default: beside the project)")
+    simulate.add_argument("--write-measurements", metavar="DIR",
+                          help="write synthetic measurement files (named as in the outputs "
+                          "block) into DIR")
+    simulate.add_argument("--noise", type=float, default=0.0, metavar="REL",
+                          help="Gaussian noise, standard deviation REL times the signal's "
+                          "peak-to-peak range (default 0)")
+    simulate.add_argument("--seed", type=int, default=0, help="random seed for the noise")
+
+
 def run(args, progress_factory) -> tuple[int, str]:
     from qfit.fit.result import FitResult
     from qfit.io.atomic import write_text_atomic
