@@ -249,6 +249,26 @@ def test_flipped_bits_in_values_are_detected(datafile, caplog):
     _corrupt_then_load(datafile, caplog, flip)
 
 
+def test_short_raw_read_is_corruption(tmp_path):
+    blob = tmp_path / "short.h5"
+    blob.write_bytes(b"\0" * 100)
+    with pytest.raises(cache.CorruptCache, match="file ends inside the values"):
+        cache._read_raw(blob, 60, 10)  # wants 80 bytes, 40 left
+    assert cache._read_raw(blob, 20, 10).tolist() == [0.0] * 10
+
+
+def test_chunked_values_are_read_through_h5py(datafile):
+    first = load_series(datafile, 0.1)
+    target = beside(datafile)
+    with h5py.File(target, "r+") as fh:
+        data = fh["values"][()]
+        del fh["values"]
+        fh.create_dataset("values", data=data, chunks=(2,), compression="gzip")
+    s = load_series(datafile, 0.1)
+    assert s.from_cache
+    np.testing.assert_array_equal(s.values, first.values)
+
+
 def test_foreign_hdf5_file_is_rebuilt_with_warning(datafile, caplog):
     def foreign(p):
         with h5py.File(p, "w") as fh:

@@ -12,7 +12,8 @@ Key
 
 The key is stored in the HDF5 file's attributes and compared on every load.
 A CRC-32 of the stored values guards against corruption inside the data
-block; a file HDF5 cannot open, with missing attributes or a wrong shape or
+block (the values are read with a plain file read at the dataset's offset,
+which releases the GIL so the content hash runs in parallel); a file HDF5 cannot open, with missing attributes or a wrong shape or
 checksum is reported with a warning and rebuilt.
 
 Location (first match wins)
@@ -251,7 +252,11 @@ def _read_one(target: Path, options: str, size: int):
             if dataset.ndim != 1 or dataset.dtype != np.float64:
                 raise CorruptCache(f"values have shape {dataset.shape} and "
                                    f"type {dataset.dtype}")
-            values = dataset[()]
+            offset = _raw_offset(dataset)
+            values = dataset[()] if offset is None else None
+            count = dataset.shape[0]
+        if values is None:
+            values = _read_raw(target, offset, count)
     except CorruptCache:
         raise
     except FileNotFoundError:
@@ -261,6 +266,34 @@ def _read_one(target: Path, options: str, size: int):
     if _checksum(values) != checksum:
         raise CorruptCache("checksum mismatch in the stored values")
     return values, digest
+
+
+def _raw_offset(dataset) -> int | None:
+    """File offset of a contiguous, unfiltered little-endian float64 dataset
+    (how :func:`_write_one` stores it), else None."""
+    if dataset.chunks is not None or dataset.dtype != np.dtype("<f8"):
+        return None
+    try:
+        return dataset.id.get_offset()
+    except Exception:
+        return None
+
+
+def _read_raw(target: Path, offset: int, count: int) -> np.ndarray:
+    """Read the values bytes directly: a plain file read releases the GIL
+    (h5py does not), so the content hash threads keep running meanwhile."""
+    values = np.empty(count, dtype="<f8")
+    view = memoryview(values).cast("B")
+    with open(target, "rb", buffering=0) as fh:
+        fh.seek(offset)
+        done = 0
+        while done < len(view):
+            got = fh.readinto(view[done:])
+            if not got:
+                raise CorruptCache(f"file ends inside the values ({done} of "
+                                   f"{len(view)} bytes)")
+            done += got
+    return values
 
 
 def _text(value) -> str:
