@@ -1,0 +1,76 @@
+"""Helpers for fitting tests: write projects, make synthetic data, fit."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+
+OSCILLATOR = """\
+model = DeadZoneOscillator
+timing: 1
+  0 {T} {n}
+objective: 1
+  0 LSQ - 0 1 1 {nstop}
+states: 2
+  0 x m -5 {x0} 5 inf 1 {fix_x}
+  1 v m/s -5 0 5 inf 1 y
+params: 3
+  0 k 1/s^2 0.1 {k} 100 inf 1 n
+  1 c 1/s 0 {c} {c_max} inf 0.1 n
+  2 d m 0 {d} 1 inf 0.1 {fix_d}
+outputs: 2
+  0 position m data/x.txt n {dt} {sigma} 0 y
+  1 spring_force N data/f.txt n {dt} 1 0 n
+geometry: 1
+  0 -0.1 {delay} 0.1 {fix_delay} -1 {offset} 1 {fix_offset}
+"""
+
+TRUTH = dict(T=10, n=10, nstop=0, x0=1, fix_x="n", k=4, c=0.3, c_max=10, d=0.1, fix_d="n",
+             dt=0.01, sigma=0.01, delay=0.02, fix_delay="n", offset=0.05, fix_offset="n")
+
+
+def oscillator_text(**changes) -> str:
+    values = dict(TRUTH)
+    values.update(changes)
+    return OSCILLATOR.format(**values)
+
+
+def run_qfit(*args, cwd=None, check=False):
+    out = subprocess.run([sys.executable, "-m", "qfit", *map(str, args)], cwd=cwd,
+                         capture_output=True, text=True)
+    if check and out.returncode != 0:
+        raise AssertionError(f"qfit {args} failed ({out.returncode}):\n{out.stdout}\n{out.stderr}")
+    return out
+
+
+def make_data(folder: Path, text: str, noise=0.0, seed=0, name="truth.qfp"):
+    """Write the truth project and its synthetic measurements into folder."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / name).write_text(text)
+    from qfit.cli import main
+
+    status = main(["simulate", str(folder / name), "--write-measurements", str(folder),
+                   "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
+    assert status == 0
+    return folder / name
+
+
+def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None):
+    from qfit.bind import bind
+    from qfit.fit.driver import FitOptions, fit_problem
+    from qfit.fit.problem import build_problem
+    from qfit.project import load_project
+
+    problem = build_problem(bind(load_project(path)))
+    return fit_problem(problem, FitOptions(kkt_tol=kkt_tol, rtol=rtol, max_iter=max_iter,
+                                           plot_samples=10), restart=restart)
+
+
+def copy_models(folder: Path):
+    shutil.copytree(HERE / "models", folder / "models", dirs_exist_ok=True)

@@ -1,0 +1,244 @@
+"""The command line as users run it: switches, exit statuses, messages,
+result files (deterministic, atomic, loadable in Octave and gnuplot)."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from fitkit import copy_models, make_data, oscillator_text, run_qfit
+
+START = dict(k=3.5, c=0.4)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A folder with data, a fit project and one converged fit's results."""
+    folder = tmp_path_factory.mktemp("cli")
+    make_data(folder, oscillator_text(), noise=0.001, seed=1)
+    (folder / "fit.qfp").write_text(oscillator_text(**START))
+    out = run_qfit(folder / "fit.qfp", "-R", check=True)
+    return folder, out
+
+
+def test_fit_prints_iterations_estimates_and_norms(fitted):
+    folder, out = fitted
+    lines = out.stdout.splitlines()
+    assert lines[0].split() == ["it", "objective", "infeas.", "step", "norm", "alpha", "active"]
+    assert lines[1].split()[0] == "0"
+    assert "converged: the scaled Gauss-Newton step" in out.stdout
+    table = out.stdout[out.stdout.index("unknown"):]
+    assert any(line.startswith("k ") for line in table.splitlines())
+    assert "delay(position)" in table and "offset(position)" in table
+    assert "weighted l1" in out.stdout and "spring_force" in out.stdout  # -R
+    assert out.stderr == ""
+    for suffix in (".m", ".plot", ".restart.json"):
+        assert (folder / f"fit{suffix}").is_file()
+
+
+def test_results_are_byte_identical_across_runs(fitted, tmp_path):
+    folder, _ = fitted
+    run_qfit(folder / "fit.qfp", "-q", "-o", tmp_path, check=True)
+    for suffix in (".m", ".plot"):
+        assert (tmp_path / f"fit{suffix}").read_bytes() == (folder / f"fit{suffix}").read_bytes()
+    text = (folder / "fit.m").read_text()
+    assert str(folder) not in text and str(folder) not in (folder / "fit.plot").read_text()
+
+
+def test_quiet_prints_nothing(fitted, tmp_path):
+    folder, _ = fitted
+    out = run_qfit(folder / "fit.qfp", "-q", "-o", tmp_path)
+    assert out.returncode == 0 and out.stdout == "" and out.stderr == ""
+
+
+def test_iteration_limit_gives_exit_3_and_marked_results(fitted, tmp_path):
+    folder, _ = fitted
+    out = run_qfit(folder / "fit.qfp", "-i", "1", "-q", "-o", tmp_path)
+    assert out.returncode == 3
+    assert "not converged: the iteration limit was reached" in out.stderr
+    text = (tmp_path / "fit.m").read_text()
+    assert "qfit.converged = false;" in text and "qfit.iterations = 1;" in text
+
+
+def test_warm_start_switches(fitted, tmp_path):
+    folder, _ = fitted
+    for flag in ("-c", "-w"):
+        out = run_qfit(folder / "fit.qfp", flag, check=True)
+        iterations = [line for line in out.stdout.splitlines()[1:] if line[:4].strip().isdigit()]
+        assert len(iterations) <= 2, out.stdout  # iteration 0 and at most one step
+    out = run_qfit(folder / "fit.qfp", "-c", "-o", tmp_path)
+    assert out.returncode == 2
+    assert "no restart file to continue from" in out.stderr
+
+
+def test_tolerance_and_levenberg_switches_are_used(fitted, tmp_path):
+    folder, _ = fitted
+    run_qfit(folder / "fit.qfp", "-q", "-a", "1e-4", "-t", "1e-6", "-l", "0.5", "-o", tmp_path,
+             check=True)
+    text = (tmp_path / "fit.m").read_text()
+    assert "qfit.options.kkt_tol = 0.0001;" in text
+    assert "qfit.options.integrator_tol = 1e-06;" in text
+    assert "qfit.options.levenberg = 0.5;" in text
+
+
+@pytest.mark.parametrize("args,message", [
+    (["-a", "0"], "qfit: error: -a (KKT tolerance) must be > 0, got 0"),
+    (["-t", "2"], "qfit: error: -t (integrator tolerance) must lie in (0, 1), got 2"),
+    (["-i", "-1"], "qfit: error: -i (maximum iterations) must be >= 0, got -1"),
+    (["-l", "-1"], "qfit: error: -l (Levenberg-Marquardt factor) must be >= 0, got -1"),
+    (["-i", "x"], "argument -i/--max-iter: invalid int value: 'x'"),
+])
+def test_bad_options_exit_2(fitted, args, message):
+    folder, _ = fitted
+    out = run_qfit(folder / "fit.qfp", *args)
+    assert out.returncode == 2
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_force_rebuilds_the_cache(fitted, caplog):
+    from qfit.data import load_series
+
+    folder, _ = fitted
+    run_qfit("check", folder / "fit.qfp", "-q", check=True)
+    assert load_series(folder / "data" / "x.txt", 0.01).from_cache
+    out = run_qfit(folder / "fit.qfp", "-F", "-q", "-o", folder / "forced", check=True)
+    assert out.returncode == 0
+
+
+def test_project_error_shows_position_and_caret(tmp_path):
+    (tmp_path / "bad.qfp").write_text(oscillator_text().replace("0 k 1/s^2 0.1 4", "0 k 1/s^2 0.1 x4"))
+    out = run_qfit(tmp_path / "bad.qfp")
+    assert out.returncode == 2
+    lines = out.stderr.splitlines()
+    assert lines[0] == (f"qfit: error: {tmp_path / 'bad.qfp'}:10:17: column 'init' of parameter 0 "
+                        f"must be a number (C syntax, e.g. 1.5, -2e-3, inf), found 'x4'")
+    assert lines[1] == "      0 k 1/s^2 0.1 x4 100 inf 1 n"
+    assert lines[2] == "    " + " " * 16 + "^^"
+    assert "Traceback" not in out.stderr
+
+
+def test_unknown_model_lists_available_ones(tmp_path):
+    (tmp_path / "p.qfp").write_text(oscillator_text().replace("DeadZoneOscillator", "DeadZoneOsc"))
+    out = run_qfit("check", tmp_path / "p.qfp")
+    assert out.returncode == 2
+    assert f"{tmp_path / 'p.qfp'}:1:9:" in out.stderr
+    assert "DeadZoneOscillator" in out.stderr
+
+
+def test_name_mismatch_with_model(tmp_path):
+    make_data(tmp_path, oscillator_text())
+    (tmp_path / "p.qfp").write_text(oscillator_text().replace(" 2 d m ", " 2 dd m "))
+    out = run_qfit("check", tmp_path / "p.qfp")
+    assert out.returncode == 2
+    assert f"{tmp_path / 'p.qfp'}:9:1:" in out.stderr
+    assert "'dd'" in out.stderr and "'d'" in out.stderr
+
+
+def test_check_summary_and_short_data(tmp_path):
+    make_data(tmp_path, oscillator_text())
+    out = run_qfit("check", tmp_path / "truth.qfp", check=True)
+    assert "model    DeadZoneOscillator (2 states, 3 params, 0 controls, 2 outputs, 2 switches)" \
+        in out.stdout
+    assert "horizon  0 .. 10 s in 1 time slice, 10 shooting intervals" in out.stdout
+    assert "params   3 free, 0 fixed" in out.stdout
+    assert "delays   1 free, 1 fixed" in out.stdout
+    assert "data/x.txt: 1001 samples at 0.01 s, 0 .. 10 s (horizon 10 s)" in out.stdout
+    lines = (tmp_path / "data" / "x.txt").read_text().splitlines()
+    (tmp_path / "data" / "x.txt").write_text("\n".join(lines[:500]) + "\n")
+    out = run_qfit("check", tmp_path / "truth.qfp")
+    assert out.returncode == 2
+    assert ("data/x.txt: output 'position': 500 samples at 0.01 s cover 0 .. 4.99 s, shorter "
+            "than the horizon 10 s of the timing block") in out.stderr
+
+
+def test_internal_failure_exits_1_without_traceback(tmp_path):
+    copy_models(tmp_path)
+    (tmp_path / "z.txt").write_text("1\n" * 11)
+    (tmp_path / "p.qfp").write_text("""\
+model = models/decay.py:Broken
+timing: 1
+  0 1 1
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c - 0 1 2 inf 1 n
+params: 1
+  0 k - 0 1 2 inf 1 n
+outputs: 1
+  0 z_c - z.txt n 0.1 1 0 y
+""")
+    out = run_qfit(tmp_path / "p.qfp")
+    assert out.returncode == 1
+    assert "deliberately broken model" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert "Traceback" in run_qfit(tmp_path / "p.qfp", "--debug").stderr
+
+
+def test_missing_project_and_usage():
+    out = run_qfit("does-not-exist.qfp")
+    assert out.returncode == 2
+    assert out.stderr.strip() == "qfit: error: does-not-exist.qfp: project file not found"
+    out = run_qfit("--version")
+    assert out.returncode == 0 and out.stdout.startswith("qfit ")
+    assert run_qfit().returncode == 2
+
+
+def test_command_word_may_follow_options(fitted):
+    folder, _ = fitted
+    assert run_qfit("-q", "check", folder / "fit.qfp").returncode == 0
+
+
+def test_killed_runs_never_leave_partial_results(fitted, tmp_path):
+    """SIGKILL at several moments: each result file is absent or complete."""
+    folder, _ = fitted
+    reference = (folder / "fit.m").read_bytes()
+    for delay in (0.3, 0.8, 1.2, 1.6, 2.0):
+        out_dir = tmp_path / f"kill{delay}"
+        proc = subprocess.Popen([sys.executable, "-m", "qfit", str(folder / "fit.qfp"), "-q",
+                                 "-o", str(out_dir)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        m = out_dir / "fit.m"
+        if m.exists():
+            assert m.read_bytes() == reference
+        plot = out_dir / "fit.plot"
+        if plot.exists():
+            assert plot.read_bytes() == (folder / "fit.plot").read_bytes()
+
+
+@pytest.mark.skipif(shutil.which("octave") is None, reason="octave not installed")
+def test_m_file_loads_in_octave(fitted):
+    folder, _ = fitted
+    script = ("source('fit.m'); printf('%.12g %d %d\\n', qfit.params.k.value, qfit.converged, "
+              "numel(qfit.covariance_names)); A = load('fit.plot'); printf('%d %d\\n', size(A));")
+    out = subprocess.run(["octave", "--no-gui", "--quiet", "--no-window-system", "--eval", script],
+                         cwd=folder, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    k_line, size_line = out.stdout.split("\n")[:2]
+    k, converged, n_cov = k_line.split()
+    text = (folder / "fit.m").read_text()
+    assert f"qfit.params.k.value = {float(k)!r}"[:28] in text
+    assert converged == "1" and int(n_cov) == 6
+    rows = len([l for l in (folder / "fit.plot").read_text().splitlines() if not l.startswith("#")])
+    assert size_line.split() == [str(rows), str(1 + 2 + 2 + 2)]
+
+
+@pytest.mark.skipif(shutil.which("gnuplot") is None, reason="gnuplot not installed")
+def test_plot_file_loads_in_gnuplot(fitted):
+    folder, _ = fitted
+    out = subprocess.run(["gnuplot", "-e", "stats 'fit.plot' using 1:2 nooutput; "
+                          "print STATS_records, STATS_max_x"], cwd=folder, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    records, max_x = out.stderr.split()[-2:] if not out.stdout.strip() else out.stdout.split()
+    data = np.loadtxt(folder / "fit.plot")
+    assert int(records) == data.shape[0] and float(max_x) == pytest.approx(10.0)

@@ -1,0 +1,213 @@
+"""Estimation end to end: recovery, honest uncertainties, delays, bounds,
+multiple vs single shooting, warm start, smooth objective in the delay."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from fitkit import copy_models, fit_project, make_data, oscillator_text
+
+
+def test_exact_data_recovers_truth_with_delay_and_offset(tmp_path):
+    make_data(tmp_path, oscillator_text())
+    start = oscillator_text(x0=1.1, k=3.5, c=0.4, d=0.12, delay=0.0, offset=0.0)
+    (tmp_path / "fit.qfp").write_text(start)
+    result = fit_project(tmp_path / "fit.qfp", kkt_tol=1e-10, rtol=1e-11)
+    assert result.converged
+    truth = {"k": 4, "c": 0.3, "d": 0.1, "x": 1.0, "delay(position)": 0.02,
+             "offset(position)": 0.05}
+    for label, value in truth.items():
+        est = result.estimate(label)
+        assert not est.fixed
+        assert abs(est.value - value) <= 1e-6 * abs(value), (label, est.value)
+    assert result.estimate("v").fixed and result.estimate("v").value == 0.0
+    assert result.estimate("delay(spring_force)").fixed
+
+
+def _decay_project(n_samples=21, noise_sigma=0.02, offset_free=True):
+    return f"""\
+model = models/decay.py:Decay
+timing: 1
+  0 2 2
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c mol 0 1 5 inf 1 n
+params: 1
+  0 k 1/s 0.01 1.5 10 inf 1 n
+outputs: 1
+  0 z_c mol z.txt n {2 / (n_samples - 1)!r} {noise_sigma} 0 y
+geometry: 1
+  0 0 0 0 y -1 0.1 1 {'n' if offset_free else 'y'}
+"""
+
+
+def test_confidence_intervals_are_honest(tmp_path):
+    """Over 200 noise realizations the 95 % intervals cover the truth in
+    92-98 % of the cases, for every free unknown (c0, k, offset)."""
+    from qfit.bind import bind
+    from qfit.fit.driver import FitOptions, fit_problem
+    from qfit.fit.problem import build_problem
+    from qfit.project import load_project
+
+    copy_models(tmp_path)
+    sigma = 0.02
+    make_data(tmp_path, _decay_project(noise_sigma=sigma))
+    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    clean = problem.residual_sets[0]
+    truth = {"c": 1.0, "k": 1.5, "offset(z_c)": 0.1}
+    start = {"c": 1.2, "k": 1.0, "offset(z_c)": 0.0}
+    unknowns = tuple(dataclasses.replace(u, init=start[u.name if u.kind != "offset"
+                                                        else "offset(z_c)"])
+                     for u in problem.unknowns)
+    rng = np.random.Generator(np.random.PCG64(20261213))
+    hits = {label: 0 for label in truth}
+    runs = 200
+    for _ in range(runs):
+        noisy = dataclasses.replace(clean, observed=clean.observed
+                                    + rng.normal(0, sigma, clean.observed.size))
+        trial = dataclasses.replace(problem, residual_sets=(noisy,), unknowns=unknowns)
+        result = fit_problem(trial, FitOptions(plot_samples=2))
+        assert result.converged
+        for label, value in truth.items():
+            est = result.estimate(label)
+            hits[label] += est.ci_lower <= value <= est.ci_upper
+    coverage = {label: count / runs for label, count in hits.items()}
+    assert all(0.92 <= c <= 0.98 for c in coverage.values()), coverage
+
+
+def test_delay_of_a_50hz_signal(tmp_path):
+    """-31 ms on a 50 Hz signal: within three standard deviations, std < 5 ms."""
+    make_data(tmp_path, oscillator_text(dt=0.02, delay=-0.031, offset=0.0, sigma=0.01),
+              noise=0.005, seed=7)
+    start = oscillator_text(dt=0.02, delay=0.0, offset=0.0, fix_offset="y", sigma=0.01,
+                            k=3.8, c=0.35)
+    (tmp_path / "fit.qfp").write_text(start)
+    result = fit_project(tmp_path / "fit.qfp")
+    assert result.converged
+    delay = result.estimate("delay(position)")
+    assert delay.std < 0.005
+    assert abs(delay.value + 0.031) < 3 * delay.std
+
+
+def test_unknown_pinned_at_bound_is_reported(tmp_path):
+    make_data(tmp_path, oscillator_text(), noise=0.001, seed=3)
+    (tmp_path / "fit.qfp").write_text(oscillator_text(c=0.15, c_max=0.2, k=3.8))
+    result = fit_project(tmp_path / "fit.qfp")
+    assert result.converged
+    c = result.estimate("c")
+    assert c.at_bound and c.value == 0.2 and c.std == 0.0
+    assert "c" not in result.covariance_names
+    for label in ("k", "d", "x", "delay(position)", "offset(position)"):
+        est = result.estimate(label)
+        assert not est.at_bound and 0 < est.std < math.inf, label
+    assert np.all(np.isfinite(result.covariance))
+
+
+def test_multiple_shooting_succeeds_where_single_shooting_fails(tmp_path):
+    """The oscillator started at a badly wrong frequency (k = 9 instead of 4):
+    single shooting ends in a local minimum, 40 shooting intervals find the truth."""
+    common = dict(fix_x="y", fix_d="y", fix_delay="y", delay=0, fix_offset="y", offset=0)
+    make_data(tmp_path, oscillator_text(**common), noise=0.001, seed=5)
+    results = {}
+    for n in (1, 40):
+        path = tmp_path / f"fit{n}.qfp"
+        path.write_text(oscillator_text(n=n, k=9, **common))
+        results[n] = fit_project(path, max_iter=60)
+    single, multiple = results[1], results[40]
+    assert multiple.converged
+    assert abs(multiple.estimate("k").value - 4) < 0.01
+    assert abs(single.estimate("k").value - 4) > 1
+    assert single.objective > 1000 * multiple.objective
+
+
+def test_warm_start_converges_in_one_iteration(tmp_path):
+    from qfit.fit.driver import unknown_labels
+    from qfit.io.restart import format_restart
+
+    make_data(tmp_path, oscillator_text(), noise=0.001, seed=11)
+    (tmp_path / "fit.qfp").write_text(oscillator_text(k=3.5, c=0.4))
+    first = fit_project(tmp_path / "fit.qfp")
+    assert first.converged and first.iterations >= 3
+    import json
+
+    from qfit.bind import bind
+    from qfit.fit.problem import build_problem
+    from qfit.project import load_project
+
+    problem = build_problem(bind(load_project(tmp_path / "fit.qfp")))
+    restart = json.loads(format_restart(first, unknown_labels(problem)))
+    second = fit_project(tmp_path / "fit.qfp", restart=restart)
+    assert second.converged and second.iterations <= 1
+    assert abs(second.estimate("k").value - first.estimate("k").value) < 1e-6
+
+
+def test_objective_is_smooth_in_the_delay(tmp_path):
+    """On noisy 100 Hz data the objective as a function of the delay has one
+    minimum over +-3 sample periods: no ripple with the sample period."""
+    from qfit.bind import bind
+    from qfit.fit.problem import build_problem
+    from qfit.fit.shooting import Shooting
+    from qfit.project import load_project
+
+    make_data(tmp_path, oscillator_text(), noise=0.02, seed=2)
+    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    shooting = Shooting(problem, rtol=1e-10)
+    q0 = problem.q_init
+    s = shooting.initial_nodes(q0)
+    column = problem.delay_column[0]
+    delays = 0.02 + np.linspace(-0.03, 0.03, 241)
+    values = []
+    for d in delays:
+        q = q0.copy()
+        q[column] = d
+        values.append(shooting.evaluate(s, q).objective())
+    values = np.array(values)
+    interior_minima = np.flatnonzero((values[1:-1] < values[:-2]) & (values[1:-1] < values[2:]))
+    assert len(interior_minima) == 1
+    assert abs(delays[interior_minima[0] + 1] - 0.02) < 0.002
+
+
+def test_priors_pull_towards_the_initial_value(tmp_path):
+    """A finite sigma on a parameter adds (value - init)/sigma: a strong prior
+    keeps k near its initial value, inf switches it off."""
+    make_data(tmp_path, oscillator_text(), noise=0.001, seed=4)
+    strong = oscillator_text(k=3.0).replace("0.1 3.0 100 inf 1 n", "0.1 3.0 100 1e-6 1 n")
+    (tmp_path / "fit.qfp").write_text(strong)
+    result = fit_project(tmp_path / "fit.qfp")
+    assert abs(result.estimate("k").value - 3.0) < 1e-4
+    (tmp_path / "fit.qfp").write_text(oscillator_text(k=3.0))
+    assert abs(fit_project(tmp_path / "fit.qfp").estimate("k").value - 4.0) < 0.01
+
+
+def test_controls_drive_the_model(tmp_path):
+    """A control input from a data file (linear interpolation) enters the fit."""
+    copy_models(tmp_path)
+    t = np.arange(0, 401) * 0.01
+    (tmp_path / "u.txt").write_text("".join(f"{float(v)!r}\n" for v in np.sin(3 * t)))
+    text = """\
+model = models/decay.py:DrivenDecay
+timing: 1
+  0 4 4
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c mol 0 0 5 inf 1 y
+params: 2
+  0 k 1/s 0.01 {k} 10 inf 1 n
+  1 b - 0 {b} 10 inf 1 n
+controls: 1
+  0 u - u.txt n 0.01
+outputs: 1
+  0 z_c mol z.txt n 0.02 0.001 0 y
+"""
+    make_data(tmp_path, text.format(k=2.0, b=1.5))
+    (tmp_path / "fit.qfp").write_text(text.format(k=1.0, b=1.0))
+    result = fit_project(tmp_path / "fit.qfp", kkt_tol=1e-10, rtol=1e-11)
+    assert result.converged
+    assert abs(result.estimate("k").value - 2.0) < 1e-6
+    assert abs(result.estimate("b").value - 1.5) < 1e-6
