@@ -53,6 +53,8 @@ class BatchRHS:
 
     ``p`` (np, N) and ``E`` (np, nd) are fixed for an integration; calls take
     ``cols`` (indices of the trajectories in the call) to select from them.
+    The selection of the last ``cols`` array is cached (by identity: the
+    integrator passes the same array for all stages of a step).
     """
 
     def __init__(self, model, control, p, E):
@@ -62,9 +64,15 @@ class BatchRHS:
         self.E = E  # (np, nd) parameter part of each direction, or None
         self.nd = 0 if E is None else E.shape[1]
         self.n_calls = 0
+        self._cols = None
+        self._sel = None
         if E is not None and self.nd:
             self.p_term = np.max(np.abs(E)[:, :, None] / (1.0 + np.abs(p))[:, None, :], axis=0) \
                 if p.shape[0] else np.zeros((self.nd, p.shape[1]))
+            # E has one nonzero per parameter direction (a unit vector):
+            # p + eps * E then changes one row only (exactly as the product)
+            nz_row, nz_dir = np.nonzero(E)
+            self._e_rows, self._e_dirs, self._e_vals = nz_row, nz_dir, E[nz_row, nz_dir]
         else:
             self.p_term = None
 
@@ -73,80 +81,128 @@ class BatchRHS:
             return np.zeros((self.model.n_controls, t.shape[0]))
         return np.asarray(self.control(t), dtype=float).reshape(-1, t.shape[0])
 
-    def perturbed(self, cols, x, D, t):
+    def select(self, cols):
+        """(p[:, cols], p_term[:, cols]), cached for the last cols array."""
+        if cols is not self._cols:
+            self._cols = cols
+            pt = None if self.p_term is None else self.p_term[:, cols]
+            self._sel = (self.p[:, cols], pt)
+        return self._sel
+
+    def perturbed(self, cols, x, D, t, u=None, p=None, p_term=None):
         """Columns for one model call: (t, x, p, u, eps) with nominal columns
         first, then the nd*n direction columns (direction-major)."""
         n = x.shape[1]
-        p = self.p[:, cols]
-        u = self.controls(t)
+        if p is None:
+            p, p_term = self.select(cols)
+        if u is None:
+            u = self.controls(t)
         if self.nd == 0:
             return t, x, p, u, None
         nd = self.nd
-        eps = direction_eps(x, D, self.p_term[:, cols])
-        xd = x[:, None, :] + eps[None] * D
-        pd = p[:, None, :] + eps[None] * self.E[:, :, None]
-        tt = np.concatenate([t, np.tile(t, nd)])
-        xx = np.concatenate([x, xd.reshape(x.shape[0], nd * n)], axis=1)
-        pp = np.concatenate([p, pd.reshape(p.shape[0], nd * n)], axis=1)
-        uu = np.concatenate([u, np.tile(u, (1, nd))], axis=1)
+        nx, npar = x.shape[0], p.shape[0]
+        eps = direction_eps(x, D, p_term)
+        xx = np.empty((nx, (nd + 1) * n))
+        xx[:, :n] = x
+        xd = xx[:, n:].reshape(nx, nd, n)
+        np.multiply(eps[None], D, out=xd)
+        xd += x[:, None, :]
+        pp = np.empty((npar, (nd + 1) * n))
+        pv = pp.reshape(npar, nd + 1, n)
+        pv[:] = p[:, None, :]
+        if self._e_rows.size:
+            r, d = self._e_rows, self._e_dirs
+            pv[r, d + 1] = p[r] + eps[d] * self._e_vals[:, None]
+        tt = np.tile(t, nd + 1)
+        uu = np.tile(u, (1, nd + 1))
         return tt, xx, pp, uu, eps
 
-    def __call__(self, cols, t, x, D, sign):
-        """(f (nx, n), FD (nx, nd, n) or None)."""
+    def __call__(self, cols, t, x, D, sign, u=None):
+        """(f (nx, n), FD (nx, nd, n) or None).  ``u``: the controls at t if
+        the caller has them."""
         n = x.shape[1]
         nominal_only = D is None or self.nd == 0
         if nominal_only:
-            tt, xx, pp, uu, ss = t, x, self.p[:, cols], self.controls(t), sign
+            p = self.select(cols)[0]
+            tt, xx, pp, uu, ss = t, x, p, (self.controls(t) if u is None else u), sign
         else:
-            tt, xx, pp, uu, eps = self.perturbed(cols, x, D, t)
-            ss = None if sign is None else np.concatenate([sign, np.tile(sign, (1, self.nd))], axis=1)
+            tt, xx, pp, uu, eps = self.perturbed(cols, x, D, t, u)
+            ss = None if sign is None else np.tile(sign, (1, self.nd + 1))
         self.n_calls += 1
         F = self.model.eval_rhs(tt, xx, pp, uu, ss)
         if nominal_only:
             return F, None
         f = F[:, :n]
-        FD = (F[:, n:].reshape(x.shape[0], self.nd, n) - f[:, None, :]) / eps[None]
+        FD = F[:, n:].reshape(x.shape[0], self.nd, n)
+        FD -= f[:, None, :]
+        FD /= eps[None]
         return f, FD
+
+
+#: the nonzero weights (index, value) of each stage sum and of the outputs;
+#: the nominal sums are formed term by term in index order (bitwise the
+#: textbook sums), the direction sums as matrix products
+_ROWS = [[(j, B[i, j]) for j in range(i) if B[i, j] != 0.0] for i in range(6)]
+_W5 = [(j, w) for j, w in enumerate(C5) if w != 0.0]
+_WE = [(j, w) for j, w in enumerate(C_ERR) if w != 0.0]
+_W35 = [(j, w) for j, w in enumerate(W35) if w != 0.0]
+_OUT_WD = np.stack([C5, W35])
+
+
+def _wsum(terms, K, out, tmp):
+    """out = sum_j w_j K[j] in index order (as acc = acc + w_j K[j])."""
+    (j0, w0), rest = terms[0], terms[1:]
+    np.multiply(w0, K[j0], out=out)
+    for j, w in rest:
+        np.multiply(w, K[j], out=tmp)
+        out += tmp
+    return out
 
 
 def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
     """One RKF4(5) step of length h (n,) for the trajectories ``cols``.
 
     Returns (x5, D5, est, x35, D35): the 5th-order solution, its directions,
-    the embedded error estimate (eq. 4.14) and Horn's eta_3/5 (eq. 4.55)."""
-    K = [k1]
-    KD = [KD1]
+    the embedded error estimate (eq. 4.14) and Horn's eta_3/5 (eq. 4.55).
+    Stages live in preallocated arrays; no temporaries per term."""
+    nx, n = x.shape
+    K = np.empty((6, nx, n))
+    K[0] = k1
     with_d = D is not None
-    hd = h[None, None, :] if with_d else None
+    if with_d:
+        nd = D.shape[1]
+        KD = np.empty((6, nx, nd, n))
+        KD[0] = KD1
+        KDf = KD.reshape(6, nx * nd * n)
+        hd = h[None, None, :]
+    tmp = np.empty((nx, n))
     for i in range(1, 6):
-        acc = B[i, 0] * K[0]
-        for j in range(1, i):
-            if B[i, j] != 0.0:
-                acc = acc + B[i, j] * K[j]
-        xi = x + h * acc
+        xi = _wsum(_ROWS[i], K, np.empty((nx, n)), tmp)
+        xi *= h
+        xi += x
         Di = None
         if with_d:
-            accd = B[i, 0] * KD[0]
-            for j in range(1, i):
-                if B[i, j] != 0.0:
-                    accd = accd + B[i, j] * KD[j]
-            Di = D + hd * accd
+            Di = np.matmul(B[i, :i], KDf[:i]).reshape(nx, nd, n)
+            Di *= hd
+            Di += D
         ki, kdi = rhs(cols, t + ALPHA[i] * h, xi, Di, sign)
-        K.append(ki)
-        KD.append(kdi)
-
-    def combine(weights, base, stages, hh):
-        acc = None
-        for w, k in zip(weights, stages):
-            if w != 0.0:
-                acc = w * k if acc is None else acc + w * k
-        return acc if base is None else base + hh * acc
-
-    x5 = combine(C5, x, K, h)
-    est = combine(C_ERR, None, K, h) * h
-    x35 = combine(W35, x, K, h)
+        K[i] = ki
+        if with_d:
+            KD[i] = kdi
+    x5 = _wsum(_W5, K, np.empty((nx, n)), tmp)
+    x5 *= h
+    x5 += x
+    est = _wsum(_WE, K, np.empty((nx, n)), tmp)
+    est *= h
+    x35 = _wsum(_W35, K, np.empty((nx, n)), tmp)
+    x35 *= h
+    x35 += x
     D5 = D35 = None
     if with_d:
-        D5 = combine(C5, D, KD, hd)
-        D35 = combine(W35, D, KD, hd)
+        RD = (_OUT_WD @ KDf).reshape(2, nx, nd, n)
+        RD *= hd
+        D5 = RD[0]
+        D5 += D
+        D35 = RD[1]
+        D35 += D
     return x5, D5, est, x35, D35
