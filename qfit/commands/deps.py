@@ -1,0 +1,112 @@
+"""``qfit deps project.qfp``: make rules for a project, like ``gcc -M``.
+
+Prints one rule whose targets are the result files the fit writes
+(``PROJECT.m PROJECT.plot PROJECT.yaml``, beside the project or in ``-o DIR``,
+named exactly as ``qfit -o DIR project.qfp`` names them) and whose
+prerequisites are the fit's inputs: the project file, every control and
+output data file, and the model file when the model is given as
+``file.py:Class``.  Paths are relative to the current folder when the
+project path is (they are joined as the fit joins them).
+
+``--depfile FILE`` writes the rules to FILE atomically instead of printing
+them and lists FILE among the targets, so make remakes it when an input
+changes (gcc's -MD -MF); ``-P`` adds an empty rule for every input but the
+project file (gcc's -MP), so make does not stop when a data file has been
+removed from a project.  See docs/make-example.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+HELP = "print make rules: the project's result files depend on its project, data and model files"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("-o", "--output-dir", metavar="DIR",
+                        help="the folder the fit writes the results to (as for the fit)")
+    parser.add_argument("--depfile", metavar="FILE",
+                        help="write the rules to FILE (atomically) and make FILE a target too")
+    parser.add_argument("-P", "--phony", action="store_true",
+                        help="add an empty rule for each data and model file (like gcc -MP)")
+
+
+def make_escape(path) -> str:
+    """A path as a make target or prerequisite: '$' doubled, blanks, '#', ':'
+    and '\\' before them escaped."""
+    text = str(path)
+    text = text.replace("\\", "\\\\").replace("$", "$$").replace("#", "\\#")
+    return text.replace(" ", "\\ ").replace("\t", "\\\t").replace(":", "\\:")
+
+
+def model_file(project) -> Path | None:
+    """The model file of a ``model = path/file.py:Class`` spec, as the registry resolves it."""
+    spec = project.model.strip()
+    if ":" not in spec:
+        return None
+    file_part = spec.rpartition(":")[0]
+    if not file_part.endswith(".py"):
+        return None
+    path = Path(file_part)
+    return path if path.is_absolute() else project.base_dir / path
+
+
+def inputs(project) -> list[Path]:
+    """The project file, then data files in project order, then the model file; no repeats."""
+    paths = [project.path]
+    paths += [project.resolve(row.file) for row in project.controls]
+    paths += [project.resolve(row.file) for row in project.outputs]
+    model = model_file(project)
+    if model is not None:
+        paths.append(model)
+    seen, out = set(), []
+    for p in paths:
+        key = str(p)
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
+
+
+def targets(project_path: Path, output_dir: str | None) -> list[Path]:
+    from qfit.commands.fit import result_paths
+
+    paths = result_paths(project_path, output_dir)
+    folder = paths["m"].parent
+    return [paths["m"], paths["plot"], folder / f"{project_path.stem}.yaml"]
+
+
+def _wrap(head: str, words: list[str]) -> str:
+    lines, line = [], head
+    for word in words:
+        if len(line) + 1 + len(word) > 78 and line != head:
+            lines.append(line + " \\")
+            line = " "
+        line += " " + word
+    lines.append(line)
+    return "\n".join(lines)
+
+
+def rules(project_path, output_dir=None, depfile=None, phony=False) -> str:
+    from qfit.project import load_project
+
+    project_path = Path(project_path)
+    project = load_project(project_path, check_files=False)
+    goals = [make_escape(p) for p in targets(project_path, output_dir)]
+    if depfile:
+        goals.append(make_escape(depfile))
+    prereqs = inputs(project)
+    text = _wrap(" ".join(goals) + ":", [make_escape(p) for p in prereqs]) + "\n"
+    if phony:
+        text += "".join(f"\n{make_escape(p)}:\n" for p in prereqs[1:])
+    return text
+
+
+def run(args, progress_factory):
+    text = rules(args.project, args.output_dir, args.depfile, args.phony)
+    if args.depfile:
+        from qfit.io.atomic import write_text_atomic
+
+        write_text_atomic(args.depfile, text)
+        return 0, ""
+    return 0, text.rstrip("\n")
