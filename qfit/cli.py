@@ -1,7 +1,8 @@
 """Command-line front end: ``qfit [command] [options] project.qfp``.
 
 The only module that prints or exits.  Commands: ``fit`` (the default, so
-``qfit project.qfp`` fits), ``check``, ``simulate``.  Exit status: 0 success
+``qfit project.qfp`` fits), ``check``, ``simulate``, ``plot``, ``diff``
+(two result files, no project), ``deps`` (make rules).  Exit status: 0 success
 (fit converged), 2 bad input, 3 fit not converged within the iteration
 limit, 1 anything else.
 """
@@ -19,7 +20,7 @@ EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
 
 #: command name -> module in qfit.commands with HELP, add_arguments(parser)
 #: and run(args, progress_factory) returning an exit status or (status, text)
-COMMANDS = ("fit", "check", "simulate")
+COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps")
 
 
 def command_module(name: str):
@@ -44,8 +45,9 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"qfit: error: {message}\n")
 
 
-def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("project", help="the project file (.qfp)")
+def _common(parser: argparse.ArgumentParser, takes_project: bool = True) -> None:
+    if takes_project:  # a command module may declare TAKES_PROJECT = False (diff)
+        parser.add_argument("project", help="the project file (.qfp)")
     parser.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     parser.add_argument("-v", "--verbose", action="store_true", help="print more detail")
     parser.add_argument("--debug", action="store_true",
@@ -65,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         module = command_module(name)
         command = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-        _common(command)
+        _common(command, getattr(module, "TAKES_PROJECT", True))
         module.add_arguments(command)
     return parser
 

@@ -31,13 +31,16 @@ def add_arguments(fit) -> None:
                      help="integrator tolerance (default 1e-8)")
     fit.add_argument("-o", "--output-dir", metavar="DIR",
                      help="folder for the result files (default: beside the project file)")
+    from qfit.commands.plot import add_plot_options
+
+    add_plot_options(fit, for_fit=True)
 
 
 def result_paths(project_path: Path, output_dir: str | None) -> dict[str, Path]:
     folder = Path(output_dir) if output_dir else project_path.parent
     stem = project_path.stem
     return {"m": folder / f"{stem}.m", "plot": folder / f"{stem}.plot",
-            "restart": folder / f"{stem}.restart.json"}
+            "yaml": folder / f"{stem}.yaml", "restart": folder / f"{stem}.restart.json"}
 
 
 def check_options(args) -> None:
@@ -103,6 +106,8 @@ def run(args, progress_factory) -> int:
     from qfit.io.matlab import write_matlab
     from qfit.io.plotfile import write_plot
     from qfit.io.restart import read_restart, write_restart
+    from qfit.io.summary import write_summary
+    from qfit.commands.plot import plot_after_fit, wants_plot
 
     check_options(args)
     project_path = Path(args.project)
@@ -125,8 +130,12 @@ def run(args, progress_factory) -> int:
     result = fit_problem(problem, options, restart=restart,
                          on_iteration=None if args.quiet else on_iteration)
     write_matlab(result, paths["m"])
+    write_summary(result, paths["yaml"])
     write_plot(result, paths["plot"])
     write_restart(result, unknown_labels(problem), paths["restart"])
+    figures = []
+    if wants_plot(args):
+        figures = plot_after_fit(args, result, project, bound, paths)
     if not args.quiet:
         out.write(f"\n{result.message}\n")
         vf = ("undefined" if result.variance_factor is None
@@ -142,7 +151,8 @@ def run(args, progress_factory) -> int:
     if args.residuals:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:
-        out.write(f"\nwrote {paths['m']}, {paths['plot']}\n")
+        written = [paths["m"], paths["yaml"], paths["plot"], *figures]
+        out.write(f"\nwrote {', '.join(str(p) for p in written)}\n")
     if not result.converged:
         sys.stderr.write(f"qfit: {result.message}\n")
     return result.exit_status
