@@ -6,8 +6,15 @@ measures, in one run and side by side:
 * first load:  ``load_series(..., smooth=True)`` with no cache present --
   look up (hash), read, parse, smooth, write the HDF5 cache (median of
   --repeat runs); a forced rebuild (``force=True``, no lookup) is shown too;
-* cached load: ``load_series(..., smooth=True)`` -- hash the file, read and
-  verify the cache (median of --repeat runs).
+* cached load: ``load_series(..., smooth=True)`` on the unchanged file -- its
+  recorded status (size, mtime, ctime, inode) proves it unchanged, so it is
+  not hashed; read and verify the cache (median of --repeat runs);
+* cached load after ``touch``: the status changed, so the content is hashed
+  and compared before the cache is used (the floor of a cached load).
+
+The file is written and then left for a few seconds before it is first
+loaded, as recorded measurement data is: a file modified within
+``RACY_MARGIN_NS`` of being read is always hashed.
 
 Targets: first load <= 3 s, cached load >= 20x faster.
 
@@ -34,7 +41,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from qfit.data import load_series  # noqa: E402
-from qfit.data.cache import digest_file  # noqa: E402
+from qfit.data.cache import RACY_MARGIN_NS, digest_file  # noqa: E402
 
 
 def write_data(path: str, n: int, fmt: str) -> None:
@@ -69,6 +76,7 @@ def main(argv=None) -> int:
         path = os.path.join(tmp, "signal.txt")
         write_data(path, args.lines, args.format)
         size = os.path.getsize(path)
+        time.sleep(RACY_MARGIN_NS / 1e9 + 0.5)
         # Warm imports (h5py, scipy) and the page cache once, outside timing.
         load_series(path, 1e-3, smooth=True, force=True)
 
@@ -88,7 +96,13 @@ def main(argv=None) -> int:
             dt, s2 = timed(lambda: load_series(path, 1e-3, smooth=True))
             assert s2.from_cache
             cached.append(dt)
-        # The floor of a cached load: hashing the text file (content key).
+        touched = []
+        for _ in range(args.repeat):
+            os.utime(path)  # same content, new status: must be hashed
+            dt, s3 = timed(lambda: load_series(path, 1e-3, smooth=True))
+            assert s3.from_cache
+            touched.append(dt)
+        # The floor of a cached load after a change of status: hashing the text.
         t_hash = statistics.median(timed(lambda: digest_file(path))[0]
                                    for _ in range(args.repeat))
         assert np.array_equal(s.values, s2.values, equal_nan=True)
@@ -96,14 +110,17 @@ def main(argv=None) -> int:
     t_first = statistics.median(first)
     t_forced = statistics.median(forced)
     t_cached = statistics.median(cached)
+    t_touched = statistics.median(touched)
     ratio = t_first / t_cached
     print(f"data file: {args.lines:,} lines, {size / 1e6:.1f} MB, format {args.format}; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
     print(f"first load  (no cache: parse+smooth+write): {t_first * 1e3:8.1f} ms "
           f"(median of {args.repeat}; target <= 3000 ms)")
     print(f"forced rebuild (-F)                       : {t_forced * 1e3:8.1f} ms")
-    print(f"cached load (hash+read+verify cache)      : {t_cached * 1e3:8.1f} ms "
-          f"(of which hashing the text file {t_hash * 1e3:.1f} ms)")
+    print(f"cached load (unchanged file: read+verify) : {t_cached * 1e3:8.1f} ms")
+    print(f"cached load after touch (hash+read+verify): {t_touched * 1e3:8.1f} ms "
+          f"(hashing the text file alone {t_hash * 1e3:.1f} ms; "
+          f"{t_first / t_touched:.1f}x faster than the first load)")
     print(f"speed-up: {ratio:.1f}x (target >= 20x)")
     ok = t_first <= 3.0 and ratio >= 20
     print("targets met" if ok else "TARGETS MISSED")

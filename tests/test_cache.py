@@ -451,3 +451,48 @@ def test_concurrent_processes_share_one_valid_cache(tmp_path, force):
     np.testing.assert_array_equal(s.values, gaussian_smooth(y))
     leftovers = [p.name for p in beside(path, "gauss2").parent.iterdir()]
     assert leftovers == [beside(path, "gauss2").name]
+
+
+def test_unchanged_status_skips_hashing_and_any_change_rehashes(tmp_path, monkeypatch):
+    """A cache entry whose recorded file status proves the file unchanged is
+    used without hashing; a rewrite with the same size and mtime changes the
+    ctime and is detected by the content hash."""
+    import time as _time
+
+    from qfit.data import cache as cache_module
+    from qfit.data import load_series
+
+    path = tmp_path / "d.txt"
+    path.write_text("1\n2\n3\n")
+    real_ns = _time.time_ns
+    # pretend the first load happens 10 s after the file was written (not racy)
+    monkeypatch.setattr(cache_module.time, "time_ns", lambda: real_ns() + 10_000_000_000)
+    assert not load_series(path, 0.1).from_cache
+    hashed = []
+    real_digest = cache_module.digest_file
+    monkeypatch.setattr(cache_module, "digest_file",
+                        lambda p: hashed.append(p) or real_digest(p))
+    again = load_series(path, 0.1)
+    assert again.from_cache and hashed == [] and list(again.values) == [1, 2, 3]
+
+    stat = path.stat()
+    path.write_text("4\n5\n6\n")
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert path.stat().st_size == stat.st_size and path.stat().st_mtime_ns == stat.st_mtime_ns
+    changed = load_series(path, 0.1)
+    assert hashed == [path]
+    assert not changed.from_cache and list(changed.values) == [4, 5, 6]
+
+
+def test_racy_status_is_not_trusted(tmp_path, monkeypatch):
+    from qfit.data import cache as cache_module
+    from qfit.data import load_series
+
+    path = tmp_path / "d.txt"
+    path.write_text("1\n2\n")
+    assert not load_series(path, 0.1).from_cache  # status taken right after writing: racy
+    hashed = []
+    real_digest = cache_module.digest_file
+    monkeypatch.setattr(cache_module, "digest_file",
+                        lambda p: hashed.append(p) or real_digest(p))
+    assert load_series(path, 0.1).from_cache and hashed == [path]

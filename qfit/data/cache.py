@@ -11,6 +11,19 @@ Key
 * :data:`FORMAT_VERSION` of the cache layout and of the processing code.
 
 The key is stored in the HDF5 file's attributes and compared on every load.
+
+Skipping the hash when the file provably did not change
+-------------------------------------------------------
+Hashing the text is most of the cost of a cached load.  Each entry also
+records the data file's status (size, mtime, ctime, inode, device) as taken
+just before the file was read, and the time it was taken.  If the status is
+unchanged *and* both the mtime and the ctime were at least
+:data:`RACY_MARGIN_NS` older than that moment, the content cannot have
+changed since it was hashed: every write, ``touch`` or ``os.utime`` sets the
+ctime to the current time, which then differs from the recorded one.  (A file
+modified within the margin before it was read is "racy", as git calls it,
+and is always hashed.)  Any difference in status means the content is
+hashed and compared as usual: the key stays the content digest.
 A CRC-32 of the stored values guards against corruption inside the data
 block (the values are read with a plain file read at the dataset's offset,
 which releases the GIL so the content hash runs in parallel); a file HDF5 cannot open, with missing attributes or a wrong shape or
@@ -39,6 +52,7 @@ import json
 import logging
 import os
 import tempfile
+import time
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -54,6 +68,9 @@ __all__ = [
 log = logging.getLogger("qfit.data")
 
 FORMAT_VERSION = 1
+#: a recorded status is trusted only if mtime and ctime were this much older
+#: than the moment the status was taken (coarse timestamps, clock steps)
+RACY_MARGIN_NS = 2_000_000_000
 CACHE_SUBDIR = ".qfit-cache"
 ENV_CACHE_DIR = "QFIT_CACHE_DIR"
 
@@ -219,9 +236,23 @@ def _checksum(values: np.ndarray) -> int:
     return zlib.crc32(np.ascontiguousarray(values, dtype="<f8").view(np.uint8))
 
 
+def file_status(path) -> tuple[list[int], int]:
+    """(size, mtime_ns, ctime_ns, inode, device) of ``path`` and when it was taken."""
+    st = os.stat(path)
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev], time.time_ns()
+
+
+def status_proves_unchanged(stored, taken_ns: int, current) -> bool:
+    """True if the recorded status shows the file cannot have changed since."""
+    if stored is None or list(stored) != list(current):
+        return False
+    _, mtime, ctime, _, _ = stored
+    return mtime < taken_ns - RACY_MARGIN_NS and ctime < taken_ns - RACY_MARGIN_NS
+
+
 def _read_one(target: Path, options: str, size: int):
-    """``(values, digest)`` from ``target`` if its options and source size
-    match; None if it is absent or stale.
+    """``(values, digest, stored status, status time)`` from ``target`` if its
+    options and source size match; None if it is absent or stale.
 
     Raises CorruptCache for a file that is present but unusable.
     """
@@ -252,6 +283,9 @@ def _read_one(target: Path, options: str, size: int):
             if dataset.ndim != 1 or dataset.dtype != np.float64:
                 raise CorruptCache(f"values have shape {dataset.shape} and "
                                    f"type {dataset.dtype}")
+            stored_status = (json.loads(_text(attrs["source_status"]))
+                             if "source_status" in attrs else None)
+            status_ns = int(attrs["source_status_ns"]) if "source_status_ns" in attrs else 0
             offset = _raw_offset(dataset)
             values = dataset[()] if offset is None else None
             count = dataset.shape[0]
@@ -265,7 +299,7 @@ def _read_one(target: Path, options: str, size: int):
         raise CorruptCache(f"{type(exc).__name__}: {exc}") from None
     if _checksum(values) != checksum:
         raise CorruptCache("checksum mismatch in the stored values")
-    return values, digest
+    return values, digest, stored_status, status_ns
 
 
 def _raw_offset(dataset) -> int | None:
@@ -301,7 +335,8 @@ def _text(value) -> str:
 
 
 def _entries(path, key: CacheKey, size: int, env):
-    """Usable ``(values, digest, target)`` entries for ``path`` (any digest)."""
+    """Usable ``(values, digest, target, status, status_ns)`` entries for
+    ``path`` (any digest)."""
     found = []
     for target in cache_candidates(path, key.variant, env):
         try:
@@ -313,7 +348,7 @@ def _entries(path, key: CacheKey, size: int, env):
             log.debug("cannot read cache %s: %s", target, exc)
             continue
         if entry is not None:
-            found.append((entry[0], entry[1], target))
+            found.append((entry[0], entry[1], target, entry[2], entry[3]))
     return found
 
 
@@ -323,26 +358,30 @@ def read_cache(path, key: CacheKey, env=None) -> tuple[np.ndarray, Path] | None:
     A corrupt cache file is logged as a warning and skipped (the caller
     rebuilds and overwrites it).
     """
-    for values, digest, target in _entries(path, key, key.size, env):
+    for values, digest, target, _, _ in _entries(path, key, key.size, env):
         if digest == key.digest:
             return values, target
     return None
 
 
 def lookup(path, key: CacheKey, env=None):
-    """Hash ``path`` and find its cache entry at the same time.
+    """Find the cache entry of ``path``.
 
     ``key`` gives the processing options (its digest and size are ignored).
-    Returns ``(values, target, full_key)`` on a hit, None on a miss.  The
-    file is hashed in background threads while the candidate cache files are
-    read and checksummed, which is most of the cost of a cached load.
-    OSError from reading ``path`` propagates.
+    Returns ``(values, target, full_key)`` on a hit, None on a miss.  An
+    entry whose recorded file status proves the file unchanged (see the
+    module docstring) is used without hashing; otherwise the file is hashed
+    in background threads while the candidate cache files are read and
+    checksummed.  OSError from reading ``path`` propagates.
     """
-    pending = start_digest(path)
-    size = os.stat(path).st_size
+    status, _ = file_status(path)
+    size = status[0]
     entries = _entries(path, key, size, env)
-    digest, size = pending()
-    for values, stored, target in entries:
+    for values, stored, target, stored_status, status_ns in entries:
+        if status_proves_unchanged(stored_status, status_ns, status):
+            return values, target, replace(key, digest=stored, size=size)
+    digest, size = digest_file(path)
+    for values, stored, target, _, _ in entries:
         if stored == digest:
             return values, target, replace(key, digest=digest, size=size)
     return None
@@ -372,7 +411,8 @@ def _current_umask() -> int:
 _UMASK = _current_umask()
 
 
-def _write_one(target: Path, key: CacheKey, values: np.ndarray, source) -> None:
+def _write_one(target: Path, key: CacheKey, values: np.ndarray, source,
+               status=None) -> None:
     tmp = _make_temp(target.parent, target.name)
     try:
         with _h5file(tmp, "w") as fh:
@@ -382,6 +422,9 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, source) -> None:
             fh.attrs["source_size"] = key.size
             fh.attrs["source_path"] = str(source)
             fh.attrs["values_crc32"] = _checksum(values)
+            if status is not None:
+                fh.attrs["source_status"] = json.dumps(status[0])
+                fh.attrs["source_status_ns"] = status[1]
             fh.create_dataset("values", data=np.asarray(values, dtype=np.float64))
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; share like a normal file
         os.replace(tmp, target)
@@ -393,8 +436,10 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, source) -> None:
         raise
 
 
-def write_cache(path, key: CacheKey, values: np.ndarray, env=None) -> Path | None:
+def write_cache(path, key: CacheKey, values: np.ndarray, env=None,
+                status=None) -> Path | None:
     """Store ``values`` in the first writable candidate; return where, or None.
+    ``status`` is :func:`file_status` taken before the file was read.
 
     Never raises for I/O problems: if no location can be written a warning is
     logged and None returned.
@@ -402,7 +447,7 @@ def write_cache(path, key: CacheKey, values: np.ndarray, env=None) -> Path | Non
     failures = []
     for target in cache_candidates(path, key.variant, env):
         try:
-            _write_one(target, key, values, path)
+            _write_one(target, key, values, path, status)
         except Exception as exc:  # OSError, or h5py errors while writing
             log.debug("cannot write cache %s: %s", target, exc)
             failures.append(f"{target.parent}: {exc}")

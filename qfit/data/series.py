@@ -122,6 +122,10 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
             log.debug("loaded %s from cache %s", path, where)
             return Series(_readonly(values), sample_time, path, smooth, True)
 
+    try:
+        status = _cache.file_status(path)
+    except OSError:
+        status = None  # read_bytes reports it
     data = read_bytes(path)
     key = key_for(_cache.digest_bytes(data), len(data))  # what we actually parse
     report = _scaled(progress, *_P_PARSE)
@@ -133,7 +137,7 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
         values = gaussian_smooth(values, sigma, TRUNCATE)
         if progress is not None:
             progress(_P_SMOOTH)
-    where = _cache.write_cache(path, key, values)
+    where = _cache.write_cache(path, key, values, status=status)
     if where is not None:
         log.debug("wrote cache %s for %s", where, path)
     if progress is not None:
