@@ -57,6 +57,14 @@ def test_quiet_prints_nothing(fitted, tmp_path):
     assert out.returncode == 0 and out.stdout == "" and out.stderr == ""
 
 
+def test_verbose_adds_kkt_columns(fitted, tmp_path):
+    folder, _ = fitted
+    out = run_qfit(folder / "fit.qfp", "-v", "-o", tmp_path, check=True)
+    header, first = out.stdout.splitlines()[:2]
+    assert header.split()[-4:] == ["kkt", "merit", "wt.", "failed"]
+    assert len(first.split()) == 9
+
+
 def test_iteration_limit_gives_exit_3_and_marked_results(fitted, tmp_path):
     folder, _ = fitted
     out = run_qfit(folder / "fit.qfp", "-i", "1", "-q", "-o", tmp_path)
@@ -125,6 +133,7 @@ def test_project_error_shows_position_and_caret(tmp_path):
 
 
 def test_unknown_model_lists_available_ones(tmp_path):
+    make_data(tmp_path, oscillator_text())
     (tmp_path / "p.qfp").write_text(oscillator_text().replace("DeadZoneOscillator", "DeadZoneOsc"))
     out = run_qfit("check", tmp_path / "p.qfp")
     assert out.returncode == 2

@@ -64,6 +64,16 @@ def test_listing_a2_parses():
     assert all(b > a for a, b in zip(grid, grid[1:]))
 
 
+def test_listing_a2_names_match_the_small_powertrain_model():
+    from qfit.bind import load_model_for
+
+    project = load_project(FIXTURES / "listing_a2.qfp", check_files=False)
+    model = load_model_for(project)
+    assert set(model.states) == {s.name for s in project.states}
+    assert set(model.params) == {p.name for p in project.params}
+    assert set(model.outputs) == {o.name for o in project.outputs}
+
+
 def test_listing_a2_needs_its_data_files():
     err = error_of((FIXTURES / "listing_a2.qfp").read_text(), check_files=True)
     assert "data file of control 'u_M_mot' not found" in err.detail

@@ -54,12 +54,16 @@ def check_options(args) -> None:
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
 
 
-def iteration_line(info) -> str:
-    return (f"{info.iteration:4d}  {info.objective:13.6e}  {info.infeasibility:10.3e}  "
+def iteration_line(info, verbose: bool = False) -> str:
+    line = (f"{info.iteration:4d}  {info.objective:13.6e}  {info.infeasibility:10.3e}  "
             f"{info.step_norm:10.3e}  {info.step_length:7.4f}  {info.n_active:6d}")
+    if verbose:
+        line += f"  {info.kkt:10.3e}  {info.merit_weight:10.3e}  {info.failed_trials:6d}"
+    return line
 
 
-ITERATION_HEADER = (" it     objective      infeas.   step norm    alpha  active")
+ITERATION_HEADER = " it     objective      infeas.   step norm    alpha  active"
+VERBOSE_HEADER = "         kkt  merit wt.  failed"
 
 
 def format_estimates(result) -> str:
@@ -123,8 +127,8 @@ def run(args, progress_factory) -> int:
 
     def on_iteration(info):
         if info.iteration == 0:
-            out.write(ITERATION_HEADER + "\n")
-        out.write(iteration_line(info) + "\n")
+            out.write(ITERATION_HEADER + (VERBOSE_HEADER if args.verbose else "") + "\n")
+        out.write(iteration_line(info, args.verbose) + "\n")
         out.flush()
 
     result = fit_problem(problem, options, restart=restart,
