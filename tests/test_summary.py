@@ -1,0 +1,193 @@
+"""PROJECT.yaml: content, determinism, agreement with PROJECT.m (read by
+Octave and by our own .m parser), written for unconverged fits too."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from qfit.io.matlab import format_matlab
+from qfit.io.summary import (FORMAT, SummaryError, format_summary, parse_matlab, read_summary,
+                             result_from_summary, summary_dict)
+from resultkit import fit, synthetic_result, write_project
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """One converged fit of the small oscillator: (project path, results folder)."""
+    folder = tmp_path_factory.mktemp("summary")
+    project = write_project(folder)
+    assert fit(project, "-o", folder / "out") == 0
+    return project, folder / "out"
+
+
+def test_fit_writes_yaml_beside_m(fitted):
+    project, out = fitted
+    data = yaml.safe_load((out / "osc.yaml").read_text())
+    assert data["format"] == FORMAT
+    assert data["project"] == "osc.qfp" and data["model"] == "DeadZoneOscillator"
+    assert data["converged"] is True and data["status"] == "converged"
+    from qfit import __version__
+    assert data["version"] == __version__
+    assert list(data["params"]) == ["k", "c", "d"]
+    k = data["params"]["k"]
+    assert abs(k["value"] - 4.0) < 10 * k["std"] + 1e-3 and k["std"] > 0
+    assert k["ci"][0] < k["value"] < k["ci"][1]
+    assert k["fixed"] is False and k["at_bound"] is False
+    assert data["params"]["d"]["fixed"] is True
+    assert set(data["delays"]) == set(data["offsets"]) == {"position", "spring_force"}
+    assert data["outputs"]["position"]["used"] is True
+    assert data["outputs"]["spring_force"]["used"] is False
+    n = data["outputs"]["position"]["n"]
+    l2 = data["outputs"]["position"]["weighted_l2"]
+    assert data["outputs"]["position"]["weighted_l2_per_sample"] == pytest.approx(l2 / n ** 0.5)
+    assert data["options"] == {"integrator_tol": 1e-8, "kkt_tol": 1e-6, "levenberg": 0.0,
+                               "max_iter": 100}
+    names = data["covariance_names"]
+    assert names == ["x", "k", "c", "delay(position)", "offset(position)"]
+    assert len(data["correlation"]) == len(names)
+    assert all(row[i] == pytest.approx(1.0) for i, row in enumerate(data["correlation"]))
+
+
+def test_yaml_is_deterministic_and_has_no_paths(fitted, tmp_path):
+    project, out = fitted
+    assert fit(project, "-o", tmp_path) == 0
+    first, second = (out / "osc.yaml").read_bytes(), (tmp_path / "osc.yaml").read_bytes()
+    assert first == second
+    text = first.decode()
+    assert str(project.parent) not in text and str(tmp_path) not in text
+    assert "/tmp" not in text
+    assert not re.search(r"\d{4}-\d\d-\d\d|\d\d:\d\d:\d\d", text)  # no dates or times
+
+
+def test_m_and_yaml_agree_through_our_parser(fitted):
+    _, out = fitted
+    from_m, from_yaml = read_summary(out / "osc.m"), read_summary(out / "osc.yaml")
+    assert from_m == from_yaml
+
+
+def _octave_json(m_file):
+    script = f"source('{m_file}'); disp(jsonencode(qfit));"
+    done = subprocess.run(["octave", "--no-gui", "--quiet", "--no-window-system", "--eval",
+                           script], capture_output=True, text=True, timeout=120)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    assert lines, f"octave printed no JSON:\n{done.stdout}\n{done.stderr}"
+    return json.loads(lines[-1])
+
+
+def _same(octave_value, yaml_value):
+    """Octave's jsonencode writes NaN and Inf as null and [] for an undefined value."""
+    if yaml_value is None:
+        return octave_value in (None, [])
+    if isinstance(yaml_value, float) and not math.isfinite(yaml_value):
+        return octave_value is None
+    if isinstance(yaml_value, bool):
+        return octave_value is yaml_value
+    if isinstance(yaml_value, list):
+        return (isinstance(octave_value, list) and len(octave_value) == len(yaml_value)
+                and all(_same(a, b) for a, b in zip(octave_value, yaml_value)))
+    return octave_value == yaml_value  # 17 significant digits: exact round trip
+
+
+@pytest.mark.skipif(shutil.which("octave") is None, reason="octave is not installed")
+def test_octave_reads_the_m_file_as_the_yaml_says(fitted, tmp_path):
+    _, out = fitted
+    # a second case with quotes in strings, Inf bounds, fixed entries, undefined
+    # statistics, a name MATLAB must clean, null directions
+    synthetic = synthetic_result(with_trajectory=False)
+    (tmp_path / "syn.m").write_text(format_matlab(synthetic))
+    (tmp_path / "syn.yaml").write_text(format_summary(synthetic))
+    for m_file, yaml_file in ((out / "osc.m", out / "osc.yaml"),
+                              (tmp_path / "syn.m", tmp_path / "syn.yaml")):
+        octave = _octave_json(m_file)
+        data = yaml.safe_load(yaml_file.read_text())
+        compared = 0
+        for key in ("project", "model", "version", "status", "message", "converged",
+                    "iterations", "objective", "chi2", "n_residuals", "n_estimated", "dof",
+                    "variance_factor", "variance_factor_applied", "goodness_of_fit",
+                    "confidence_level"):
+            assert _same(octave[key], data[key]), (m_file, key, octave[key], data[key])
+            compared += 1
+        for key, value in data["options"].items():
+            assert _same(octave["options"][key], value)
+        for group in ("params", "states", "delays", "offsets", "outputs"):
+            by_name = {entry["name"]: entry for entry in octave[group].values()}
+            assert list(by_name) == list(data[group]), (m_file, group)
+            for name, entry in data[group].items():
+                for field, value in entry.items():
+                    assert _same(by_name[name][field], value), (m_file, group, name, field,
+                                                                by_name[name][field], value)
+                    compared += 1
+        for key in ("covariance", "correlation"):
+            matrix = octave[key]
+            if len(data[key]) == 1:  # jsonencode writes a 1x1 matrix as a number
+                matrix = [[matrix]]
+            assert _same(matrix, data[key])
+        names = octave["covariance_names"]
+        assert _same(names if isinstance(names, list) else [names], data["covariance_names"])
+        assert _same(octave["null_directions"], data["null_directions"])
+        assert compared > 50
+
+
+def test_synthetic_round_trips_through_both_formats():
+    result = synthetic_result(with_trajectory=False)
+    expected = summary_dict(result)
+    assert yaml.safe_load(format_summary(result)) == expected
+    from_m = parse_matlab(format_matlab(result))
+    assert from_m == expected
+    assert from_m["message"] == "converged: it's the 'KKT' measure"
+    assert from_m["params"]["d-zone"]["fixed"] is True
+    assert from_m["states"]["x"]["bounds"] == [-5.0, math.inf]
+    assert from_m["variance_factor"] is None and from_m["goodness_of_fit"] is None
+    assert from_m["null_directions"] == [["k", "c"]]
+    # and back to a FitResult (what qfit plot uses)
+    again = result_from_summary(expected)
+    assert again.estimate("k").value == result.estimate("k").value
+    assert again.estimate("delay(position)").at_bound is True
+    assert again.covariance_names == result.covariance_names
+    assert (again.correlation == result.correlation).all()
+    assert format_summary(again) == format_summary(result)
+
+
+def test_no_unknowns_and_one_unknown():
+    from dataclasses import replace
+
+    import numpy as np
+
+    result = synthetic_result(with_trajectory=False)
+    empty = replace(result, covariance_names=(), covariance=np.zeros((0, 0)),
+                    correlation=np.zeros((0, 0)), null_directions=())
+    assert parse_matlab(format_matlab(empty)) == summary_dict(empty)
+    one = replace(result, covariance_names=("k",), covariance=np.array([[2e-6]]),
+                  correlation=np.array([[1.0]]), null_directions=(("k",),))
+    parsed = parse_matlab(format_matlab(one))
+    assert parsed == summary_dict(one)
+    assert parsed["covariance"] == [[2e-6]] and parsed["null_directions"] == [["k"]]
+
+
+def test_unconverged_fit_writes_yaml_marked(tmp_path):
+    project = write_project(tmp_path, k_init=6.0, c_init=0.1)
+    assert fit(project, "-i", "1") == 3
+    data = read_summary(tmp_path / "osc.yaml")
+    assert data["converged"] is False and data["status"] != "converged"
+    assert read_summary(tmp_path / "osc.m") == data
+
+
+@pytest.mark.parametrize("text, suffix", [
+    ("not: [valid", ".yaml"), ("a: 1\n", ".yaml"), ("qfit.x = ;\n", ".m"),
+    ("disp(1);\n", ".m"), ("", ".m"),
+])
+def test_unreadable_result_files(tmp_path, text, suffix):
+    path = tmp_path / f"r{suffix}"
+    path.write_text(text)
+    with pytest.raises(SummaryError) as info:
+        read_summary(path)
+    assert str(path) in str(info.value) and info.value.exit_status == 2
+    with pytest.raises(SummaryError, match="not found"):
+        read_summary(tmp_path / "missing.yaml")
