@@ -25,15 +25,13 @@ sign_end are post-switch, while dense output at t1 gives the pre-switch
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from qfit.errors import ModelError
 from qfit.integrate.control import StepSizeController, initial_step, scaled_error_norm
 from qfit.integrate.rkf45 import FD_STEP, BatchRHS, direction_eps, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
-from qfit.integrate.switches import TIME_FD, SwitchContext, brent_roots, fire_switch
+from qfit.integrate.switches import TIME_FD, SwitchContext, brent_roots, fire_switches
 from qfit.integrate.tableau import interpolant_weights
 
 #: consecutive switches of one trajectory closer than this (times the interval
@@ -44,33 +42,82 @@ MAX_BURST = 64
 SIMULTANEOUS = 1e-11
 
 
-@dataclass
 class _Store:
-    """Accepted pieces, appended per iteration, for dense output."""
-    traj: list = field(default_factory=list)
-    t: list = field(default_factory=list)
-    h: list = field(default_factory=list)
-    sign: list = field(default_factory=list)
-    V: list = field(default_factory=list)
-    VD: list = field(default_factory=list)
+    """Accepted pieces for dense output, written into preallocated blocks.
+
+    Per piece: trajectory, start time, length, modes, and the interpolation
+    data V = (y_k, h k1, y_k+1, h k1_new, eta_3/5) (5, nx) and for
+    sensitivities VD (5, nx, nd).  Blocks of ``cap`` pieces are filled in
+    order (no per-step stacking); :meth:`arrays` joins them once."""
+
+    def __init__(self, nx, nsw, nd, N):
+        self.nx, self.nsw, self.nd = nx, nsw, nd
+        self.cap = max(4096, 16 * N)
+        self.traj, self.t, self.h, self.sign = [], [], [], []
+        self.V, self.VD = [], []
+        self.fill = self.cap  # no block yet
+        self.n = 0
+
+    def _block(self):
+        self.V.append(np.empty((self.cap, 5, self.nx)))
+        if self.nd:
+            self.VD.append(np.empty((self.cap, 5, self.nx, self.nd)))
+        self.fill = 0
 
     def add(self, traj, t, h, sign, x, k1, x5, k1n, x35, D, KD1, D5, KD1n, D35):
         keep = h > 0
-        if not keep.any():
-            return
         if not keep.all():
+            if not keep.any():
+                return
             sel = np.flatnonzero(keep)
             traj, t, h, sign = traj[sel], t[sel], h[sel], sign[:, sel]
             x, k1, x5, k1n, x35 = (a[:, sel] for a in (x, k1, x5, k1n, x35))
             if D is not None:
                 D, KD1, D5, KD1n, D35 = (a[:, :, sel] for a in (D, KD1, D5, KD1n, D35))
-        self.traj.append(traj)
-        self.t.append(t)
-        self.h.append(h)
-        self.sign.append(sign)
-        self.V.append(np.stack([x, h * k1, x5, h * k1n, x35]).transpose(2, 0, 1))
-        if D is not None:
-            self.VD.append(np.stack([D, h * KD1, D5, h * KD1n, D35]).transpose(3, 0, 1, 2))
+        # copies: t and sign may be the integrator's working arrays
+        self.traj.append(np.array(traj, dtype=np.int64))
+        self.t.append(np.array(t))
+        self.h.append(np.array(h))
+        self.sign.append(np.array(sign))
+        n = traj.size
+        a = 0
+        while a < n:
+            if self.fill == self.cap:
+                self._block()
+            m = min(n - a, self.cap - self.fill)
+            f = self.fill
+            Vb = self.V[-1][f:f + m]
+            hh = h[a:a + m, None]
+            Vb[:, 0] = x[:, a:a + m].T
+            np.multiply(k1[:, a:a + m].T, hh, out=Vb[:, 1])
+            Vb[:, 2] = x5[:, a:a + m].T
+            np.multiply(k1n[:, a:a + m].T, hh, out=Vb[:, 3])
+            Vb[:, 4] = x35[:, a:a + m].T
+            if D is not None:
+                Wb = self.VD[-1][f:f + m]
+                hh = hh[:, :, None]
+                Wb[:, 0] = D[:, :, a:a + m].transpose(2, 0, 1)
+                np.multiply(KD1[:, :, a:a + m].transpose(2, 0, 1), hh, out=Wb[:, 1])
+                Wb[:, 2] = D5[:, :, a:a + m].transpose(2, 0, 1)
+                np.multiply(KD1n[:, :, a:a + m].transpose(2, 0, 1), hh, out=Wb[:, 3])
+                Wb[:, 4] = D35[:, :, a:a + m].transpose(2, 0, 1)
+            self.fill += m
+            self.n += m
+            a += m
+
+    def arrays(self):
+        """(V, VD) of all pieces in storage order (VD None without directions)."""
+        def join(blocks):
+            if not blocks:
+                return None
+            last = self.fill
+            if len(blocks) == 1:
+                return blocks[0][:last]
+            return np.concatenate(blocks[:-1] + [blocks[-1][:last]])
+        V = join(self.V)
+        if V is None:
+            V = np.zeros((0, 5, self.nx))
+        return V, join(self.VD)
 
 
 def _as_batch(name, value, rows, n):
@@ -136,238 +183,339 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     else:
         side = np.zeros((0, N))
         sign = np.zeros((0, N))
-    t = t0.copy()
     X = x0.copy()
-    K1, KD1 = rhs(all_cols, t, X, D, sign)
-    h = initial_step(K1, X, lambda hh: rhs(all_cols, t + hh, X + hh * K1, None, sign)[0],
+    K1, KD1 = rhs(all_cols, t0, X, D, sign)
+    h = initial_step(K1, X, lambda hh: rhs(all_cols, t0 + hh, X + hh * K1, None, sign)[0],
                      span, rtol, atol)
-    active = span > 0
     attempts = np.zeros(N, dtype=np.int64)
     accepted_steps = np.zeros(N, dtype=np.int64)
-    last_event = np.full(N, -np.inf)
-    burst = np.zeros(N, dtype=np.int64)
-    events = []
-    store = _Store() if dense else None
+    ev_traj, ev_t, ev_sw = [], [], []
+    store = _Store(nx, nsw, nd, N) if dense else None
 
-    while True:
-        act = np.flatnonzero(active)
-        if act.size == 0:
-            break
-        ta, ha = t[act], h[act]
-        target = t1[act]
+    # The running trajectories live in compact working arrays (columns w of
+    # the full arrays); they are written back and compacted only when some
+    # finish.  Per-trajectory arithmetic is the same whatever the batch.
+    w = np.flatnonzero(span > 0)
+    tw, hw = t0[w], h[w]
+    Xw, K1w, sw, sidew = X[:, w], K1[:, w], sign[:, w], side[:, w]
+    Dw = KD1w = None
+    if nd:
+        Dw, KD1w = D[:, :, w], KD1[:, :, w]
+    t1w, hminw, scalew, simw = t1[w], h_min_arr[w], span_scale[w], sim_tol[w]
+    attw = np.zeros(w.size, dtype=np.int64)
+    accw = np.zeros(w.size, dtype=np.int64)
+    lastw = np.full(w.size, -np.inf)
+    burstw = np.zeros(w.size, dtype=np.int64)
+
+    def sel(a, idx):
+        return a if (a is None or idx is None) else a[..., idx]
+
+    while w.size:
+        n = w.size
+        ta = tw
         if breakpoints.size:
             # end steps at kinks of the controls (sample times)
             nxt = np.searchsorted(breakpoints, ta, side="right")
             bp = breakpoints[np.minimum(nxt, breakpoints.size - 1)]
-            target = np.where((nxt < breakpoints.size) & (bp < target), bp, target)
+            target = np.where((nxt < breakpoints.size) & (bp < t1w), bp, t1w)
+        else:
+            target = t1w
         remaining = target - ta
-        land = ha * (1.0 + 1e-6) >= remaining
-        ha = np.where(land, remaining, ha)
-        finish = land & (target == t1[act])
-        Xa, K1a, sa = X[:, act], K1[:, act], sign[:, act]
-        Da = KD1a = None
-        if nd:
-            Da, KD1a = D[:, :, act], KD1[:, :, act]
-        x5, D5, est, x35, D35 = rk_step(rhs, act, ta, ha, Xa, K1a, Da, KD1a, sa)
-        err = scaled_error_norm(est, Xa, x5, rtol, atol)
+        land = hw * (1.0 + 1e-6) >= remaining
+        ha = np.where(land, remaining, hw)
+        finish = (land & (target == t1w)) if breakpoints.size else land
+        x5, D5, est, x35, D35 = rk_step(rhs, w, ta, ha, Xw, K1w, Dw, KD1w, sw)
+        err = scaled_error_norm(est, Xw, x5, rtol, atol)
         acc = err <= 1.0
         finite = np.isfinite(err)
         if not finite.all():
             acc &= finite
             err = np.where(finite, err, np.inf)
         fac = controller.factor(err, acc)
-        attempts[act] += 1
-        over = attempts[act] > max_steps
+        attw += 1
+        over = attw > max_steps
         if over.any():
             k = int(np.flatnonzero(over)[0])
-            fail(IntegrationStatus.MAX_STEPS, act[k], ta[k], max_steps=max_steps)
+            fail(IntegrationStatus.MAX_STEPS, w[k], ta[k], max_steps=max_steps)
         h_next = ha * fac
-        rej = ~acc
-        if rej.any():
-            small = rej & (h_next < h_min_arr[act])
+        all_acc = bool(acc.all())
+        if not all_acc:
+            rej = ~acc
+            small = rej & (h_next < hminw)
             if small.any():
                 k = int(np.flatnonzero(small)[0])
-                if not np.isfinite(Xa[:, k]).all() or not finite[k]:
-                    fail(IntegrationStatus.NOT_FINITE, act[k], ta[k])
-                fail(IntegrationStatus.STEP_UNDERFLOW, act[k], ta[k], h=h_next[k],
-                     h_min=h_min_arr[act[k]])
-            h[act[rej]] = h_next[rej]
-        if not acc.any():
-            continue
+                if not np.isfinite(Xw[:, k]).all() or not finite[k]:
+                    fail(IntegrationStatus.NOT_FINITE, w[k], ta[k])
+                fail(IntegrationStatus.STEP_UNDERFLOW, w[k], ta[k], h=h_next[k],
+                     h_min=hminw[k])
+            hw = np.where(rej, h_next, hw)
+            if not acc.any():
+                continue
 
         # ---- accepted steps ------------------------------------------------
-        ia = np.flatnonzero(acc)
-        cols = act[ia]
-        tb = np.where(land[ia], target[ia], ta[ia] + ha[ia])
-        hb = ha[ia]
-        xa, k1a, x5a, x35a, sab = Xa[:, ia], K1a[:, ia], x5[:, ia], x35[:, ia], sa[:, ia]
-        Dq = KDq = D5a = D35a = None
-        if nd:
-            Dq, KDq, D5a, D35a = Da[:, :, ia], KD1a[:, :, ia], D5[:, :, ia], D35[:, :, ia]
-        k1n, KD1n = rhs(cols, tb, x5a, D5a, sab)
-        crossing = np.zeros(ia.size, dtype=bool)
+        # ia: positions (in w) of the accepted steps, None for all of them
+        ia = None if all_acc else np.flatnonzero(acc)
+        cols = w if ia is None else w[ia]
+        ta_a, ha_a = sel(ta, ia), sel(ha, ia)
+        tb = np.where(sel(land, ia), sel(target, ia), ta_a + ha_a)
+        hb = ha_a
+        xa, k1a, x5a, x35a, sab = sel(Xw, ia), sel(K1w, ia), sel(x5, ia), sel(x35, ia), sel(sw, ia)
+        Dq, KDq, D5a, D35a = sel(Dw, ia), sel(KD1w, ia), sel(D5, ia), sel(D35, ia)
+        u_b = rhs.controls(tb)
+        k1n, KD1n = rhs(cols, tb, x5a, D5a, sab, u=u_b)
+        any_cross = False
         if nsw:
             # sign check at the step end and at tau = 3/5, where the dense
             # output equals eta_3/5 exactly: catches many double crossings
-            tmid = ta[ia] + 0.6 * hb
-            sig = model.eval_switch(tb, x5a, p[:, cols], rhs.controls(tb))
-            sig_mid = model.eval_switch(tmid, x35a, p[:, cols], rhs.controls(tmid))
-            side_a = side[:, cols]
+            tmid = ta_a + 0.6 * hb
+            pa = rhs.select(cols)[0]
+            sig = model.eval_switch(tb, x5a, pa, u_b)
+            sig_mid = model.eval_switch(tmid, x35a, pa, rhs.controls(tmid))
+            side_a = sel(sidew, ia)
             off_mid = sig_mid * side_a < 0
             cross = (sig * side_a < 0) | off_mid
             crossing = cross.any(axis=0)
+            any_cross = bool(crossing.any())
+        hn_a = sel(h_next, ia)
+        fin_a = sel(finish, ia)
 
-        plain = np.flatnonzero(~crossing)
-        if plain.size:
-            c = cols[plain]
-            t[c] = tb[plain]
-            X[:, c] = x5a[:, plain]
-            K1[:, c] = k1n[:, plain]
-            if nd:
-                D[:, :, c] = D5a[:, :, plain]
-                KD1[:, :, c] = KD1n[:, :, plain]
-            h[c] = h_next[ia[plain]]
-            accepted_steps[c] += 1
-            active[c] = ~finish[ia[plain]]
+        if not any_cross:
+            # every accepted step is plain
             if store is not None:
-                sel = (lambda a: None if a is None else a[..., plain])
-                store.add(c, ta[ia[plain]], hb[plain], sab[:, plain], xa[:, plain], k1a[:, plain],
-                          x5a[:, plain], k1n[:, plain], x35a[:, plain], sel(Dq), sel(KDq),
-                          sel(D5a), sel(KD1n), sel(D35a))
-        if not crossing.any():
-            continue
+                store.add(cols, ta_a, hb, sab, xa, k1a, x5a, k1n, x35a, Dq, KDq, D5a, KD1n, D35a)
+            if ia is None:
+                tw, Xw, K1w, hw = tb, x5a, k1n, hn_a
+                if nd:
+                    Dw, KD1w = D5a, KD1n
+                accw += 1
+            else:
+                tw[ia] = tb
+                Xw[:, ia] = x5a
+                K1w[:, ia] = k1n
+                hw[ia] = hn_a
+                if nd:
+                    Dw[:, :, ia] = D5a
+                    KD1w[:, :, ia] = KD1n
+                accw[ia] += 1
+            leave = np.zeros(n, dtype=bool)
+            if ia is None:
+                leave = fin_a
+            else:
+                leave[ia] = fin_a
+        else:
+            if not tw.flags.writeable:
+                tw = tw.copy()
+            leave = np.zeros(n, dtype=bool)
+            plain = np.flatnonzero(~crossing)
+            if plain.size:
+                # store first: with ia None, xa/k1a are the working arrays
+                if store is not None:
+                    store.add(cols[plain], ta_a[plain], hb[plain], sab[:, plain], xa[:, plain],
+                              k1a[:, plain], x5a[:, plain], k1n[:, plain], x35a[:, plain],
+                              sel(Dq, plain), sel(KDq, plain), sel(D5a, plain),
+                              sel(KD1n, plain), sel(D35a, plain))
+                pos = plain if ia is None else ia[plain]
+                tw[pos] = tb[plain]
+                Xw[:, pos] = x5a[:, plain]
+                K1w[:, pos] = k1n[:, plain]
+                if nd:
+                    Dw[:, :, pos] = D5a[:, :, plain]
+                    KD1w[:, :, pos] = KD1n[:, :, plain]
+                hw[pos] = hn_a[plain]
+                accw[pos] += 1
+                leave[pos] = fin_a[plain]
+            ic = np.flatnonzero(crossing)
+            posc = ic if ia is None else ia[ic]
+            _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a, x5a, k1n,
+                   x35a, sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig, sig_mid,
+                   sidew, scalew, simw, t1w, lastw, burstw, tw, Xw, K1w, sw, Dw, KD1w, hw,
+                   hn_a, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
 
-        # ---- steps with a switch: locate, shorten, fire --------------------
-        ic = np.flatnonzero(crossing)
-        cc = cols[ic]
-        tc0, hc = ta[ia[ic]], hb[ic]
-        xc0, k1c0, x5c, k1nc, x35c = xa[:, ic], k1a[:, ic], x5a[:, ic], k1n[:, ic], x35a[:, ic]
-        pair_sw, pair_k = np.nonzero(cross[:, ic])         # switch index, column in ic
-        V = np.stack([xc0, hc * k1c0, x5c, hc * k1nc, x35c])  # (5, nx, m)
-        pcols = cc[pair_k]
-
-        def g(tq, live, _V=V, _pk=pair_k, _sw=pair_sw, _t0=tc0, _h=hc, _pc=pcols):
-            k = _pk[live]
-            tau = (tq[live] - _t0[k]) / _h[k]
-            w = interpolant_weights(tau)
-            xq = np.einsum("im,ixm->xm", w, _V[:, :, k])
-            s = model.eval_switch(tq[live], xq, p[:, _pc[live]], rhs.controls(tq[live]))
-            return s[_sw[live], np.arange(live.size)]
-
-        f0 = model.eval_switch(tc0[pair_k], xc0[:, pair_k], p[:, pcols],
-                               rhs.controls(tc0[pair_k]))[pair_sw, np.arange(pair_k.size)]
-        f1 = sig[:, ic][pair_sw, pair_k]
-        fm = sig_mid[:, ic][pair_sw, pair_k]
-        ta_pair, tm_pair = tc0[pair_k], tmid[ic][pair_k]
-        tb_pair = ta_pair + hc[pair_k]
-        # bracket: [t_k, t_mid] if sigma is already across at tau = 3/5, else
-        # [t_mid, t_k+1] (also when sigma starts at a switch point on the wrong
-        # side of zero by rounding, e.g. the ball just after a bounce)
-        # a step starting at a switch point may see sigma there on the wrong
-        # side of zero (rounding); the switch logic guaranteed sigma is on its
-        # side a moment later, so the bracket starts there
-        side_pair = side[pair_sw, pcols]
-        shift = f0 * side_pair <= 0
-        if shift.any():
-            s_idx = np.flatnonzero(shift)
-            t_shift = ta_pair.copy()
-            t_shift[s_idx] = ta_pair[s_idx] + np.minimum(1e-8 * span_scale[pcols[s_idx]],
-                                                         0.01 * hc[pair_k[s_idx]])
-            f0 = f0.copy()
-            f0[s_idx] = g(t_shift, s_idx)
-            ta_pair = t_shift
-        first_half = off_mid[:, ic][pair_sw, pair_k]
-        lo = np.where(first_half, ta_pair, tm_pair)
-        hi = np.where(first_half, tm_pair, tb_pair)
-        flo = np.where(first_half, f0, fm)
-        fhi = np.where(first_half, fm, f1)
-        xtol = 4 * np.finfo(float).eps * np.maximum(np.abs(tb_pair), span_scale[pcols])
-        roots = brent_roots(g, lo, hi, flo, fhi, xtol)
-        roots = np.clip(roots, tc0[pair_k], tb_pair)
-        slope_pair = (np.abs(flo) + np.abs(fhi)) / (hi - lo)
-        ts = np.full(ic.size, np.inf)
-        np.minimum.at(ts, pair_k, roots)
-        fire = np.zeros((nsw, ic.size), dtype=bool)
-        fire[pair_sw, pair_k] = roots - ts[pair_k] <= sim_tol[pcols]
-        slope = np.ones((nsw, ic.size))
-        slope[pair_sw, pair_k] = slope_pair
-        at_end = ts >= t1[cc] - sim_tol[cc]
-        ts = np.where(at_end, t1[cc], ts)
-        hs = ts - tc0
-        # recompute the shortened step (Algorithm 4.2: "compute and perform step
-        # for new step length"); steps hitting the root at their end keep theirs
-        xm, k1m = x5c.copy(), k1nc.copy()
-        x35m = x35c.copy()
-        Dc0 = KDc0 = Dm = KDm = D35m = None
-        if nd:
-            Dc0, KDc0 = Dq[:, :, ic], KDq[:, :, ic]
-            Dm, KDm, D35m = D5a[:, :, ic].copy(), KD1n[:, :, ic].copy(), D35a[:, :, ic].copy()
-        redo = np.flatnonzero((hs < hc) & (hs > 0))
-        zero = hs <= 0
-        if redo.size:
-            r = redo
-            xr, Dr, _, x35r, D35r = rk_step(rhs, cc[r], tc0[r], hs[r], xc0[:, r], k1c0[:, r],
-                                            None if Dc0 is None else Dc0[:, :, r],
-                                            None if KDc0 is None else KDc0[:, :, r],
-                                            sab[:, ic][:, r])
-            k1r, KDr = rhs(cc[r], ts[r], xr, Dr, sab[:, ic][:, r])
-            xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
+        if leave.any():
+            done = np.flatnonzero(leave)
+            wd = w[done]
+            X[:, wd] = Xw[:, done]
+            sign[:, wd] = sw[:, done]
             if nd:
-                Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
-        if zero.any():
-            z = np.flatnonzero(zero)
-            xm[:, z], k1m[:, z] = xc0[:, z], k1c0[:, z]
+                D[:, :, wd] = Dw[:, :, done]
+            accepted_steps[wd] = accw[done]
+            attempts[wd] = attw[done]
+            keep = np.flatnonzero(~leave)
+            w = w[keep]
+            tw, hw = tw[keep], hw[keep]
+            Xw, K1w, sw, sidew = Xw[:, keep], K1w[:, keep], sw[:, keep], sidew[:, keep]
             if nd:
-                Dm[:, :, z], KDm[:, :, z] = Dc0[:, :, z], KDc0[:, :, z]
-        if store is not None:
-            hpos = np.maximum(hs, 0.0)
-            store.add(cc, tc0, hpos, sab[:, ic], xc0, k1c0, xm, k1m, x35m, Dc0, KDc0, Dm, KDm, D35m)
+                Dw, KD1w = Dw[:, :, keep], KD1w[:, :, keep]
+            t1w, hminw, scalew, simw = t1w[keep], hminw[keep], scalew[keep], simw[keep]
+            attw, accw, lastw, burstw = attw[keep], accw[keep], lastw[keep], burstw[keep]
 
-        # fire switches in index order (simultaneous ones sequentially)
-        sign_c, side_c = sab[:, ic].copy(), side[:, cc].copy()
-        f_c = k1m
-        for j in range(nsw):
-            sub = np.flatnonzero(fire[j])
-            if sub.size == 0:
-                continue
-            xp, fp, Dp, sp_, sdp = fire_switch(
-                ctx, j, cc[sub], cc[sub], ts[sub], xm[:, sub], f_c[:, sub],
-                None if Dm is None else Dm[:, :, sub], sign_c[:, sub], side_c[:, sub],
-                slope[j, sub])
-            xm[:, sub], f_c[:, sub], sign_c[:, sub], side_c[:, sub] = xp, fp, sp_, sdp
-            if nd:
-                Dm[:, :, sub] = Dp
-            for k in sub:
-                events.append((int(cc[k]), float(ts[k]), j))
-        # k1 (and directions) of the post-switch state for the next step
-        k1p, KDp = rhs(cc, ts, xm, Dm, sign_c)
-        gap = ts - last_event[cc]
-        burst[cc] = np.where(gap <= BURST_WINDOW * span_scale[cc], burst[cc] + 1, 1)
-        last_event[cc] = ts
-        chat = burst[cc] > MAX_BURST
-        if chat.any():
-            k = int(np.flatnonzero(chat)[0])
-            j = int(np.flatnonzero(fire[:, k])[0])
-            fail(IntegrationStatus.CHATTERING, cc[k], ts[k], switch=model.switches[j],
-                 count=int(burst[cc[k]]),
-                 window=float(BURST_WINDOW * span_scale[cc[k]] * burst[cc[k]]))
-        t[cc] = ts
-        X[:, cc] = xm
-        K1[:, cc] = k1p
-        sign[:, cc] = sign_c
-        side[:, cc] = side_c
-        if nd:
-            D[:, :, cc] = Dm
-            KD1[:, :, cc] = KDp
-        h[cc] = np.maximum(h_next[ia[ic]], hs)  # the controller's proposal of the long step
-        accepted_steps[cc] += (hs > 0)
-        active[cc] = ~at_end
-
+    events = []
+    if ev_traj:
+        et, etm, ej = np.concatenate(ev_traj), np.concatenate(ev_t), np.concatenate(ev_sw)
+        order = np.lexsort((ej, etm, et))
+        events = list(zip(et[order].tolist(), etm[order].tolist(), ej[order].tolist()))
     return Solution(model=model, t0=t0, t1=t1, x0=x0, p=p, control=control, rhs=rhs,
                     x_end=X, sign_end=sign, D_end=D, nd=nd, sens_params=sens_params,
                     store=store, events=events, n_steps=int(accepted_steps.sum()),
                     steps_per_trajectory=accepted_steps, n_attempts=int(attempts.sum()),
                     n_rhs=rhs.n_calls)
+
+
+def _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a, x5a, k1n, x35a,
+           sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig, sig_mid, sidew, scalew, simw,
+           t1w, lastw, burstw, tw, Xw, K1w, sw, Dw, KD1w, hw, hn_a, accw, leave, nd, nsw, p,
+           ev_traj, ev_t, ev_sw):
+    """Steps with a switch: locate, shorten, fire.  ``ic``: their indices
+    among the accepted steps, ``posc``: their positions in the working set
+    (whose arrays are updated in place)."""
+    cc = cols[ic]
+    tc0, hc = ta_a[ic], hb[ic]
+    xc0, k1c0, x5c, k1nc, x35c = xa[:, ic], k1a[:, ic], x5a[:, ic], k1n[:, ic], x35a[:, ic]
+    side_c0 = sidew[:, posc]
+    scale_c = scalew[posc]
+    cross_c = cross[:, ic]
+    pair_sw, pair_k = np.nonzero(cross_c)              # switch index, column in ic
+    V = np.stack([xc0, hc * k1c0, x5c, hc * k1nc, x35c])  # (5, nx, m)
+    pcols = cc[pair_k]
+    p_pair = p[:, pcols]
+    V_pair = V[:, :, pair_k]
+    t0_pair, h_pair = tc0[pair_k], hc[pair_k]
+    npair = pair_k.size
+
+    def g(tq, live):
+        if live.size == npair:
+            tl, Vl, pl, swl = tq, V_pair, p_pair, pair_sw
+            t0l, hl = t0_pair, h_pair
+        else:
+            tl, Vl, pl, swl = tq[live], V_pair[:, :, live], p_pair[:, live], pair_sw[live]
+            t0l, hl = t0_pair[live], h_pair[live]
+        tau = (tl - t0l) / hl
+        wts = interpolant_weights(tau)
+        xq = np.einsum("im,ixm->xm", wts, Vl)
+        s = model.eval_switch(tl, xq, pl, rhs.controls(tl))
+        return s[swl, np.arange(live.size)]
+
+    ar_pair = np.arange(npair)
+    f0 = model.eval_switch(t0_pair, xc0[:, pair_k], p_pair,
+                           rhs.controls(t0_pair))[pair_sw, ar_pair]
+    f1 = sig[:, ic][pair_sw, pair_k]
+    fm = sig_mid[:, ic][pair_sw, pair_k]
+    ta_pair, tm_pair = t0_pair, tmid[ic][pair_k]
+    tb_pair = ta_pair + h_pair
+    # a step starting at a switch point may see sigma there on the wrong
+    # side of zero (rounding, e.g. the ball just after a bounce); the switch
+    # logic guaranteed sigma is on its side a moment later, so the bracket
+    # starts there.  Bracket: [t_k, t_mid] if sigma is already across at
+    # tau = 3/5, else [t_mid, t_k+1].
+    side_pair = side_c0[pair_sw, pair_k]
+    shift = f0 * side_pair <= 0
+    if shift.any():
+        s_idx = np.flatnonzero(shift)
+        t_shift = ta_pair.copy()
+        t_shift[s_idx] = ta_pair[s_idx] + np.minimum(1e-8 * scale_c[pair_k[s_idx]],
+                                                     0.01 * h_pair[s_idx])
+        f0 = f0.copy()
+        f0[s_idx] = g(t_shift, s_idx)
+        ta_pair = t_shift
+    first_half = off_mid[:, ic][pair_sw, pair_k]
+    lo = np.where(first_half, ta_pair, tm_pair)
+    hi = np.where(first_half, tm_pair, tb_pair)
+    flo = np.where(first_half, f0, fm)
+    fhi = np.where(first_half, fm, f1)
+    xtol = 4 * np.finfo(float).eps * np.maximum(np.abs(tb_pair), scale_c[pair_k])
+    roots = brent_roots(g, lo, hi, flo, fhi, xtol)
+    roots = np.clip(roots, t0_pair, tb_pair)
+    slope_pair = (np.abs(flo) + np.abs(fhi)) / (hi - lo)
+    m = ic.size
+    ts = np.full(m, np.inf)
+    np.minimum.at(ts, pair_k, roots)
+    fire = np.zeros((nsw, m), dtype=bool)
+    fire[pair_sw, pair_k] = roots - ts[pair_k] <= simw[posc][pair_k]
+    slope = np.ones((nsw, m))
+    slope[pair_sw, pair_k] = slope_pair
+    t1c = t1w[posc]
+    at_end = ts >= t1c - simw[posc]
+    ts = np.where(at_end, t1c, ts)
+    hs = ts - tc0
+    # recompute the shortened step (Algorithm 4.2: "compute and perform step
+    # for new step length"); steps hitting the root at their end keep theirs
+    xm, k1m = x5c.copy(), k1nc.copy()
+    x35m = x35c.copy()
+    sabc = sab[:, ic]
+    Dc0 = KDc0 = Dm = KDm = D35m = None
+    if nd:
+        Dc0, KDc0 = Dq[:, :, ic], KDq[:, :, ic]
+        Dm, KDm, D35m = D5a[:, :, ic].copy(), KD1n[:, :, ic].copy(), D35a[:, :, ic].copy()
+    redo = np.flatnonzero((hs < hc) & (hs > 0))
+    zero = hs <= 0
+    if redo.size:
+        r = redo
+        xr, Dr, _, x35r, D35r = rk_step(rhs, cc[r], tc0[r], hs[r], xc0[:, r], k1c0[:, r],
+                                        None if Dc0 is None else Dc0[:, :, r],
+                                        None if KDc0 is None else KDc0[:, :, r],
+                                        sabc[:, r])
+        k1r, KDr = rhs(cc[r], ts[r], xr, Dr, sabc[:, r])
+        xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
+        if nd:
+            Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
+    if zero.any():
+        z = np.flatnonzero(zero)
+        xm[:, z], k1m[:, z] = xc0[:, z], k1c0[:, z]
+        if nd:
+            Dm[:, :, z], KDm[:, :, z] = Dc0[:, :, z], KDc0[:, :, z]
+    if store is not None:
+        hpos = np.maximum(hs, 0.0)
+        store.add(cc, tc0, hpos, sabc, xc0, k1c0, xm, k1m, x35m, Dc0, KDc0, Dm, KDm, D35m)
+
+    # fire switches in index order (simultaneous ones sequentially): round r
+    # fires the r-th switch of every trajectory at once
+    sign_c, side_c = sabc.copy(), side_c0.copy()
+    f_c = k1m
+    remaining_fire = fire.copy()
+    while True:
+        has = remaining_fire.any(axis=0)
+        if not has.any():
+            break
+        sub = np.flatnonzero(has)
+        jj = np.argmax(remaining_fire[:, sub], axis=0)
+        remaining_fire[jj, sub] = False
+        xp, fp, Dp, sp_, sdp = fire_switches(
+            ctx, jj, cc[sub], ts[sub], xm[:, sub], f_c[:, sub],
+            None if Dm is None else Dm[:, :, sub], sign_c[:, sub], side_c[:, sub],
+            slope[jj, sub])
+        xm[:, sub], f_c[:, sub], sign_c[:, sub], side_c[:, sub] = xp, fp, sp_, sdp
+        if nd:
+            Dm[:, :, sub] = Dp
+        ev_traj.append(cc[sub])
+        ev_t.append(ts[sub])
+        ev_sw.append(jj)
+    # k1 (and directions) of the post-switch state for the next step; the
+    # nominal part is the last f_plus of fire_switch (same columns)
+    if nd:
+        k1p, KDp = rhs(cc, ts, xm, Dm, sign_c)
+    else:
+        k1p, KDp = f_c, None
+    gap = ts - lastw[posc]
+    burst_c = np.where(gap <= BURST_WINDOW * scale_c, burstw[posc] + 1, 1)
+    burstw[posc] = burst_c
+    lastw[posc] = ts
+    chat = burst_c > MAX_BURST
+    if chat.any():
+        k = int(np.flatnonzero(chat)[0])
+        j = int(np.flatnonzero(fire[:, k])[0])
+        fail(IntegrationStatus.CHATTERING, cc[k], ts[k], switch=model.switches[j],
+             count=int(burst_c[k]), window=float(BURST_WINDOW * scale_c[k] * burst_c[k]))
+    tw[posc] = ts
+    Xw[:, posc] = xm
+    K1w[:, posc] = k1p
+    sw[:, posc] = sign_c
+    sidew[:, posc] = side_c
+    if nd:
+        Dw[:, :, posc] = Dm
+        KD1w[:, :, posc] = KDp
+    hw[posc] = np.maximum(hn_a[ic], hs)  # the controller's proposal of the long step
+    accw[posc] += (hs > 0)
+    leave[posc] = at_end
 
 
 class Solution:
@@ -398,29 +546,36 @@ class Solution:
     # -- dense output ----------------------------------------------------------
     def _build_dense(self, store, N):
         nx, nsw = self.model.n_states, self.model.n_switches
+        self._store = store
+        self._V = self._VD = None
         if store.traj:
             traj = np.concatenate(store.traj)
-            tst = np.concatenate(store.t)
-            order = np.lexsort((tst, traj))
+            # each trajectory's pieces are stored in time order (one per
+            # iteration at most): a stable sort by trajectory orders by
+            # (trajectory, start time)
+            order = np.argsort(traj.astype(np.int16 if N < 2 ** 15 else np.int64), kind="stable")
             self._traj = traj[order]
-            self._tstart = tst[order]
+            self._tstart = np.concatenate(store.t)[order]
             self._h = np.concatenate(store.h)[order]
             self._sign = np.concatenate(store.sign, axis=1)[:, order]
-            # the big coefficient arrays stay in storage order; queries go
-            # through the permutation (gathers only the pieces asked for)
+            # the big coefficient arrays stay in storage order (joined on
+            # first use); queries go through the permutation (gathers only
+            # the pieces asked for)
             self._perm = order
-            self._V = np.concatenate(store.V)
-            self._VD = np.concatenate(store.VD) if store.VD else None
         else:
             self._traj = np.zeros(0, int)
             self._tstart = self._h = np.zeros(0)
             self._sign = np.zeros((nsw, 0))
-            self._V = np.zeros((0, 5, nx))
-            self._VD = None
             self._perm = np.zeros(0, int)
         counts = np.bincount(self._traj, minlength=N)
         self._first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         self._count = counts
+
+    def _pieces(self):
+        if self._V is None:
+            self._V, self._VD = self._store.arrays()
+            self._store = None
+        return self._V, self._VD
 
     def _locate(self, t, traj):
         """Index of the stored piece holding (t, traj): the last piece that
@@ -453,10 +608,11 @@ class Solution:
         tau = (t - self._tstart[idx]) / self._h[idx]
         w = interpolant_weights(tau)
         piece = self._perm[idx]
-        x = np.einsum("im,mix->xm", w, self._V[piece])
+        V, VD = self._pieces()
+        x = np.einsum("im,mix->xm", w, V[piece])
         D = None
         if sensitivities:
-            D = np.einsum("im,mixd->xdm", w, self._VD[piece])
+            D = np.einsum("im,mixd->xdm", w, VD[piece])
         return idx, x, D
 
     def states(self, t, traj, sensitivities=None):
@@ -483,7 +639,7 @@ class Solution:
         if sensitivities and not self.sensitivities:
             raise ValueError("output sensitivities need integrate(..., sensitivities=True)")
         M = t.size
-        nd = self._VD.shape[-1] if (sensitivities and self._VD is not None) else 0
+        nd = self._pieces()[1].shape[-1] if (sensitivities and self._pieces()[1] is not None) else 0
         step = max(1, chunk // (1 + nd))
         parts = [self._outputs_chunk(t[a:a + step], traj[a:a + step], sensitivities, time_derivative)
                  for a in range(0, M, step)] or [self._outputs_chunk(t, traj, sensitivities, time_derivative)]

@@ -53,38 +53,56 @@ def brent_roots(g, a, b, fa, fb, xtol, max_iter=100):
 
     ``g(x, live)`` evaluates the functions of the problems ``live`` (index
     array) at x[live].  [a, b] must bracket a sign change (fa * fb <= 0);
-    problems without a bracket return ``a``.  ``xtol`` (M,) absolute."""
+    problems without a bracket return ``a``.  ``xtol`` (M,) absolute.
+
+    The iteration works on compact arrays of the problems still running
+    (compacted only when some finish)."""
     a = np.asarray(a, float).copy()
     b = np.asarray(b, float).copy()
-    xpre, xcur = a, b
-    fpre, fcur = np.asarray(fa, float).copy(), np.asarray(fb, float).copy()
-    xblk = np.zeros_like(a)
-    fblk = np.zeros_like(a)
-    spre = np.zeros_like(a)
-    scur = np.zeros_like(a)
-    result = np.where(fcur == 0, xcur, a)
-    done = (fpre * fcur > 0) | (fpre == 0) | (fcur == 0)
-    result = np.where(fpre == 0, xpre, result)
-    for _ in range(max_iter):
-        live = np.flatnonzero(~done)
-        if live.size == 0:
-            break
-        xp, xc, fp, fc = xpre[live], xcur[live], fpre[live], fcur[live]
-        xb, fbk, sp, sc = xblk[live], fblk[live], spre[live], scur[live]
-        newblk = (fp != 0) & (fc != 0) & (np.signbit(fp) != np.signbit(fc))
-        xb = np.where(newblk, xp, xb)
-        fbk = np.where(newblk, fp, fbk)
-        sp = np.where(newblk, xc - xp, sp)
-        sc = np.where(newblk, xc - xp, sc)
-        swap = np.abs(fbk) < np.abs(fc)
-        xp, xc, xb = np.where(swap, xc, xp), np.where(swap, xb, xc), np.where(swap, xc, xb)
-        fp, fc, fbk = np.where(swap, fc, fp), np.where(swap, fbk, fc), np.where(swap, fc, fbk)
-        delta = 0.5 * (xtol[live] + 4.0 * np.finfo(float).eps * np.abs(xc))
-        sbis = 0.5 * (xb - xc)
-        finished = (fc == 0) | (np.abs(sbis) < delta)
-        result[live[finished]] = xc[finished]
-        done[live[finished]] = True
-        with np.errstate(divide="ignore", invalid="ignore"):
+    fa = np.asarray(fa, float)
+    fb = np.asarray(fb, float)
+    xtol = np.asarray(xtol, float)
+    result = np.where(fb == 0, b, a)
+    result = np.where(fa == 0, a, result)
+    done = (fa * fb > 0) | (fa == 0) | (fb == 0)
+    live = np.flatnonzero(~done)
+    if live.size == 0:
+        return result
+    xquery = b.copy()            # g reads the query points from here
+    xp, xc, fp, fc = a[live], b[live], fa[live].copy(), fb[live].copy()
+    xb = np.zeros(live.size)
+    fbk = np.zeros(live.size)
+    sp = np.zeros(live.size)
+    sc = np.zeros(live.size)
+    tol = xtol[live]
+    eps4 = 4.0 * np.finfo(float).eps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(max_iter):
+            # fp != 0 for every running problem; fc == 0 finishes below, so
+            # the test of the seed's algorithm reduces to the sign bits
+            newblk = np.signbit(fp) != np.signbit(fc)
+            if newblk.any():
+                xb = np.where(newblk, xp, xb)
+                fbk = np.where(newblk, fp, fbk)
+                d = xc - xp
+                sp = np.where(newblk, d, sp)
+                sc = np.where(newblk, d, sc)
+            swap = np.abs(fbk) < np.abs(fc)
+            if swap.any():
+                xp, xc, xb = np.where(swap, xc, xp), np.where(swap, xb, xc), np.where(swap, xc, xb)
+                fp, fc, fbk = np.where(swap, fc, fp), np.where(swap, fbk, fc), np.where(swap, fc, fbk)
+            delta = 0.5 * (tol + eps4 * np.abs(xc))
+            sbis = 0.5 * (xb - xc)
+            finished = (fc == 0) | (np.abs(sbis) < delta)
+            if finished.any():
+                result[live[finished]] = xc[finished]
+                keep = ~finished
+                if not keep.any():
+                    return result
+                live = live[keep]
+                xp, xc, fp, fc = xp[keep], xc[keep], fp[keep], fc[keep]
+                xb, fbk, sp, sc = xb[keep], fbk[keep], sp[keep], sc[keep]
+                tol, delta, sbis = tol[keep], delta[keep], sbis[keep]
             interp = xp == xb
             stry_i = -fc * (xc - xp) / (fc - fp)
             dpre = (fp - fc) / (xp - xc)
@@ -94,18 +112,13 @@ def brent_roots(g, a, b, fa, fb, xtol, max_iter=100):
             try_ok = (np.abs(sp) > delta) & (np.abs(fc) < np.abs(fp))
             good = try_ok & np.isfinite(stry) & \
                 (2 * np.abs(stry) < np.minimum(np.abs(sp), 3 * np.abs(sbis) - delta))
-        sp = np.where(good, sc, sbis)
-        sc = np.where(good, stry, sbis)
-        xp, fp = xc, fc
-        xc = np.where(np.abs(sc) > delta, xc + sc, xc + np.where(sbis > 0, delta, -delta))
-        keep = ~finished
-        idx = live[keep]
-        xpre[idx], fpre[idx], xblk[idx], fblk[idx] = xp[keep], fp[keep], xb[keep], fbk[keep]
-        spre[idx], scur[idx], xcur[idx] = sp[keep], sc[keep], xc[keep]
-        if idx.size:
-            fcur[idx] = g(xcur, idx)
-    left = ~done
-    result[left] = xcur[left]
+            sp = np.where(good, sc, sbis)
+            sc = np.where(good, stry, sbis)
+            xp, fp = xc, fc
+            xc = np.where(np.abs(sc) > delta, xc + sc, xc + np.where(sbis > 0, delta, -delta))
+            xquery[live] = xc
+            fc = np.asarray(g(xquery, live), float)
+    result[live] = xc
     return result
 
 
@@ -217,3 +230,89 @@ def _update_directions(ctx, j, cols, ts, x_minus, f_minus, D, x_plus, f_plus,
         jump_dir = D
         jump_time = f_minus
     return jump_dir - (jump_time - f_plus)[:, None, :] * (sigma_dir / sdot_minus[None])[None]
+
+
+def fire_switches(ctx, jj, cols, ts, x_minus, f_minus, D_minus, sign, side, slope):
+    """Fire switch jj[k] of trajectory cols[k] at ts[k], for all k at once
+    (each column fires one switch).  Same per-column arithmetic and result
+    as :func:`fire_switch` with j = jj[k]; models with jumps go through
+    :func:`fire_switch` grouped by switch index."""
+    n = cols.size
+    uj = np.unique(jj)
+    if ctx.has_jump or uj.size == 1:
+        if uj.size == 1:
+            return fire_switch(ctx, int(uj[0]), cols, cols, ts, x_minus, f_minus, D_minus,
+                               sign, side, slope)
+        xp, fp = x_minus.copy(), f_minus.copy()
+        sp_, sdp = sign.copy(), side.copy()
+        Dp = None if D_minus is None else D_minus.copy()
+        for j in uj:
+            sub = np.flatnonzero(jj == j)
+            r = fire_switch(ctx, int(j), cols[sub], cols[sub], ts[sub], x_minus[:, sub],
+                            f_minus[:, sub], None if D_minus is None else D_minus[:, :, sub],
+                            sign[:, sub], side[:, sub], slope[sub])
+            xp[:, sub], fp[:, sub], sp_[:, sub], sdp[:, sub] = r[0], r[1], r[3], r[4]
+            if Dp is not None:
+                Dp[:, :, sub] = r[2]
+        return xp, fp, Dp, sp_, sdp
+    model = ctx.model
+    ar = np.arange(n)
+    threshold = VANISHING * slope
+    sdot_minus = _sigma_dot_rows(ctx, jj, cols, ts, x_minus, f_minus)
+    sign_plus = sign.copy()
+    sign_plus[jj, ar] = -sign_plus[jj, ar]
+    x_plus = x_minus
+    f_plus, _ = ctx.rhs(cols, ts, x_plus, None, sign_plus)
+    sdot_plus = _sigma_dot_rows(ctx, jj, cols, ts, x_plus, f_plus)
+    side_old = side[jj, ar]
+    vanish = (np.abs(sdot_minus) <= threshold) | (np.abs(sdot_plus) <= threshold)
+    opposite = sdot_minus * sdot_plus < 0
+    inconsistent = opposite & (np.sign(sdot_plus) == side_old)
+    bad = vanish | opposite
+    if bad.any():
+        # as fire_switch switch by switch: the lowest failing switch index,
+        # its checks in order, the first trajectory
+        j = int(np.min(jj[bad]))
+        mine = jj == j
+        for status, mask in ((IntegrationStatus.VANISHING_DERIVATIVE, vanish),
+                             (IntegrationStatus.INCONSISTENT, inconsistent),
+                             (IntegrationStatus.BIFURCATION, opposite)):
+            hit = mine & mask
+            if hit.any():
+                k = int(np.flatnonzero(hit)[0])
+                fail(status, cols[k], ts[k], switch=model.switches[j])
+    side_plus = side.copy()
+    side_plus[jj, ar] = -side_old
+    D_plus = None
+    if D_minus is not None:
+        D_plus = _update_directions_rows(ctx, jj, cols, ts, x_minus, f_minus, D_minus,
+                                         f_plus, sdot_minus)
+    return x_plus, f_plus, D_plus, sign_plus, side_plus
+
+
+def _sigma_dot_rows(ctx, jj, cols, t, x, f):
+    """SwitchContext.sigma_dot with switch jj[k] for column k."""
+    dt = TIME_FD * np.maximum(ctx.span[cols], np.abs(t) * 1e-3)
+    tt = np.concatenate([t + dt, t - dt])
+    xx = np.concatenate([x + dt * f, x - dt * f], axis=1)
+    pp = np.tile(ctx.p[:, cols], (1, 2))
+    s = ctx.model.eval_switch(tt, xx, pp, ctx.rhs.controls(tt))
+    n = t.shape[0]
+    ar = np.arange(n)
+    return (s[jj, ar] - s[jj, ar + n]) / (2 * dt)
+
+
+def _update_directions_rows(ctx, jj, cols, ts, x_minus, f_minus, D, f_plus, sdot_minus):
+    """_update_directions without jumps, switch jj[k] for column k."""
+    nx, nd, n = D.shape
+    rhs = ctx.rhs
+    p = ctx.p[:, cols]
+    eps = direction_eps(x_minus, D, rhs.p_term[:, cols])            # (nd, n)
+    xd = (x_minus[:, None, :] + eps[None] * D).reshape(nx, nd * n)
+    pd = (p[:, None, :] + eps[None] * ctx.E[:, :, None]).reshape(p.shape[0], nd * n)
+    td = np.tile(ts, nd)
+    ar = np.arange(n)
+    s0 = ctx.model.eval_switch(ts, x_minus, p, rhs.controls(ts))[jj, ar]
+    sd = ctx.model.eval_switch(td, xd, pd, rhs.controls(td))[np.tile(jj, nd), np.arange(nd * n)]
+    sigma_dir = (sd.reshape(nd, n) - s0[None]) / eps                  # sigma_x D + sigma_p e
+    return D - (f_minus - f_plus)[:, None, :] * (sigma_dir / sdot_minus[None])[None]
