@@ -1,0 +1,253 @@
+"""Figures without a display: axes, lines, labels, files; qfit plot reads the
+last fit's results and does not refit; commands that don't plot don't
+import matplotlib."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from qfit.cli import main
+from resultkit import fit, synthetic_result, write_project
+
+matplotlib = pytest.importorskip("matplotlib")
+
+from qfit import plot  # noqa: E402  (after the skip)
+
+
+def _data_lines(ax):
+    """Lines with data (axhline/axvline span the axes in axes coordinates)."""
+    return [line for line in ax.get_lines() if len(np.atleast_1d(line.get_xdata())) > 2]
+
+
+def test_output_figure_whole_horizon_and_windows():
+    result = synthetic_result()
+    fig = plot.figure_outputs(result, windows=[(1.0, 1.5), (3.0, 4.0)])
+    axes = fig.get_axes()
+    assert len(axes) == 2 * 3  # 2 outputs x (whole + 2 windows)
+    for ax in axes:
+        observed, simulated = ax.get_lines()
+        assert (observed.get_label(), simulated.get_label()) == ("observed", "simulated")
+        assert ax.get_xlabel() == "time [s]"
+    assert [axes[i].get_ylabel() for i in (0, 3)] == ["position [m]", "spring_force [N]"]
+    assert axes[3].get_title() == "spring_force (not fitted)"
+    whole, zoom = axes[0], axes[1]
+    assert whole.get_xlim() == (0.0, 4.0) and zoom.get_xlim() == (1.0, 1.5)
+    t = zoom.get_lines()[1].get_xdata()
+    assert t.min() >= 1.0 and t.max() <= 1.5 and len(t) == 51
+    np.testing.assert_array_equal(whole.get_lines()[1].get_ydata(),
+                                  result.trajectory.outputs[0])
+    assert len(whole.patches) == 2  # the two windows shaded on the whole-horizon plot
+    assert zoom.get_title() == "position, 1 .. 1.5 s"
+
+
+def test_plot_fit_draws_into_a_given_axes():
+    from matplotlib.figure import Figure
+
+    result = synthetic_result()
+    ax = Figure().add_subplot()
+    assert plot.plot_fit(result, "spring_force", ax=ax) is ax
+    assert len(ax.get_lines()) == 2 and ax.get_ylabel() == "spring_force [N]"
+    assert plot.plot_fit(result).get_ylabel() == "position [m]"  # a new figure
+
+
+class _Series:
+    def __init__(self, values, sample_time):
+        self.values = np.asarray(values, dtype=float)
+        self.sample_time = sample_time
+        self.n_samples = len(values)
+
+
+def test_weighted_residuals_at_samples_and_from_the_trajectory():
+    from qfit.project import parse_project
+    from resultkit import PROJECT
+
+    result = synthetic_result()
+    project = parse_project(PROJECT.format(k=4, c=0.3, data="data", f=0), "osc.qfp",
+                            check_files=False)
+    t = np.arange(401) * 0.01
+    values = np.cos(2 * t) * np.exp(-0.15 * t) - 0.05 + 0.002  # observations, offset 0.05
+    series = [_Series(values, 0.01), None]
+    pos, force = plot.weighted_residuals(result, project, series)
+    # delay 0.1 (at its upper bound): samples with tau + d inside [0, 4] for every delay in
+    # [-0.1, 0.1] are used, tau in [0.1, 3.9]
+    assert pos.at_samples and not force.at_samples
+    assert pos.time[0] == pytest.approx(0.2) and pos.time[-1] == pytest.approx(4.0)
+    z = np.interp(pos.time, result.trajectory.time, result.trajectory.outputs[0])
+    tau = pos.time - 0.1
+    xi = np.interp(tau, t, values)
+    np.testing.assert_allclose(pos.values, (z - xi - 0.05) / 0.01, atol=1e-9)
+    obs = result.trajectory.observed[1]
+    np.testing.assert_allclose(force.values,
+                               ((result.trajectory.outputs[1] - obs) / 0.01)[np.isfinite(obs)])
+
+
+def test_residual_figure_one_axes_per_output():
+    result = synthetic_result()
+    residuals = plot.weighted_residuals(result)
+    fig = plot.figure_residuals(result, residuals)
+    axes = fig.get_axes()
+    assert len(axes) == 2
+    for ax, res in zip(axes, residuals):
+        (line,) = _data_lines(ax)
+        np.testing.assert_array_equal(line.get_ydata(), res.values)
+        assert ax.get_ylabel() == "weighted residual"
+    assert axes[0].get_title().startswith("position   RMS")
+    assert axes[1].get_xlabel() == "time [s]"
+
+
+def test_correlation_heat_map_with_names():
+    result = synthetic_result()
+    fig = plot.figure_correlation(result)
+    heat, colorbar = fig.get_axes()
+    (image,) = heat.get_images()
+    np.testing.assert_array_equal(image.get_array(), result.correlation)
+    assert image.get_clim() == (-1.0, 1.0)
+    assert [t.get_text() for t in heat.get_xticklabels()] == list(result.covariance_names)
+    assert [t.get_text() for t in heat.get_yticklabels()] == list(result.covariance_names)
+    assert len(heat.texts) == 16 and heat.texts[1].get_text() == "-0.39"
+    assert colorbar.get_ylabel() == "correlation"
+
+
+def test_eigenvalues_in_the_complex_plane(tmp_path):
+    times = [0.0, 1.0, 2.0]
+    real = [[-0.15, -0.15], [-0.2, -0.2], [-0.1, -3.0]]
+    imag = [[2.0, -2.0], [2.1, -2.1], [0.0, 0.0]]
+    path = tmp_path / "osc.eig.yaml"
+    path.write_text(yaml.safe_dump({"times": times, "eigenvalues_real": real,
+                                    "eigenvalues_imag": imag, "clusters": []}))
+    eig = plot.read_eigenvalues(path)
+    fig = plot.figure_eigenvalues(eig, "osc.qfp")
+    ax, colorbar = fig.get_axes()
+    (points,) = ax.collections
+    np.testing.assert_allclose(points.get_offsets(), np.column_stack(
+        [np.ravel(real), np.ravel(imag)]))
+    np.testing.assert_allclose(points.get_array(), [0, 0, 1, 1, 2, 2])
+    assert ax.get_xlabel() == "Re λ [1/s]" and ax.get_ylabel() == "Im λ [1/s]"
+    assert colorbar.get_ylabel() == "time [s]"
+    path.write_text("times: [0, 1]\neigenvalues_real: [[1]]\neigenvalues_imag: [[1]]\n")
+    from qfit.errors import QfitError
+    with pytest.raises(QfitError, match="do not match"):
+        plot.read_eigenvalues(path)
+
+
+def test_write_figures_atomically_png_and_pdf(tmp_path):
+    result = synthetic_result()
+    written = plot.write_figures(result, tmp_path, "osc", windows=[(1, 2)])
+    assert [p.name for p in written] == ["osc.outputs.png", "osc.residuals.png",
+                                         "osc.correlation.png"]
+    for p in written:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    pdf = plot.write_figures(result, tmp_path, "osc", fmt="pdf")
+    assert all(p.read_bytes()[:5] == b"%PDF-" for p in pdf)
+    again = plot.write_figures(result, tmp_path / "again", "osc", fmt="pdf")
+    assert [p.read_bytes() for p in pdf] == [p.read_bytes() for p in again]  # no dates
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_failing_figure_leaves_no_file(tmp_path, monkeypatch):
+    result = synthetic_result()
+    fig = plot.figure_correlation(result)
+    monkeypatch.setattr(fig, "savefig", lambda *a, **k: (_ for _ in ()).throw(OSError("full")))
+    with pytest.raises(OSError):
+        plot.save_figure(fig, tmp_path / "x.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("plot")
+    project = write_project(folder, curvature=2.0)
+    assert fit(project, "--plot", "--window", "1:2") == 0
+    return project
+
+
+def test_fit_plot_option_writes_the_figures(fitted):
+    folder = fitted.parent
+    for kind in ("outputs", "residuals", "correlation"):
+        assert (folder / f"osc.{kind}.png").stat().st_size > 10_000
+    assert not (folder / "osc.eig.png").exists()
+
+
+def test_qfit_plot_reads_the_last_fit_without_refitting(fitted, tmp_path):
+    folder = fitted.parent
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes())
+              for p in folder.iterdir() if p.suffix in (".m", ".yaml", ".plot", ".json")}
+    (folder / "osc.eig.yaml").write_text(yaml.safe_dump({
+        "times": [0.0, 2.0], "eigenvalues_real": [[-0.15, -0.15], [-0.15, -0.15]],
+        "eigenvalues_imag": [[2.0, -2.0], [1.9, -1.9]], "clusters": []}))
+    assert main(["plot", "-q", str(fitted), "--window", "0.5:1", "--format", "svg"]) == 0
+    after = {name: ((folder / name).stat().st_mtime_ns, (folder / name).read_bytes())
+             for name in before}
+    assert after == before
+    for kind in ("outputs", "residuals", "correlation", "eig"):
+        assert (folder / f"osc.{kind}.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_plot_residuals_match_the_fit_norms(fitted):
+    """The residual figure shows the residuals the fit's norms were computed from."""
+    from qfit.data import load_series
+    from qfit.io.summary import read_summary, result_from_summary
+    from qfit.project import load_project
+
+    folder = fitted.parent
+    project = load_project(fitted)
+    result = result_from_summary(read_summary(folder / "osc.yaml"),
+                                 plot.read_trajectory(folder / "osc.plot"))
+    series = [load_series(project.resolve(o.file), o.sample_time, o.smooth)
+              for o in project.outputs]
+    for res, norms in zip(plot.weighted_residuals(result, project, series), result.outputs):
+        assert len(res.values) == norms.n
+        assert np.sqrt(res.values @ res.values) == pytest.approx(norms.weighted_l2, rel=1e-3)
+
+
+def test_plot_from_the_m_file_and_errors(fitted, tmp_path, capsys):
+    import shutil
+
+    for name in ("osc.qfp", "osc.m", "osc.plot"):
+        shutil.copy(fitted.parent / name, tmp_path / name)
+    shutil.copytree(fitted.parent / "data", tmp_path / "data")
+    assert main(["plot", "-q", str(tmp_path / "osc.qfp")]) == 0  # no .yaml: reads the .m
+    assert (tmp_path / "osc.correlation.png").exists()
+    assert main(["plot", "-q", str(tmp_path / "osc.qfp"), "--window", "5:6"]) == 2
+    assert "outside the horizon" in capsys.readouterr().err
+    (tmp_path / "osc.plot").unlink()
+    assert main(["plot", str(tmp_path / "osc.qfp")]) == 2
+    assert "run 'qfit" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["plot", str(tmp_path / "osc.qfp"), "--window", "2"])
+    assert info.value.code == 2
+
+
+def test_read_trajectory_round_trip(tmp_path):
+    from qfit.io.plotfile import write_plot
+
+    result = synthetic_result(n_samples=11)
+    write_plot(result, tmp_path / "x.plot")
+    traj = plot.read_trajectory(tmp_path / "x.plot")
+    assert traj.state_names == ("x", "v") and traj.output_units == ("m", "N")
+    np.testing.assert_allclose(traj.observed, result.trajectory.observed, rtol=1e-11)
+    np.testing.assert_allclose(traj.states, result.trajectory.states, rtol=1e-11, atol=1e-15)
+
+
+def test_commands_that_do_not_plot_do_not_import_matplotlib(fitted, tmp_path):
+    folder = fitted.parent
+    script = f"""
+import sys
+from qfit.cli import build_parser, main
+build_parser()
+for argv in (["deps", {str(fitted)!r}], ["diff", {str(folder / 'osc.m')!r}, {str(folder / 'osc.yaml')!r}],
+             ["check", "-q", {str(fitted)!r}], ["-q", "-o", {str(tmp_path)!r}, {str(fitted)!r}]):
+    assert main(argv) == 0, argv
+    assert "matplotlib" not in sys.modules, argv
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().endswith("ok")
