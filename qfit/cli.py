@@ -20,7 +20,7 @@ EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
 
 #: command name -> module in qfit.commands with HELP, add_arguments(parser)
 #: and run(args, progress_factory) returning an exit status or (status, text)
-COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps")
+COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps", "eig")
 
 
 def command_module(name: str):

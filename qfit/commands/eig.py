@@ -1,0 +1,220 @@
+"""``qfit eig project.qfp``: eigenvalues along the trajectory (seed 5.5.1-5.5.2).
+
+The model is integrated over the horizon -- with the project's initial values
+and parameters, or with ``--from-fit`` from the fitted shooting nodes and
+parameters of the restart file a fit wrote -- and linearised at ``--times``
+equidistant times t_0 = 0 .. t_N-1 = T (central differences,
+:func:`qfit.analysis.eig.linearize`; the state steps are scaled by the
+project's ``sca`` column, the mode is read off the state).  Eigenvalues of
+all times are clustered (:func:`qfit.analysis.eig.summarize`) and reported as
+in the seed's Tab. 5.6/5.7: per cluster of complex pairs the range of the
+eigenfrequency f_e = |Im lambda| / 2 pi and of the damping factor
+D = -Re lambda / |lambda|, per cluster of real eigenvalues the range of the
+decay constant t = -1/lambda (5.53).
+
+``<stem>.eig.yaml`` (beside the project, or in ``-o DIR``) holds::
+
+    times: [t_0, ...]                        # s
+    eigenvalues_real: [[...], ...]           # one list per time, n_states each
+    eigenvalues_imag: [[...], ...]           # (sorted by real, then imaginary part)
+    clusters:
+      - {kind: complex, f_min, f_max, damping_min, damping_max, count}
+      - {kind: real, decay_min, decay_max, count}
+
+Numbers are written as ``%.9e`` (``.inf``/``-.inf``/``.nan`` for the
+non-finite decay constants of zero or unstable eigenvalues), so the file is
+deterministic and every value parses as a YAML float.  ``count`` is the number
+of pairs (complex) or eigenvalues (real) in the cluster over all times.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from qfit.bind import bind
+from qfit.errors import OptionError, QfitError
+from qfit.project import load_project
+
+HELP = ("eigenvalues of the model linearised along the simulated (or fitted) trajectory: "
+        "eigenfrequencies, damping factors, decay constants; writes PROJECT.eig.yaml")
+
+DEFAULT_TIMES = 100
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--times", type=int, default=DEFAULT_TIMES, metavar="N",
+                        help=f"linearise at N equidistant times over the horizon, both ends "
+                        f"included (default {DEFAULT_TIMES})")
+    parser.add_argument("--from-fit", action="store_true",
+                        help="use the fitted parameters and shooting nodes of the restart file "
+                        "PROJECT.restart.json that 'qfit PROJECT.qfp' wrote (looked for in -o "
+                        "DIR, else beside the project)")
+    parser.add_argument("-o", "--output-dir", metavar="DIR",
+                        help="folder for PROJECT.eig.yaml (default: beside the project)")
+    parser.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                        help="integrator tolerance (default 1e-8)")
+    parser.add_argument("--gap", type=float, default=1.3, metavar="RATIO",
+                        help="a ratio larger than RATIO between neighbouring frequencies "
+                        "(decay rates) starts a new cluster (default 1.3)")
+
+
+def _check_options(args) -> None:
+    if args.times < 1:
+        raise OptionError(f"--times must be >= 1, got {args.times}")
+    if not (0 < args.tol < 1):
+        raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+    if not args.gap > 1:
+        raise OptionError(f"--gap must be > 1, got {args.gap:g}")
+
+
+def _states_along(problem, times, rtol, restart=None):
+    """(x (nx, N), p (np,)) along the simulated or fitted trajectory."""
+    from qfit.integrate import integrate
+
+    nodes = problem.nodes
+    if restart is None:
+        p = problem.p_init
+        sol = integrate(problem.model, nodes[:1], nodes[-1:], problem.s0_init[:, None],
+                        p[:, None], control=problem.control, rtol=rtol, atol=rtol)
+        k = np.zeros(times.size, dtype=np.int64)
+    else:
+        from qfit.fit.driver import _check_restart
+
+        s, q = _check_restart(problem, restart)
+        p = problem.params(q)
+        m = len(nodes) - 1
+        sol = integrate(problem.model, nodes[:-1], nodes[1:], np.ascontiguousarray(s[:-1].T),
+                        np.repeat(p[:, None], m, axis=1), control=problem.control,
+                        rtol=rtol, atol=rtol)
+        k = np.clip(np.searchsorted(nodes, times, side="right") - 1, 0, m - 1)
+    x = sol.states(times, k)
+    if isinstance(x, tuple):
+        x = x[0]
+    return np.asarray(x, dtype=float), p
+
+
+def analyse(bound, times, rtol=1e-8, restart=None, gap=1.3):
+    """(Linearization, EigSummary) of a bound project at ``times``."""
+    from qfit.analysis.eig import eig_analysis
+    from qfit.fit.problem import build_problem
+
+    problem = build_problem(bound, require_outputs=False)
+    x, p = _states_along(problem, times, rtol, restart)
+    model = problem.model
+    u = problem.control(times) if problem.control is not None else None
+    return eig_analysis(model, times, x, p, u, scale=problem.s_scale, gap=gap)
+
+
+# -- formatting -------------------------------------------------------------
+def _yaml_number(v: float) -> str:
+    v = float(v)
+    if math.isnan(v):
+        return ".nan"
+    if math.isinf(v):
+        return ".inf" if v > 0 else "-.inf"
+    return f"{v:.9e}"
+
+
+def _yaml_list(values) -> str:
+    return "[" + ", ".join(_yaml_number(v) for v in values) + "]"
+
+
+def format_yaml(lin, summary, header: str) -> str:
+    lines = [f"# {header}", f"times: {_yaml_list(lin.t)}", "eigenvalues_real:"]
+    lines += [f"  - {_yaml_list(row.real)}" for row in lin.eigenvalues]
+    lines.append("eigenvalues_imag:")
+    lines += [f"  - {_yaml_list(row.imag)}" for row in lin.eigenvalues]
+    clusters = []
+    for c in summary.oscillations:
+        clusters.append(f"  - {{kind: complex, f_min: {_yaml_number(c.frequency_hz[0])}, "
+                        f"f_max: {_yaml_number(c.frequency_hz[1])}, "
+                        f"damping_min: {_yaml_number(c.damping[0])}, "
+                        f"damping_max: {_yaml_number(c.damping[1])}, count: {c.count}}}")
+    for c in summary.real:
+        clusters.append(f"  - {{kind: real, decay_min: {_yaml_number(c.decay_constant_s[0])}, "
+                        f"decay_max: {_yaml_number(c.decay_constant_s[1])}, count: {c.count}}}")
+    lines.append("clusters:" if clusters else "clusters: []")
+    lines += clusters
+    return "\n".join(lines) + "\n"
+
+
+def _g(v: float) -> str:
+    """Four significant digits, as the seed's tables."""
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return f"{v:.4g}"
+
+
+def _range(lo: float, hi: float) -> str:
+    a, b = _g(lo), _g(hi)
+    return a if a == b else f"{a} - {b}"
+
+
+def _pair(z: complex) -> str:
+    return f"{_g(z.real)} +- {_g(abs(z.imag))}i"
+
+
+def format_table(summary) -> str:
+    lines = []
+    number = 1
+    if summary.oscillations:
+        rows = [("", "lowest", "highest", "D [-]", "f_e [Hz]")]
+        for c in summary.oscillations:
+            rows.append((f"({number})", _pair(c.lowest), _pair(c.highest),
+                         _range(*c.damping), _range(*c.frequency_hz)))
+            number += 1
+        lines += _columns(rows)
+    if summary.real:
+        if lines:
+            lines.append("")
+        rows = [("", "lowest", "highest", "t [s]", "")]
+        for c in summary.real:
+            lo, hi = c.eigenvalue
+            rows.append((f"({number})", _g(lo), _g(hi), _range(*c.decay_constant_s), ""))
+            number += 1
+        lines += _columns(rows)
+    return "\n".join(line.rstrip() for line in lines) if lines else "no eigenvalues"
+
+
+def _columns(rows) -> list[str]:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return ["  ".join(cell.rjust(w) if i else cell.ljust(w)
+                      for i, (cell, w) in enumerate(zip(r, widths))) for r in rows]
+
+
+def run(args, progress_factory) -> tuple[int, str]:
+    from qfit.io.atomic import write_text_atomic
+
+    _check_options(args)
+    project_path = Path(args.project)
+    project = load_project(project_path, check_files=False)
+    bound = bind(project, force=args.force, outputs_required=False,
+                 progress=lambda label: progress_factory(label, not args.quiet))
+    folder = Path(args.output_dir) if args.output_dir else project_path.parent
+    restart = None
+    source = "simulated with the initial values"
+    if args.from_fit:
+        from qfit.io.restart import read_restart
+
+        candidates = [folder / f"{project_path.stem}.restart.json"]
+        if args.output_dir:
+            candidates.append(project_path.parent / f"{project_path.stem}.restart.json")
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise QfitError(f"{candidates[0]}: no fit results to analyse; run "
+                            f"'qfit {project_path}' first, or drop --from-fit")
+        restart = read_restart(found)
+        source = f"fitted ({found.name})"
+    horizon = project.horizon
+    times = (np.linspace(0.0, horizon, args.times) if args.times > 1 else np.zeros(1))
+    lin, summary = analyse(bound, times, rtol=args.tol, restart=restart, gap=args.gap)
+    header = (f"qfit eig: project {project_path.name}, model {project.model}, "
+              f"{args.times} time{'s' if args.times != 1 else ''} in 0 .. {horizon:g} s, "
+              f"trajectory {source}")
+    path = folder / f"{project_path.stem}.eig.yaml"
+    write_text_atomic(path, format_yaml(lin, summary, header))
+    text = "\n".join([header, "", format_table(summary), "", f"wrote {path}"])
+    return 0, text
