@@ -1,0 +1,224 @@
+#!/usr/bin/env python3
+"""Make the synthetic test-track drive of the demo (seed 5.4.1, Fig. 5.1).
+
+**All data in this folder are synthetic.**  The seed's measurements from the
+test track (a Mercedes C-Class) are not published, so this script invents a
+drive of the same shape and simulates the reduced powertrain model
+``SmallPowertrain`` with known "true" parameters through it:
+
+1. The control: effective engine torque ``M_mot_calc.txt`` sampled at
+   100 Hz over 37.0 s -- rolling at about 52 km/h in 3rd gear with a
+   neutral torque of 18 Nm, then four acceleration phases (tip-in with a
+   0.12 s ramp, 2.5-4 s of 110-165 Nm, tip-out into 1.5 s of -20 Nm engine
+   braking) at increasing speed, 52 -> 77 km/h, plus a 0.5 Nm ripple.
+2. The truth project ``drive_truth.qfp`` (written here): every parameter at
+   its true value, the initial state the quasi-steady operating point at
+   14.34 m/s (Tab. 5.1) and 18 Nm, the outputs at the seed's sample rates
+   (Tab. 5.5) and the true signal geometry: the wheel speed lags by 31 ms and
+   the car speed by 2 ms (delays -0.031 s and -0.002 s: a negative delay
+   means the measurement lags the model), the side-shaft torque sensor reads
+   15 Nm low (offset +15 Nm).
+3. qfit's own simulation (:func:`qfit.simulate.simulate` and
+   :func:`qfit.simulate.synthetic_measurements`, what ``qfit simulate
+   --write-measurements`` calls) samples each output at its rate with that
+   geometry, then this script adds white Gaussian noise of a fixed standard
+   deviation per output (:data:`NOISE`, in the output's unit; numpy PCG64,
+   seed :data:`SEED`) and writes one value per line with 7 significant digits.
+
+True parameters (:data:`TRUE_PARAMS`; they are the synthetic defaults of
+:class:`qfit.models.powertrain.SmallPowertrain`, chosen there so that the
+eigenvalue analysis gives the oscillation modes of the seed's Tab. 5.7)::
+
+    p_i_g      1.6       -        gear ratio (3rd gear)
+    p_i_tr     3.07      -        axle ratio
+    p_eta_g    0.97      -        gearbox efficiency
+    p_eta_tr   0.97      -        transmission efficiency
+    p_k_dmf_p  500       Nm/rad   DMF spring, traction side
+    p_k_dmf_m  340       Nm/rad   DMF spring, coast side
+    p_p_dmf    0.005     rad      DMF play (half-width)
+    p_d_dmf    5         Nm s/rad DMF spring damping
+    p_d_dmf2   0.01      Nm s/rad DMF secondary friction
+    p_J_dmf2   0.065     kg m^2   DMF secondary + clutch + gearbox input
+    p_c_ss     7500      Nm/rad   side shafts
+    p_d_ss     8         Nm s/rad side shaft damping
+    p_p_ss     0.003     rad      side shaft play (half-width)
+    p_d_wh     0.5       Nm s/rad wheel bearing friction
+    p_J_wh     2         kg m^2   rear wheels
+    p_mu_roll  0.012     -        rolling resistance
+    p_r_tyre   0.31      m        rear tyre radius
+    p_A_car    2.2       m^2      frontal area
+    p_m_car    1600      kg       car mass
+    p_J_dmf1   0.1       kg m^2   DMF primary
+
+    delay(z_v_wh) = -0.031 s, delay(z_v_car) = -0.002 s,
+    offset(z_M_ss) = +15 Nm, every other delay and offset 0.
+
+The script is deterministic: running it again rewrites identical files.
+Run from anywhere: ``python measurements/make_drive.py [--out DIR]
+[--duration S] [--no-noise]``.  The tests import it (:func:`generate`) to
+make short noise-free drives of their own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DURATION = 37.0
+CONTROL_DT = 0.01
+SEED = 20050701
+#: neutral engine torque [Nm] (about what holds the speed) and the overrun
+#: torque after a tip-out
+NEUTRAL = 18.0
+OVERRUN = -20.0
+RAMP = 0.12
+#: (tip-in time [s], duration [s], torque [Nm]) of the four phases
+PHASES = ((2.0, 3.0, 110.0), (10.5, 3.5, 130.0), (19.0, 2.5, 150.0), (27.0, 4.0, 165.0))
+OVERRUN_TIME = 1.5
+RIPPLE = 0.5
+V0 = 14.34          # m/s, Tab. 5.1
+
+TRUE_PARAMS = {
+    "p_i_g": 1.6, "p_i_tr": 3.07, "p_eta_g": 0.97, "p_eta_tr": 0.97,
+    "p_k_dmf_p": 500.0, "p_k_dmf_m": 340.0, "p_p_dmf": 0.005, "p_d_dmf": 5.0,
+    "p_d_dmf2": 0.01, "p_J_dmf2": 0.065, "p_c_ss": 7500.0, "p_d_ss": 8.0,
+    "p_p_ss": 0.003, "p_d_wh": 0.5, "p_J_wh": 2.0, "p_mu_roll": 0.012,
+    "p_r_tyre": 0.31, "p_A_car": 2.2, "p_m_car": 1600.0, "p_J_dmf1": 0.1,
+}
+
+#: output name -> (unit, file, sample time [s], noise std dev [unit],
+#: true delay [s], true offset [unit]); files named as in Listing A.2
+OUTPUTS = {
+    "z_M_cs": ("Nm", "M_cs.txt", 0.001, 2.0, 0.0, 0.0),
+    "z_M_ss": ("Nm", "M_ss.txt", 0.001, 5.0, 0.0, 15.0),
+    "z_a_car": ("m/s^2", "ax_car.txt", 0.001, 0.25, 0.0, 0.0),
+    "z_n_cs": ("rpm", "n_cs.txt", 0.001, 2.0, 0.0, 0.0),
+    "z_n_mot": ("rpm", "n_mot_avg.txt", 0.01, 1.5, 0.0, 0.0),
+    "z_n_ss": ("rpm", "n_ss.txt", 0.001, 0.5, 0.0, 0.0),
+    "z_v_car": ("km/h", "v_wh_front_avg.txt", 0.02, 0.03, -0.002, 0.0),
+    "z_v_wh": ("km/h", "v_wh_rear_avg.txt", 0.02, 0.03, -0.031, 0.0),
+}
+NOISE = {name: row[3] for name, row in OUTPUTS.items()}
+TRUE_DELAYS = {name: row[4] for name, row in OUTPUTS.items()}
+TRUE_OFFSETS = {name: row[5] for name, row in OUTPUTS.items()}
+CONTROL_FILE = "M_mot_calc.txt"
+TRUTH_PROJECT = "drive_truth.qfp"
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def engine_torque(duration: float = DURATION, ripple: bool = True) -> np.ndarray:
+    """Engine torque samples [Nm] at 0, CONTROL_DT, ..., duration."""
+    t = np.arange(int(round(duration / CONTROL_DT)) + 1) * CONTROL_DT
+    m = np.full(t.size, NEUTRAL)
+    for start, length, level in PHASES:
+        # the torque sags a little over each phase (rising engine speed)
+        hold = level * (1.0 - 0.04 * np.clip((t - start) / length, 0.0, 1.0))
+        on = _smoothstep((t - start) / RAMP) - _smoothstep((t - start - length) / RAMP)
+        m += (hold - NEUTRAL) * on
+        off = (_smoothstep((t - start - length) / RAMP)
+               - _smoothstep((t - start - length - OVERRUN_TIME) / (4 * RAMP)))
+        m += (OVERRUN - NEUTRAL) * off
+    if ripple:
+        rng = np.random.Generator(np.random.PCG64(SEED + 1))
+        m += rng.normal(0.0, RIPPLE, t.size)
+    return m
+
+
+def initial_state(m0: float) -> dict[str, float]:
+    """Quasi-steady operating point at V0 under engine torque m0."""
+    from qfit.models.powertrain import SmallPowertrain
+
+    model = SmallPowertrain()
+    x, _ = model.quasi_steady_state(V0, m0, model.param_vector(**TRUE_PARAMS))
+    return dict(zip(model.states, (float(v) for v in x)))
+
+
+def truth_project_text(duration: float, states: dict[str, float]) -> str:
+    """The truth project: every unknown fixed at its true value."""
+    from qfit.models.powertrain import SmallPowertrain
+
+    model = SmallPowertrain()
+    units = model.units
+    n_int = max(1, int(round(duration)))
+    lines = ["** TRUTH project of the synthetic drive (written by make_drive.py; do not",
+             "** edit): every parameter, initial state, delay and offset at the value the",
+             "** synthetic measurements were made with.  Synthetic values, not a real car.",
+             "model = SmallPowertrain", "",
+             "timing: 1", f"   0 {duration!r} {n_int}", "",
+             "objective: 1", "   0 LSQ - 0 1 1 0", "",
+             f"states: {len(model.states)}"]
+    for i, name in enumerate(model.states):
+        v = states[name]
+        lines.append(f"   {i} {name} {units[name]} {v!r} {v!r} {v!r} inf 1 y")
+    lines += ["", f"params: {len(model.params)}"]
+    for i, name in enumerate(model.params):
+        v = TRUE_PARAMS[name]
+        lines.append(f"   {i} {name} {units[name].replace(' ', '')} {v!r} {v!r} {v!r} inf "
+                     f"{v!r} y")
+    lines += ["", "controls: 1", f"   0 u_M_mot Nm {CONTROL_FILE} n {CONTROL_DT!r}", "",
+              f"outputs: {len(OUTPUTS)}"]
+    for i, (name, (unit, file, dt, noise, _, _)) in enumerate(OUTPUTS.items()):
+        lines.append(f"   {i} {name} {unit} {file} n {dt!r} {noise!r} 0 y")
+    lines += ["", f"geometry: {len(OUTPUTS)}"]
+    for i, (name, (_, _, _, _, d, o)) in enumerate(OUTPUTS.items()):
+        lines.append(f"   {i} {d!r} {d!r} {d!r} y {o!r} {o!r} {o!r} y")
+    return "\n".join(lines) + "\n"
+
+
+def format_values(values) -> str:
+    """One value per line, 7 significant digits."""
+    return "".join(f"{float(v):.7g}\n" for v in values)
+
+
+def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
+             rtol: float = 1e-10) -> dict[str, np.ndarray]:
+    """Write control, truth project and measurements into ``out``; return
+    {output name: values written}."""
+    from qfit.bind import bind
+    from qfit.io.atomic import write_text_atomic
+    from qfit.project import load_project
+    from qfit.simulate import simulate, synthetic_measurements
+
+    out = Path(out)
+    torque = engine_torque(duration, ripple=True)
+    write_text_atomic(out / CONTROL_FILE, format_values(torque))
+    # the initial state sees the control file's value (7 digits) at t = 0
+    states = initial_state(float(f"{torque[0]:.7g}"))
+    write_text_atomic(out / TRUTH_PROJECT, truth_project_text(duration, states))
+    project = load_project(out / TRUTH_PROJECT, check_files=False)
+    bound = bind(project, outputs_required=False)
+    _, sol = simulate(bound, rtol=rtol, per_interval=1)
+    clean = synthetic_measurements(bound, sol, noise=0.0)
+    rng = np.random.Generator(np.random.PCG64(SEED))
+    written = {}
+    for i, row in enumerate(project.outputs):
+        values = clean[i]
+        if noise:
+            values = values + rng.normal(0.0, NOISE[row.name], size=values.size)
+        write_text_atomic(out / row.file, format_values(values))
+        written[row.name] = values
+    return written
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default=str(HERE), help="folder for the files (default: here)")
+    parser.add_argument("--duration", type=float, default=DURATION, help="seconds (default 37)")
+    parser.add_argument("--no-noise", action="store_true", help="write noise-free data")
+    args = parser.parse_args(argv)
+    written = generate(Path(args.out), args.duration, noise=not args.no_noise)
+    for name, values in written.items():
+        print(f"{name}: {OUTPUTS[name][1]}, {values.size} samples")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
