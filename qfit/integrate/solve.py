@@ -639,33 +639,54 @@ class Solution:
         if sensitivities and not self.sensitivities:
             raise ValueError("output sensitivities need integrate(..., sensitivities=True)")
         M = t.size
-        nd = self._pieces()[1].shape[-1] if (sensitivities and self._pieces()[1] is not None) else 0
+        VD = self._pieces()[1] if sensitivities else None
+        nd = VD.shape[-1] if VD is not None else 0
+        model, nx = self.model, self.model.n_states
+        ny = model.n_outputs
+        # results are preallocated and filled chunk by chunk (no joining)
+        res = [np.empty((ny, M))]
+        if sensitivities:
+            res += [np.empty((ny, nx, M)), np.empty((ny, nd - nx, M))]
+        if time_derivative:
+            res.append(np.empty((ny, M)))
         step = max(1, chunk // (1 + nd))
-        parts = [self._outputs_chunk(t[a:a + step], traj[a:a + step], sensitivities, time_derivative)
-                 for a in range(0, M, step)] or [self._outputs_chunk(t, traj, sensitivities, time_derivative)]
-        result = tuple(np.concatenate(items, axis=-1) for items in zip(*parts))
-        return result[0] if len(result) == 1 else result
+        for a in range(0, max(M, 1), step):
+            sl = slice(a, min(a + step, M))
+            self._outputs_chunk(t[sl], traj[sl], sensitivities, time_derivative,
+                                [r[..., sl] for r in res])
+        return res[0] if len(res) == 1 else tuple(res)
 
-    def _outputs_chunk(self, t, traj, sensitivities, time_derivative):
+    def _outputs_chunk(self, t, traj, sensitivities, time_derivative, out):
         model, rhs = self.model, self._rhs
         idx, x, D = self._eval(t, traj, sensitivities)
         sign = self._sign[:, idx]
         p = self.p[:, traj]
         u = rhs.controls(t)
         y = model.eval_output(t, x, p, u, sign)
-        out = [y]
+        out[0][...] = y
+        k = 1
         if sensitivities:
             ny, nx, M = y.shape[0], x.shape[0], t.size
             nd = D.shape[1]
-            E = rhs.E
+            npar = p.shape[0]
             p_term = rhs.p_term[:, traj]
             eps = direction_eps(x, D, p_term)
-            xd = (x[:, None, :] + eps[None] * D).reshape(nx, nd * M)
-            pd = (p[:, None, :] + eps[None] * E[:, :, None]).reshape(p.shape[0], nd * M)
-            yd = model.eval_output(np.tile(t, nd), xd, pd, np.tile(u, (1, nd)),
-                                   np.tile(sign, (1, nd)))
-            H = (yd.reshape(ny, nd, M) - y[:, None, :]) / eps[None]
-            out += [H[:, :nx], H[:, nx:]]
+            xd = np.empty((nx, nd, M))
+            np.multiply(eps[None], D, out=xd)
+            xd += x[:, None, :]
+            # p + eps e: e is a unit vector (or zero) per direction
+            pd = np.empty((npar, nd, M))
+            pd[:] = p[:, None, :]
+            r, d = rhs._e_rows, rhs._e_dirs
+            if r.size:
+                pd[r, d] = p[r] + eps[d] * rhs._e_vals[:, None]
+            yd = model.eval_output(np.tile(t, nd), xd.reshape(nx, nd * M),
+                                   pd.reshape(npar, nd * M), np.tile(u, (1, nd)),
+                                   np.tile(sign, (1, nd))).reshape(ny, nd, M)
+            for part, lo, hi in ((out[1], 0, nx), (out[2], nx, nd)):
+                np.subtract(yd[:, lo:hi], y[:, None, :], out=part)
+                part /= eps[None, lo:hi]
+            k = 3
         if time_derivative:
             f = model.eval_rhs(t, x, p, u, sign)
             dt = TIME_FD * np.maximum(self.t1[traj] - self.t0[traj], 1e-3 * np.abs(t))
@@ -675,5 +696,5 @@ class Solution:
             yy = model.eval_output(tt, xx, np.tile(p, (1, 2)), rhs.controls(tt),
                                    np.tile(sign, (1, 2)))
             M = t.size
-            out.append((yy[:, :M] - yy[:, M:]) / (2 * dt))
-        return out
+            np.subtract(yy[:, :M], yy[:, M:], out=out[k])
+            out[k] /= 2 * dt
