@@ -81,7 +81,7 @@ def _wrap(head: str, words: list[str]) -> str:
     for word in words:
         if len(line) + 1 + len(word) > 78 and line != head:
             lines.append(line + " \\")
-            line = " "
+            line = ""
         line += " " + word
     lines.append(line)
     return "\n".join(lines)
