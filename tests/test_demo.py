@@ -1,0 +1,149 @@
+"""The demo: synthetic test-track drive (measurements/make_drive.py) and the
+projects of projects/ (seed 5.4.1, Tab. 5.2, Listing A.2).
+
+The full 37 s demo fit is timed by benchmarks/bench_demo.py, not here; the
+recovery test fits a few-second drive with a few free unknowns."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+from qfit import cli
+from qfit.models.powertrain import SmallPowertrain
+from qfit.project import load_project
+
+ROOT = Path(__file__).resolve().parent.parent
+PROJECTS = ROOT / "projects"
+MEASUREMENTS = ROOT / "measurements"
+
+
+def make_drive():
+    spec = importlib.util.spec_from_file_location("make_drive", MEASUREMENTS / "make_drive.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return make_drive()
+
+
+# -- the committed data and projects ------------------------------------------
+
+def test_committed_data_has_the_seed_rates(drive):
+    counts = {"M_mot_calc.txt": 3701}
+    for name, (_, file, dt, *_rest) in drive.OUTPUTS.items():
+        counts[file] = int(round(drive.DURATION / dt)) + 1
+    assert sorted(drive.OUTPUTS) == sorted(SmallPowertrain.outputs)
+    for file, n in counts.items():
+        lines = (MEASUREMENTS / file).read_text().splitlines()
+        assert len(lines) == n, file
+        assert all(float(v) == float(v) for v in lines[:50])
+    total = sum((MEASUREMENTS / f).stat().st_size for f in counts)
+    assert total < 5e6
+
+
+def test_truth_is_documented_and_matches_the_truth_project(drive):
+    assert drive.TRUE_PARAMS == SmallPowertrain.default_params
+    truth = load_project(MEASUREMENTS / drive.TRUTH_PROJECT, check_files=False)
+    assert {p.name: p.init for p in truth.params} == drive.TRUE_PARAMS
+    assert all(p.fix for p in truth.params) and all(s.fix for s in truth.states)
+    geometry = {o.name: g for o, g in zip(truth.outputs, truth.geometry)}
+    assert geometry["z_v_wh"].delay_init == -0.031
+    assert geometry["z_v_car"].delay_init == -0.002
+    assert geometry["z_M_ss"].offset_init == 15.0
+    for name, value in drive.TRUE_PARAMS.items():
+        assert f"{name}" in drive.__doc__
+
+
+def test_engine_torque_has_four_tip_ins(drive):
+    m = drive.engine_torque(ripple=False)
+    assert len(m) == 3701
+    high = m > 60.0
+    rising = [i for i in range(1, len(m)) if high[i] and not high[i - 1]]
+    assert len(rising) == 4
+    levels = [m[i + 50] for i in rising]
+    assert levels == sorted(levels)                          # increasing torque
+    assert (m < 0).any()                                     # overrun after tip-out
+    assert (drive.engine_torque() == drive.engine_torque()).all()   # deterministic
+
+
+@pytest.mark.parametrize("name", ["small_powertrain.qfp", "powertrain.qfp"])
+def test_demo_projects_pass_check(name, capsys):
+    status = cli.main(["check", str(PROJECTS / name)])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "37 s" in out and "8 outputs" in out
+
+
+def test_small_powertrain_setup_follows_the_seed(drive):
+    project = load_project(PROJECTS / "small_powertrain.qfp")
+    assert project.model == "SmallPowertrain"
+    outputs = {o.name: o for o in project.outputs}
+    geometry = {o.name: g for o, g in zip(project.outputs, project.geometry)}
+    # Tab. 5.2: M_ss and a_car not fitted; curvature weights on the speeds
+    # and the cardan torque; delays expected on the two velocity signals
+    assert {n for n, o in outputs.items() if not o.use} == {"z_M_ss", "z_a_car"}
+    assert {n for n, o in outputs.items() if o.curvature > 0} == {
+        "z_n_mot", "z_M_cs", "z_n_cs", "z_n_ss"}
+    assert {n for n, g in geometry.items() if not g.delay_fix} == {"z_v_wh", "z_v_car"}
+    assert all(g.offset_fix for g in geometry.values())
+    params = {p.name: p for p in project.params}
+    for fixed in ("p_i_g", "p_i_tr", "p_eta_g", "p_eta_tr"):
+        assert params[fixed].fix and params[fixed].init == drive.TRUE_PARAMS[fixed]
+    free = [p for p in project.params if not p.fix]
+    assert len(free) >= 10
+    for p in free:
+        truth = drive.TRUE_PARAMS[p.name]
+        assert p.min < truth < p.max, p.name
+        assert p.init != truth, p.name                        # a guess, not the answer
+    for name in ("z_v_wh", "z_v_car"):
+        g = geometry[name]
+        assert g.delay_min < drive.TRUE_DELAYS[name] < g.delay_max and g.delay_init == 0
+
+
+# -- recovery on a short noise-free drive ----------------------------------------
+
+def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
+    from qfit.bind import bind
+    from qfit.fit.driver import FitOptions, fit_problem
+    from qfit.fit.problem import build_problem
+
+    drive.generate(tmp_path, duration=3.0, noise=False)
+    truth = load_project(tmp_path / drive.TRUTH_PROJECT)
+    guesses = {"p_d_ss": 15.0, "p_J_wh": 1.2, "p_m_car": 1450.0}
+    params = tuple(dataclasses.replace(p, fix=False, init=guesses[p.name], min=p.init / 10,
+                                       max=p.init * 10, scale=p.init)
+                   if p.name in guesses else p for p in truth.params)
+    outputs = tuple(dataclasses.replace(o, use=o.name in ("z_n_cs", "z_n_ss", "z_v_wh"),
+                                        sigma=0.01) for o in truth.outputs)
+    geometry = tuple(dataclasses.replace(g, delay_fix=False, delay_min=-0.1, delay_init=0.0,
+                                         delay_max=0.1)
+                     if o.name == "z_v_wh" else g for o, g in zip(truth.outputs, truth.geometry))
+    timing = (dataclasses.replace(truth.timing[0], n_intervals=3),)
+    objective = dataclasses.replace(truth.objective, nstop=100)
+    from qfit.project.write import format_project
+
+    text = format_project(dataclasses.replace(truth, params=params, outputs=outputs,
+                                              geometry=geometry, timing=timing,
+                                              objective=objective))
+    path = tmp_path / "short.qfp"
+    path.write_text(text)
+    problem = build_problem(bind(load_project(path)))
+    result = fit_problem(problem, FitOptions())
+    assert result.converged, result.message
+    est = {e.name if e.kind == "param" else f"{e.kind}({e.name})": e
+           for e in result.estimates if not e.fixed}
+    assert set(est) == {"p_d_ss", "p_J_wh", "p_m_car", "delay(z_v_wh)"}
+    for name in guesses:
+        assert est[name].value == pytest.approx(drive.TRUE_PARAMS[name], rel=1e-4), name
+    assert est["delay(z_v_wh)"].value == pytest.approx(-0.031, abs=1e-5)
+    # noise-free: weighted residuals far below one per sample
+    assert result.objective < 1e-3 * result.n_residuals
+    assert math.isfinite(est["p_d_ss"].std)
