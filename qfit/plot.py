@@ -242,7 +242,8 @@ def read_eigenvalues(path) -> dict:
 
 
 def plot_eigenvalues(eig: dict, ax=None):
-    """Eigenvalues in the complex plane, coloured by time; adds a colour bar."""
+    """Eigenvalues in the complex plane, coloured by time; adds a colour bar.  When
+    the real parts span more than two decades the real axis is symmetric-log."""
     ax = _axes(ax, figsize=(6.0, 4.5))
     times = np.asarray(eig["times"], dtype=float)
     lam = np.asarray(eig["eigenvalues"])
@@ -253,6 +254,12 @@ def plot_eigenvalues(eig: dict, ax=None):
                         marker="x", linewidths=0.8)
     ax.figure.colorbar(points, ax=ax, label="time [s]")
     ax.set_xlabel("Re λ [1/s]")
+    real = np.abs(lam.real[np.isfinite(lam.real) & (lam.real != 0)])
+    if real.size and real.max() > 100 * np.percentile(real, 10):
+        # real parts over several decades (stiff modes): a symmetric log axis keeps the slow
+        # modes near the imaginary axis apart
+        ax.set_xscale("symlog", linthresh=float(np.percentile(real, 10)))
+        ax.set_xlabel("Re λ [1/s] (symmetric log scale)")
     ax.set_ylabel("Im λ [1/s]")
     ax.set_title(f"eigenvalues along the trajectory ({len(times)} times)", fontsize="medium")
     ax.grid(True, lw=0.4, alpha=0.5)

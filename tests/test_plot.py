@@ -130,6 +130,9 @@ def test_eigenvalues_in_the_complex_plane(tmp_path):
     np.testing.assert_allclose(points.get_array(), [0, 0, 1, 1, 2, 2])
     assert ax.get_xlabel() == "Re λ [1/s]" and ax.get_ylabel() == "Im λ [1/s]"
     assert colorbar.get_ylabel() == "time [s]"
+    assert ax.get_xscale() == "linear"
+    stiff = {"times": eig["times"], "eigenvalues": eig["eigenvalues"] * [[1, 1000]]}
+    assert plot.plot_eigenvalues(stiff).get_xscale() == "symlog"  # real parts over decades
     path.write_text("times: [0, 1]\neigenvalues_real: [[1]]\neigenvalues_imag: [[1]]\n")
     from qfit.errors import QfitError
     with pytest.raises(QfitError, match="do not match"):
