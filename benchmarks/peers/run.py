@@ -1,0 +1,339 @@
+"""Peer benchmark (issue 7): qfit against scipy and CasADi on the same fits.
+
+    python benchmarks/peers/run.py [--problems small,large,powertrain] [--repeat 3]
+                                   [--tools qfit,scipy,casadi] [--timeout 1800]
+
+For every problem, the same model is fitted to the same data from the same
+starting point by
+
+* qfit -- the CLI as a user runs it (``qfit -o TMP project.qfp``), a process;
+* scipy -- ``peer_scipy.py``: least_squares over single-shooting solve_ivp;
+* casadi -- ``peer_casadi.py``: multiple shooting on qfit's grid, CVODES,
+  IPOPT with a Gauss-Newton Hessian (not for the switched powertrain:
+  CasADi's integrators cannot integrate across implicit switches).
+
+Every run is timed as a whole process (interpreter start, imports, reading
+the data, fitting, writing results) with time.perf_counter around
+subprocess.run; the table shows the median of ``--repeat`` runs (and the
+range).  A run that exceeds ``--timeout`` is killed and reported; a tool
+whose first run takes longer than ``--single-above`` seconds is not
+repeated (said in the table).  Data are made first (deterministic seeds) with
+``qfit simulate`` into benchmarks/peers/data/ (ignored by git); qfit's data
+cache lives in data/.qfit-cache (QFIT_CACHE_DIR) and is warmed by one
+``qfit check`` before timing, as it would be for a user fitting again.
+
+Also measured: start-up (``python -c pass``, ``qfit --version``,
+``qfit check small.qfp``).  At the end the tables are printed again as
+markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+DATA = HERE / "data"
+TOL = 1e-8
+sys.path.insert(0, str(HERE))
+
+
+def qfit_command() -> list[str]:
+    """The installed console script next to this interpreter (not a pyenv
+    shim, which would add its own start-up), else python -m qfit."""
+    script = Path(sys.executable).parent / "qfit"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "qfit"]
+
+
+def env() -> dict:
+    e = dict(os.environ)
+    e["QFIT_CACHE_DIR"] = str(DATA / ".qfit-cache")
+    e.setdefault("OMP_NUM_THREADS", "1")
+    e.setdefault("OPENBLAS_NUM_THREADS", "1")
+    e.setdefault("MKL_NUM_THREADS", "1")
+    return e
+
+
+def run(cmd, timeout=None, check=True):
+    start = time.perf_counter()
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env(), timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None, time.perf_counter() - start
+    wall = time.perf_counter() - start
+    if check and out.returncode not in (0, 3):
+        raise SystemExit(f"{' '.join(map(str, cmd))} failed ({out.returncode}):\n"
+                         f"{out.stdout[-3000:]}\n{out.stderr[-3000:]}")
+    return out, wall
+
+
+# -- data -------------------------------------------------------------------------
+def multisine(path: Path, T=35.0, dt=0.01, seed=7):
+    """The large problem's input u: six sines 0.05-0.89 Hz, random phases."""
+    rng = np.random.Generator(np.random.PCG64(seed))
+    t = np.arange(int(round(T / dt)) + 1) * dt
+    freqs = np.array([0.05, 0.13, 0.21, 0.34, 0.55, 0.89])
+    phases = rng.uniform(0, 2 * np.pi, freqs.size)
+    u = sum(np.sin(2 * np.pi * f * t + ph) for f, ph in zip(freqs, phases)) / 2
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(f"{float(v)!r}\n" for v in u))
+
+
+def make_data(truth: str, noise: float, seed: int, before=None):
+    if before:
+        before()
+    (DATA / Path(truth).stem.replace("_truth", "")).mkdir(parents=True, exist_ok=True)
+    run(qfit_command() + ["simulate", str(HERE / truth), "--write-measurements", str(HERE),
+                          "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
+
+
+PROBLEMS = {
+    "small": dict(project=HERE / "small.qfp", model="consecutive",
+                  data=lambda: make_data("small_truth.qfp", 0.02, 1),
+                  tools=("qfit", "scipy", "casadi"),
+                  truth={"A": 1.0, "k1": 0.8, "k2": 0.3}),
+    "large": dict(project=HERE / "large.qfp", model="duffing",
+                  data=lambda: make_data("large_truth.qfp", 0.01, 2,
+                                         before=lambda: multisine(DATA / "large" / "u.txt")),
+                  tools=("qfit", "scipy", "casadi"),
+                  truth={"x": 0.5, "v": 0.0, "k": 4.0, "c": 0.3, "a": 1.0, "b": 2.0,
+                         "delay(z_x)": -0.03, "offset(z_x)": 0.05}),
+    "powertrain": dict(project=ROOT / "projects" / "small_powertrain.qfp", model="powertrain",
+                       data=None, tools=("qfit", "scipy"), truth={}),
+}
+
+
+# -- one fit per tool ----------------------------------------------------------------
+def fit_once(tool, problem, spec_path, workdir: Path, timeout):
+    project = PROBLEMS[problem]["project"]
+    if tool == "qfit":
+        out, wall = run(qfit_command() + ["-o", str(workdir), str(project)], timeout=timeout)
+        if out is None:
+            return wall, None
+        import yaml
+
+        data = yaml.safe_load((workdir / f"{project.stem}.yaml").read_text())
+        values = {}
+        std = {}
+        for group, fmt in (("states", "{}"), ("params", "{}"), ("delays", "delay({})"),
+                           ("offsets", "offset({})")):
+            for name, e in (data.get(group) or {}).items():
+                if not e["fixed"]:
+                    values[fmt.format(name)] = e["value"]
+                    std[fmt.format(name)] = e["std"]
+        return wall, dict(objective=data["objective"], iterations=data["iterations"],
+                          values=values, std=std, success=bool(data["converged"]),
+                          status=data["status"])
+    script = HERE / f"peer_{tool}.py"
+    result = workdir / f"{tool}.json"
+    out, wall = run([sys.executable, str(script), str(spec_path), str(result)], timeout=timeout)
+    if out is None:
+        return wall, None
+    return wall, json.loads(result.read_text())
+
+
+def bench_problem(problem, tools, repeat, timeout, single_above):
+    from spec import build_spec, write_spec
+
+    cfg = PROBLEMS[problem]
+    project = cfg["project"]
+    if not project.exists():
+        print(f"[{problem}] skipped: {project.relative_to(ROOT)} does not exist (yet)")
+        return None
+    if cfg["data"]:
+        print(f"[{problem}] making data ...", flush=True)
+        cfg["data"]()
+    out, _ = run(qfit_command() + ["check", str(project)], check=False)
+    if out.returncode != 0:
+        print(f"[{problem}] skipped: qfit check failed:\n{out.stdout}{out.stderr}")
+        return None
+    work = Path(tempfile.mkdtemp(prefix=f"qfit-peers-{problem}-"))
+    spec_path = write_spec(build_spec(project, cfg["model"], TOL), work / "spec.json")
+    rows = {}
+    for tool in tools:
+        if tool not in cfg["tools"]:
+            why = ("CasADi's integrators cannot integrate across implicit switches (and "
+                   "smoothing the model would make it a different fit)"
+                   if tool == "casadi" else "not applicable")
+            rows[tool] = dict(skipped=why)
+            print(f"[{problem}] {tool}: skipped ({why})")
+            continue
+        walls, result = [], None
+        for i in range(repeat):
+            wall, res = fit_once(tool, problem, spec_path, work, timeout)
+            walls.append(wall)
+            if res is None:
+                print(f"[{problem}] {tool} run {i + 1}: killed after {wall:.1f} s (timeout)")
+                break
+            result = res
+            print(f"[{problem}] {tool} run {i + 1}: {wall:.2f} s, {res['iterations']} it, "
+                  f"objective {res['objective']:.10g}", flush=True)
+            if i == 0 and wall > single_above and repeat > 1:
+                print(f"[{problem}] {tool}: first run over {single_above:g} s, not repeated")
+                break
+        rows[tool] = dict(walls=walls, result=result)
+    shutil.rmtree(work, ignore_errors=True)
+    return rows
+
+
+# -- start-up -------------------------------------------------------------------------
+def bench_startup(repeat):
+    cases = [("python -c pass", [sys.executable, "-c", "pass"]),
+             ("qfit --version", qfit_command() + ["--version"]),
+             ("qfit check small.qfp", qfit_command() + ["check", str(HERE / "small.qfp")]),
+             ("python -c 'import scipy.optimize, scipy.integrate'",
+              [sys.executable, "-c", "import scipy.optimize, scipy.integrate"]),
+             ("python -c 'import casadi'", [sys.executable, "-c", "import casadi"])]
+    if not (DATA / "small" / "B.txt").exists():
+        PROBLEMS["small"]["data"]()
+    run(cases[2][1])                               # warm the cache
+    rows = []
+    for label, cmd in cases:
+        walls = [run(cmd, check=False)[1] for _ in range(max(repeat, 5))]
+        rows.append((label, statistics.median(walls), min(walls), max(walls)))
+    return rows
+
+
+# -- tables --------------------------------------------------------------------------
+def fmt_time(walls):
+    if not walls:
+        return "-"
+    med = statistics.median(walls)
+    if len(walls) == 1:
+        return f"{med:.2f} (1 run)"
+    return f"{med:.2f} ({min(walls):.2f}-{max(walls):.2f}, n={len(walls)})"
+
+
+def tables(results, startup):
+    lines = []
+    lines.append("| problem | tool | wall s, median (range, runs) | iterations | objective ½‖r‖² "
+                 "| Δobj vs qfit | max \\|Δθ\\|/σ vs qfit | qfit/tool |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    param_tables = []
+    for problem, rows in results.items():
+        if rows is None:
+            lines.append(f"| {problem} | (skipped) | | | | | | |")
+            continue
+        q = rows.get("qfit", {}).get("result")
+        q_med = statistics.median(rows["qfit"]["walls"]) if q else None
+        for tool, row in rows.items():
+            if "skipped" in row:
+                lines.append(f"| {problem} | {tool} | skipped: {row['skipped']} | | | | | |")
+                continue
+            res = row["result"]
+            if res is None:
+                lines.append(f"| {problem} | {tool} | timeout after {row['walls'][-1]:.0f} s "
+                             f"| | | | | |")
+                continue
+            med = statistics.median(row["walls"])
+            it = res["iterations"]
+            if "nfev" in res:
+                it = f"{it} (nfev {res['nfev']}, {res.get('simulations', '?')} sims)"
+            note = "" if res.get("success", True) else f" ({res.get('status')})"
+            dobj = dpar = ratio = "-"
+            if q and tool != "qfit":
+                dobj = f"{(res['objective'] - q['objective']) / q['objective']:+.1e}"
+                devs = [abs(res["values"][k] - v) / q["std"][k] for k, v in q["values"].items()
+                        if k in res["values"] and q["std"].get(k, 0) > 0
+                        and np.isfinite(q["std"][k])]
+                dpar = f"{max(devs):.2g}" if devs else "-"
+                ratio = f"{q_med / med:.2f}"
+            lines.append(f"| {problem} | {tool} | {fmt_time(row['walls'])} | {it} | "
+                         f"{res['objective']:.10g}{note} | {dobj} | {dpar} | {ratio} |")
+        # parameters
+        tools = [t for t, r in rows.items() if r.get("result")]
+        if not tools:
+            continue
+        names = list(rows[tools[0]]["result"]["values"])
+        truth = PROBLEMS[problem]["truth"]
+        pt = [f"**{problem}**: estimates", "",
+              "| unknown | truth | " + " | ".join(tools) + " | qfit σ |",
+              "|---|---|" + "---|" * len(tools) + "---|"]
+        for n in names:
+            vals = [f"{rows[t]['result']['values'].get(n, float('nan')):.7g}" for t in tools]
+            sd = q["std"].get(n) if q else None
+            pt.append(f"| {n} | {truth.get(n, '')} | " + " | ".join(vals)
+                      + (f" | {sd:.3g} |" if sd is not None else " | |"))
+        param_tables.append("\n".join(pt))
+    out = "\n".join(lines)
+    if param_tables:
+        out += "\n\n" + "\n\n".join(param_tables)
+    if startup:
+        base = startup[0][1]
+        st = ["| start-up command | wall ms, median (range) | minus python -c pass |",
+              "|---|---|---|"]
+        for label, med, lo, hi in startup:
+            st.append(f"| `{label}` | {med * 1e3:.0f} ({lo * 1e3:.0f}-{hi * 1e3:.0f}) | "
+                      f"{(med - base) * 1e3:+.0f} |")
+        out += "\n\n" + "\n".join(st)
+    return out
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numpy
+    import scipy
+
+    try:
+        import casadi
+        cas = casadi.__version__
+    except ImportError:
+        cas = "not installed"
+    return (f"{platform.node()}: {cpu}, {os.cpu_count()} CPUs, load avg "
+            f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; Python {platform.python_version()}, "
+            f"numpy {numpy.__version__}, scipy {scipy.__version__}, casadi {cas}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problems", default="small,large,powertrain")
+    ap.add_argument("--tools", default="qfit,scipy,casadi")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
+    ap.add_argument("--single-above", type=float, default=600.0,
+                    help="do not repeat a tool whose first run took longer (seconds)")
+    ap.add_argument("--no-startup", action="store_true")
+    args = ap.parse_args(argv)
+    problems = [p for p in args.problems.split(",") if p]
+    bad = [p for p in problems if p not in PROBLEMS]
+    if bad:
+        ap.error(f"unknown problem(s) {', '.join(bad)}; known: {', '.join(PROBLEMS)}")
+    tools = [t for t in args.tools.split(",") if t]
+    if "casadi" in tools:
+        try:
+            import casadi  # noqa: F401
+        except ImportError:
+            print("casadi not installed (pip install -e '.[bench]'): skipping the CasADi peer")
+            tools.remove("casadi")
+    print(f"machine: {machine()}")
+    print(f"qfit: {' '.join(qfit_command())}; integrator tolerance {TOL:g} (rtol = atol) everywhere")
+    results = {p: bench_problem(p, tools, args.repeat, args.timeout, args.single_above)
+               for p in problems}
+    startup = None if args.no_startup else bench_startup(args.repeat)
+    text = tables(results, startup)
+    print()
+    print(f"Machine: {machine()}\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
