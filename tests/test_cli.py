@@ -147,7 +147,7 @@ def test_name_mismatch_with_model(tmp_path):
     out = run_qfit("check", tmp_path / "p.qfp")
     assert out.returncode == 2
     assert f"{tmp_path / 'p.qfp'}:9:1:" in out.stderr
-    assert "'dd'" in out.stderr and "'d'" in out.stderr
+    assert "missing: d; not in the model: dd (did you mean d?)" in out.stderr
 
 
 def test_check_summary_and_short_data(tmp_path):
@@ -207,7 +207,9 @@ def test_command_word_may_follow_options(fitted):
 def test_killed_runs_never_leave_partial_results(fitted, tmp_path):
     """SIGKILL at several moments: each result file is absent or complete."""
     folder, _ = fitted
-    reference = (folder / "fit.m").read_bytes()
+    complete = tmp_path / "complete"
+    run_qfit(folder / "fit.qfp", "-q", "-o", complete, check=True)
+    reference = (complete / "fit.m").read_bytes()
     for delay in (0.3, 0.8, 1.2, 1.6, 2.0):
         out_dir = tmp_path / f"kill{delay}"
         proc = subprocess.Popen([sys.executable, "-m", "qfit", str(folder / "fit.qfp"), "-q",
@@ -221,7 +223,7 @@ def test_killed_runs_never_leave_partial_results(fitted, tmp_path):
             assert m.read_bytes() == reference
         plot = out_dir / "fit.plot"
         if plot.exists():
-            assert plot.read_bytes() == (folder / "fit.plot").read_bytes()
+            assert plot.read_bytes() == (complete / "fit.plot").read_bytes()
 
 
 @pytest.mark.skipif(shutil.which("octave") is None, reason="octave not installed")

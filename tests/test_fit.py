@@ -80,6 +80,62 @@ def test_confidence_intervals_are_honest(tmp_path):
     assert all(0.92 <= c <= 0.98 for c in coverage.values()), coverage
 
 
+def test_weighted_intervals_use_the_sandwich_covariance(tmp_path):
+    """With deliberate weights (not inverse noise levels) on the residuals,
+    the 95 % intervals still cover the truth 92-98 % of the time: the
+    covariance is C (A'W^2A) C, not C."""
+    from qfit.bind import bind
+    from qfit.fit.driver import FitOptions, fit_problem
+    from qfit.fit.problem import build_problem
+    from qfit.project import load_project
+
+    copy_models(tmp_path)
+    sigma = 0.02
+    make_data(tmp_path, _decay_project(n_samples=41, noise_sigma=sigma, offset_free=False))
+    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    clean = problem.residual_sets[0]
+    weight = 1.0 + 8.0 * np.exp(-3.0 * clean.tau)     # stress the start, as curvature would
+    rng = np.random.Generator(np.random.PCG64(7))
+    hits = {"c": 0, "k": 0}
+    z_scores = []
+    runs = 200
+    for _ in range(runs):
+        noisy = dataclasses.replace(clean, observed=clean.observed
+                                    + rng.normal(0, sigma, clean.observed.size),
+                                    factor=weight / sigma, weight=weight)
+        result = fit_problem(dataclasses.replace(problem, residual_sets=(noisy,)),
+                             FitOptions(plot_samples=2))
+        for label, value in (("c", 1.0), ("k", 1.5)):
+            est = result.estimate(label)
+            hits[label] += est.ci_lower <= value <= est.ci_upper
+        k = result.estimate("k")
+        z_scores.append((k.value - 1.5) / k.std)
+    coverage = {label: count / runs for label, count in hits.items()}
+    # Measured over seeds 7-9: coverage 0.96-0.985, std of the z-scores
+    # 0.89-0.94 (slightly conservative); the plain covariance C would give
+    # z-scores of std 1.61 and coverage 0.49 (c) and 0.79 (k) on seed 7.
+    assert all(0.92 <= c <= 0.99 for c in coverage.values()), coverage
+    assert 0.8 <= np.std(z_scores) <= 1.1
+
+
+def test_curvature_weight_of_a_sample_ignores_its_own_value():
+    from qfit.fit.problem import curvature_weights
+
+    t = np.linspace(0, 1, 400)
+    signal = np.sin(20 * t) + np.random.Generator(np.random.PCG64(3)).normal(0, 0.05, t.size)
+    w = curvature_weights(signal, 5.0)
+    assert w.min() >= 1.0 and abs(w.mean() - 6.0) < 0.5
+    bumped = signal.copy()
+    bumped[200] += 1.0
+    w2 = curvature_weights(bumped, 5.0)
+    changed = np.flatnonzero(np.abs(w2 - w) > 1e-12 * w)
+    assert 200 not in changed or abs(w2[200] - w[200]) < 0.05 * w[200]
+    assert len(changed) > 10          # the neighbours do see the bump
+    # a constant signal has no curvature: all weights 1
+    assert np.all(curvature_weights(np.full(50, 3.0), 5.0) == 1.0)
+    assert np.all(curvature_weights(signal, 0.0) == 1.0)
+
+
 def test_delay_of_a_50hz_signal(tmp_path):
     """-31 ms on a 50 Hz signal: within three standard deviations, std < 5 ms."""
     make_data(tmp_path, oscillator_text(dt=0.02, delay=-0.031, offset=0.0, sigma=0.01),

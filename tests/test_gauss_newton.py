@@ -462,8 +462,10 @@ def test_levenberg_term_follows_equation_3_30():
 
 def test_levenberg_keeps_the_solution():
     problem = decay_problem()
+    # The KKT measure is quadratic in the step (|r'J dx| >= |J dx|^2 / 2), so
+    # 1e-16 here asks for a step of about 1e-8 a-priori standard deviations.
     result = run_decay(problem, decay_start(problem), k_start=0.5, levenberg=1.0,
-                       max_iter=200)
+                       max_iter=200, kkt_tol=1e-16)
     assert result.converged
     assert abs(result.q[0] - 1.3) < 1e-8
 

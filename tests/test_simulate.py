@@ -32,7 +32,11 @@ def test_simulate_writes_plot_and_measurements(tmp_path):
     again = np.loadtxt(tmp_path / "p.sim.plot")
     inside = ~np.isnan(again[:, 5])
     assert inside.sum() > 9000
-    assert np.allclose(again[inside, 5], again[inside, 3], atol=1e-6)
+    # at the sample times exactly; in between the display interpolates linearly
+    on_samples = np.zeros(len(again), bool)
+    on_samples[20:9990:10] = True
+    assert np.allclose(again[on_samples, 5], again[on_samples, 3], atol=1e-9)
+    assert np.allclose(again[inside, 5], again[inside, 3], atol=1e-3)
 
 
 def test_noise_is_reproducible_and_has_the_requested_level(tmp_path):

@@ -112,6 +112,10 @@ class ShootingLinearization(ShootingEvaluation):
     P: np.ndarray
     prior_ds0: np.ndarray
     prior_dq: np.ndarray
+    #: optional deliberate weights w of the residuals of each interval: the
+    #: noise of residual i is w_i times the unit noise (curvature weighting);
+    #: used by the statistics only
+    noise_scale: list | None = None
 
 
 @dataclass
@@ -222,6 +226,20 @@ def condense(lin: ShootingLinearization, s0_free: np.ndarray,
         rho2=float(raug[ny, ny] ** 2), node_offset=offset,
         node_sensitivity=sens, n_residuals=n_residuals,
         free_index=free_index, scale_s=scale_s, scale_q=scale_q)
+
+
+def weighted_rows(lin: ShootingLinearization, power: float = 1.0) -> ShootingLinearization:
+    """The linearization with every data residual row multiplied by w**power,
+    w its noise scale (priors unchanged): its condensed Gram matrix is
+    A'W^(2 power)A."""
+    from dataclasses import replace
+
+    w = [np.asarray(x, dtype=float).ravel() ** power for x in lin.noise_scale]
+    return replace(
+        lin, residuals=[np.asarray(r) * wk for r, wk in zip(lin.residuals, w)],
+        dr_ds=[np.asarray(d) * wk[:, None] for d, wk in zip(lin.dr_ds, w)],
+        dr_dq=[np.asarray(d) * wk[:, None] for d, wk in zip(lin.dr_dq, w)],
+        noise_scale=None)
 
 
 def linearized_residual_change(lin: ShootingLinearization, ds: np.ndarray,

@@ -78,16 +78,29 @@ every trial point because the box is convex.
 
 Termination: KKT measure
 ------------------------
-The KKT measure at an iterate is the max-norm of the full *scaled*
-Gauss–Newton step :math:`\|(\Delta\tilde s_0..\Delta\tilde s_m,
-\Delta\tilde q)\|_\infty` of the subproblem *without* the Levenberg term.  It
-vanishes exactly at KKT points: :math:`\Delta = 0` forces every
-:math:`c_k = 0` through the recursion, and :math:`\Delta\tilde y = 0` solving
-the bounded subproblem means the projected gradient of the condensed problem
-is zero.  It also measures infeasibility (a defect :math:`c_k` shows up in
-:math:`\Delta\tilde s_{k+1}`).  Converged when it is :math:`\le` ``kkt_tol``;
-the returned point is the one where that step was computed (the tiny step is
-not applied, so the returned linearization belongs to the returned point).
+As in MUSCOD-II, whose KKT tolerance the seed's ``-a`` sets, the KKT measure
+is the predicted change of the objective along the full Gauss–Newton step
+(without the Levenberg term) plus the infeasibility:
+
+.. math::
+
+    \kappa = |r^\top J\Delta| + \|D_s^{-1} c\|_\infty .
+
+The first term is the directional derivative of :math:`\tfrac12\|r\|^2`;
+because :math:`\Delta` minimizes :math:`\|r + J\Delta\|^2` over a box that
+contains 0, :math:`|r^\top J\Delta| \ge \tfrac12\|J\Delta\|^2`, and
+:math:`\|J\Delta\|^2 = \Delta^\top C^{-1}\Delta` measures the step in units
+of the a-priori standard deviations of the estimate.  So :math:`\kappa \le
+10^{-6}` means the matching conditions hold to 1e-6 (scaled) and the next
+step would move the estimate by less than about 1e-3 standard deviations: the
+estimate is converged statistically, whatever the size of the residuals.  (A
+norm of the step in the user's scales instead stalls on large-residual
+problems at the noise level of the integrator, 1e-6..1e-5 at tolerance 1e-8,
+without any statistical meaning.)  :math:`\kappa` vanishes exactly at KKT
+points: it is zero only if :math:`c = 0` and the linearized objective cannot
+decrease in the box.  Converged when :math:`\kappa \le` ``kkt_tol``; the
+returned point is the one where that step was computed (the tiny step is not
+applied, so the returned linearization belongs to the returned point).
 """
 
 from __future__ import annotations
@@ -237,7 +250,7 @@ class _Subproblem:
     condensed: CondensedProblem
     dy: np.ndarray          # scaled step of y (with the Levenberg term)
     side: np.ndarray        # active bounds of that step
-    kkt: float              # KKT measure: full scaled GN step, no Levenberg
+    kkt: float              # KKT measure: |r'J dx_GN| + scaled max defect
     step_norm: float        # full scaled step actually taken (max-norm)
 
 
@@ -245,6 +258,16 @@ def _full_step_norm(cond: CondensedProblem, dy_scaled: np.ndarray) -> float:
     ds_scaled = cond.node_offset + cond.node_sensitivity @ dy_scaled
     return float(max(np.max(np.abs(ds_scaled), initial=0.0),
                      np.max(np.abs(dy_scaled), initial=0.0)))
+
+
+def _kkt_measure(lin: ShootingLinearization, cond: CondensedProblem,
+                 dy_scaled: np.ndarray, scale_s: np.ndarray) -> float:
+    """|r'J dx| of the full GN step plus the scaled max-norm of the defects."""
+    ds, dq = cond.expand(dy_scaled)
+    slope = float(lin.residual_vector() @ linearized_residual_change(lin, ds, dq))
+    d = np.asarray(lin.defect, dtype=float)
+    infeasibility = float(np.max(np.abs(d / scale_s[None, :]))) if d.size else 0.0
+    return abs(slope) + infeasibility
 
 
 def _scaled_l1(defect: np.ndarray, scale_s: np.ndarray) -> float:
@@ -316,7 +339,7 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         else:
             dy_gn = dy_here
         return _Subproblem(cond_here, dy_here, side_here,
-                           _full_step_norm(cond_here, dy_gn),
+                           _kkt_measure(lin_here, cond_here, dy_gn, scale_s),
                            _full_step_norm(cond_here, dy_here))
 
     lin = linearize(s, q)

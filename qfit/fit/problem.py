@@ -41,15 +41,21 @@ samples at shifted times makes it ripple with the sample period).
   while the delay moves, which keeps the objective continuous.
 
 Curvature weights (factor ``f`` of the outputs block): with
-:math:`\tilde\xi` the observation smoothed by a Gaussian of
-:data:`CURVATURE_SIGMA` samples and
-:math:`\kappa_j = |\tilde\xi_{j+1} - 2\tilde\xi_j + \tilde\xi_{j-1}|`,
+:math:`\tilde\xi^{(-j)}` the observation smoothed by a Gaussian of
+:data:`CURVATURE_SIGMA` samples (normalized convolution, missing samples
+skipped) *leaving sample j out*, and
+:math:`\kappa_j = |\tilde\xi^{(-j)}_{j+1} - 2\tilde\xi^{(-j)}_j + \tilde\xi^{(-j)}_{j-1}|`,
 
 .. math::  w_{ij} = 1 + f\,\kappa_j / \bar\kappa
 
 where :math:`\bar\kappa` is the mean of :math:`\kappa` over the signal; so the
 mean weight is :math:`1+f` and weights grow where the observed trajectory
-bends (oscillations).  ``f = 0`` gives :math:`w = 1`.
+bends (oscillations).  ``f = 0`` gives :math:`w = 1`.  Leaving sample j out
+makes :math:`w_j` independent of the noise of sample j: weights computed
+from the sample itself correlate with its noise and bias the estimate (by
+more than a standard deviation in a test with f = 5).  The weights are
+deliberate, not inverse noise levels, so the statistics use the sandwich
+covariance (:mod:`qfit.fit.stats`).
 
 Priors (5.1.6): a free parameter or free initial state whose sigma is finite
 adds :math:`(v - v_\text{init})/\sigma`.
@@ -76,6 +82,7 @@ class ResidualSet:
     tau: np.ndarray          # measurement times of the residuals
     observed: np.ndarray     # xi at tau
     factor: np.ndarray       # w / sigma per residual
+    weight: np.ndarray       # the curvature weight w alone (noise scale of the residual)
 
 
 @dataclass(frozen=True)
@@ -180,20 +187,41 @@ class Problem:
 
 
 def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
-    """w_j = 1 + f * kappa_j / mean(kappa) (module docstring)."""
+    """w_j = 1 + f * kappa_j / mean(kappa), with kappa_j from a leave-one-out
+    smoothing (module docstring): w_j does not depend on sample j itself."""
+    observed = np.asarray(observed, dtype=float)
     if factor == 0 or observed.size < 3:
         return np.ones_like(observed)
-    from qfit.data.smooth import gaussian_smooth
+    from scipy.ndimage import correlate1d
 
-    smooth = gaussian_smooth(observed, CURVATURE_SIGMA)
-    kappa = np.zeros_like(smooth)
-    kappa[1:-1] = np.abs(smooth[2:] - 2 * smooth[1:-1] + smooth[:-2])
+    from qfit.data.smooth import gaussian_kernel
+
+    kernel = gaussian_kernel(CURVATURE_SIGMA)
+    centre = kernel.size // 2
+    g0, g1 = kernel[centre], kernel[centre + 1]
+    valid = np.isfinite(observed)
+    values = np.where(valid, observed, 0.0)
+    numerator = correlate1d(values, kernel, mode="constant")
+    denominator = correlate1d(valid.astype(float), kernel, mode="constant")
+    own = np.where(valid, 1.0, 0.0)
+
+    def without_sample_j(i_shift, g):
+        """Smoothed value at j + i_shift with sample j left out."""
+        num = np.roll(numerator, -i_shift) - g * values
+        den = np.roll(denominator, -i_shift) - g * own
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return num / den
+
+    kappa = np.abs(without_sample_j(1, g1) - 2 * without_sample_j(0, g0)
+                   + without_sample_j(-1, g1))
+    kappa[[0, -1]] = np.nan  # the rolled neighbours wrap around at the ends
     kappa[0], kappa[-1] = kappa[1], kappa[-2]
-    valid = np.isfinite(kappa)
-    mean = kappa[valid].mean() if valid.any() else 0.0
-    if not mean > 0:
+    finite = np.isfinite(kappa)
+    mean = kappa[finite].mean() if finite.any() else 0.0
+    level = np.max(np.abs(values)) if values.size else 0.0
+    if not mean > 1e-12 * level:  # no curvature beyond rounding (constant signal)
         return np.ones_like(observed)
-    kappa[~valid] = 0.0
+    kappa[~finite] = 0.0
     return 1.0 + factor * kappa / mean
 
 
@@ -259,7 +287,7 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
         residual_sets.append(ResidualSet(
             output=i, model_output=model_outputs.index(out.name), tau=index * series.sample_time,
             observed=np.asarray(series.values, dtype=float)[index],
-            factor=weights[index] / out.sigma))
+            factor=weights[index] / out.sigma, weight=weights[index]))
 
     control = None
     if model.n_controls:

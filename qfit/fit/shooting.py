@@ -52,6 +52,8 @@ class Shooting:
         self.res_tau = np.concatenate([r.tau for r in sets]) if sets else np.zeros(0)
         self.res_observed = np.concatenate([r.observed for r in sets]) if sets else np.zeros(0)
         self.res_factor = np.concatenate([r.factor for r in sets]) if sets else np.zeros(0)
+        self.res_weight = np.concatenate([r.weight for r in sets]) if sets else np.zeros(0)
+        self.weighted = bool(np.any(self.res_weight != 1.0))
         self.n_outputs_model = model.n_outputs
         prior_rows = [i for i, u in enumerate(problem.unknowns) if math.isfinite(u.sigma)]
         self.prior_index = np.array(prior_rows, dtype=np.int64)
@@ -146,7 +148,8 @@ class Shooting:
         return ShootingLinearization(
             residuals=self._split(r, k), prior=self._prior(s, q), defect=sol.x_end.T - s[1:],
             dr_ds=self._split(dr_ds, k), dr_dq=self._split(dr_dq, k), G=G, P=P,
-            prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:])
+            prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:],
+            noise_scale=self._split(self.res_weight[order], k) if self.weighted else None)
 
     # -- starting nodes -----------------------------------------------------------
     def initial_nodes(self, q) -> np.ndarray:

@@ -58,6 +58,20 @@ Confidence intervals (5.39)
     (5.35) for the joint ellipsoid
     :math:`(y-y^*)^\top \Sigma^{-1}(y-y^*) \le \gamma` of all estimated unknowns.
 
+Deliberate weights (curvature weighting)
+    When residual :math:`i` carries a weight :math:`w_i` chosen by the user to
+    stress features (not an inverse noise level), its noise is
+    :math:`\operatorname{Var} r_i = \beta^2 w_i^2`, and the covariance of the
+    estimate is the sandwich :math:`C\,(A^\top W^2 A)\,C` instead of
+    :math:`C`.  Pass ``noise_jacobian`` with Gram matrix
+    :math:`A^\top W^2 A`, ``noise_residuals`` :math:`r_i / w_i` and
+    ``unweighted_jacobian`` with Gram matrix :math:`X^\top X = A^\top W^{-2} A`;
+    the variance factor, :math:`\chi^2` and Q then use :math:`e = r_i / w_i`,
+    the residuals as the noise model sees them, and the degrees of freedom
+    are the effective :math:`\nu = E\|\hat e\|^2/\beta^2 = n - 2p +
+    \operatorname{tr}(C X^\top X C A^\top W^2 A)` of the oblique projection
+    (:math:`= n - p` when all :math:`w_i = 1`, exactly the plain covariance).
+
 Goodness of fit (5.16)
     :math:`Q = P(\chi^2_\nu \ge \|r\|^2)`, the chi-square survival function
     with :math:`\nu` degrees of freedom; meaningful only when the sigmas are
@@ -111,6 +125,7 @@ class FitStatistics:
 
 
 def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
+                   noise_jacobian=None, noise_residuals=None, unweighted_jacobian=None,
                    scale_by_variance_factor: bool = True,
                    confidence: float = 0.95, rank_rtol: float = 1e-8,
                    involvement: float = 0.01) -> FitStatistics:
@@ -164,14 +179,30 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
     if rank:
         v_keep = vt[keep].T / sv[keep][None, :]
         cov_f = (d[:, None] * v_keep) @ (d[:, None] * v_keep).T
+        if noise_jacobian is not None:
+            W = np.atleast_2d(np.asarray(noise_jacobian, dtype=float))[:, free_idx]
+            half = W @ cov_f
+            if unweighted_jacobian is not None:
+                X = np.atleast_2d(np.asarray(unweighted_jacobian, dtype=float))[:, free_idx]
+                # tr(C X'X C A'W^2A) = ||X C W'||_F^2
+                effective_trace = float(np.sum((X @ cov_f @ W.T) ** 2))
+            cov_f = half.T @ half
         cov[np.ix_(free_idx, free_idx)] = cov_f
     diag_idx = np.flatnonzero(unidentifiable)
     cov[diag_idx, diag_idx] = np.inf
 
     n_res = r.size
+    if noise_residuals is not None:
+        r = np.asarray(noise_residuals, dtype=float).ravel()
+        if r.size != n_res:
+            raise ValueError(f"{r.size} noise residuals for {n_res} residuals")
     chi2 = float(r @ r)
     dof = n_res - rank
-    variance_factor = chi2 / dof if dof > 0 else None
+    if noise_jacobian is not None and unweighted_jacobian is not None and rank:
+        dof_effective = n_res - 2 * rank + effective_trace
+    else:
+        dof_effective = dof
+    variance_factor = chi2 / dof_effective if dof > 0 and dof_effective > 0 else None
     cov_scaled = None
     if variance_factor is not None:  # inf · 0 must stay inf, not NaN
         cov_scaled = np.where(np.isinf(cov), np.inf, cov * variance_factor)
@@ -220,7 +251,23 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
 
 
 def statistics_of(result, names=None, **options) -> FitStatistics:
-    """:func:`fit_statistics` at the solution of :func:`gauss_newton.solve`."""
-    return fit_statistics(result.condensed.jacobian_factor(),
-                          result.linearization.residual_vector(),
+    """:func:`fit_statistics` at the solution of :func:`gauss_newton.solve`.
+
+    If the linearization carries ``noise_scale`` (deliberate weights w of the
+    residuals), the sandwich covariance of the module docstring is used."""
+    lin = result.linearization
+    if getattr(lin, "noise_scale", None) is not None:
+        from qfit.fit.condensing import condense, weighted_rows
+
+        weighted = weighted_rows(lin)
+        cond = condense(weighted, result.s0_free, result.condensed.scale_s,
+                        result.condensed.scale_q)
+        scale = np.concatenate([np.asarray(w, dtype=float).ravel() for w in lin.noise_scale]
+                               + [np.ones(np.asarray(lin.prior).size)])
+        options.setdefault("noise_jacobian", cond.jacobian_factor())
+        unweighted = condense(weighted_rows(lin, -1.0), result.s0_free,
+                              result.condensed.scale_s, result.condensed.scale_q)
+        options.setdefault("unweighted_jacobian", unweighted.jacobian_factor())
+        options.setdefault("noise_residuals", lin.residual_vector() / scale)
+    return fit_statistics(result.condensed.jacobian_factor(), lin.residual_vector(),
                           result.y, names, result.active_bounds, **options)
