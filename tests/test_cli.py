@@ -32,7 +32,7 @@ def test_fit_prints_iterations_estimates_and_norms(fitted):
     lines = out.stdout.splitlines()
     assert lines[0].split() == ["it", "objective", "infeas.", "step", "norm", "alpha", "active"]
     assert lines[1].split()[0] == "0"
-    assert "converged: the scaled Gauss-Newton step" in out.stdout
+    assert "converged: the KKT measure (predicted objective change" in out.stdout
     table = out.stdout[out.stdout.index("unknown"):]
     assert any(line.startswith("k ") for line in table.splitlines())
     assert "delay(position)" in table and "offset(position)" in table

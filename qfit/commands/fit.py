@@ -18,8 +18,9 @@ def add_arguments(fit) -> None:
     fit.add_argument("-R", "--residuals", action="store_true",
                      help="print the l1 and l2 residual norms per output")
     fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
-                     help="KKT tolerance: the fit converged when the scaled Gauss-Newton step "
-                     "is below TOL (default 1e-6)")
+                     help="KKT tolerance: converged when the predicted objective change along the "
+                     "Gauss-Newton step plus the matching-condition violation is below TOL "
+                     "(default 1e-6)")")
     fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
                      help="warm start from the previous solution (the restart file beside "
                      "the results)")

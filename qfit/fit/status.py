@@ -13,8 +13,8 @@ from enum import Enum
 
 class FitStatus(Enum):
     CONVERGED = (
-        "converged: the scaled Gauss-Newton step (KKT measure) fell below the "
-        "tolerance"
+        "converged: the KKT measure (predicted objective change along the "
+        "Gauss-Newton step plus infeasibility) fell below the tolerance"
     )
     MAX_ITER = (
         "not converged: the iteration limit was reached; raise the limit or "
