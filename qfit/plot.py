@@ -25,8 +25,6 @@ switch): figures are rendered by the Agg canvas whatever the environment.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -323,23 +321,10 @@ def figure_eigenvalues(eig: dict, title: str = ""):
 
 def save_figure(fig, path, fmt: str = "png", dpi: int = 120) -> Path:
     """Write ``fig`` to ``path`` atomically: a temporary file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format=fmt, dpi=dpi, metadata=_metadata(fmt))
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    from qfit.io.atomic import write_atomic
+
+    return write_atomic(path, lambda handle: fig.savefig(
+        handle, format=fmt, dpi=dpi, metadata=_metadata(fmt)), binary=True)
 
 
 def _metadata(fmt: str) -> dict:

@@ -20,7 +20,7 @@ def add_arguments(fit) -> None:
     fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
                      help="KKT tolerance: converged when the predicted objective change along the "
                      "Gauss-Newton step plus the matching-condition violation is below TOL "
-                     "(default 1e-6)")")
+                     "(default 1e-6)")
     fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
                      help="warm start from the previous solution (the restart file beside "
                      "the results)")

@@ -7,15 +7,19 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Callable, IO
 
 
-def write_text_atomic(path, text: str) -> Path:
+def write_atomic(path, write: Callable[[IO], None], binary: bool = False) -> Path:
+    """Call ``write(handle)`` on a temporary file beside ``path``, then rename it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
-            handle.write(text)
+        mode = "wb" if binary else "w"
+        kwargs = {} if binary else {"encoding": "utf-8", "newline": "\n"}
+        with os.fdopen(fd, mode, **kwargs) as handle:
+            write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.chmod(tmp, 0o644)
@@ -27,3 +31,7 @@ def write_text_atomic(path, text: str) -> Path:
             pass
         raise
     return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    return write_atomic(path, lambda handle: handle.write(text))
