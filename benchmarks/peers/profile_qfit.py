@@ -26,6 +26,12 @@ per-call counts of the integrator (evaluate / linearize).
 
 from __future__ import annotations
 
+import os
+
+# as run.py: one BLAS thread (before numpy is imported)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import collections
 import sys
@@ -88,7 +94,6 @@ def main(argv=None):
     from pyinstrument import Profiler
 
     sys.path.insert(0, str(HERE))
-    import os
 
     os.environ["QFIT_CACHE_DIR"] = str(HERE / "data" / ".qfit-cache")
     import run as bench
