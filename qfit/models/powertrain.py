@@ -147,11 +147,18 @@ _PHYS_UNITS = {
 
 
 # -- shared building blocks (all vectorised over the batch) -------------------
-def _play_spring(phi, play, sign_p, sign_m, k_p, k_m):
-    """Spring with play, mode from the signs: k_p (phi - play) when engaged on
-    the + side, k_m (phi + play) on the - side, 0 inside the play."""
-    return np.where(sign_p > 0, k_p * (phi - play),
-                    np.where(sign_m < 0, k_m * (phi + play), 0.0))
+# The mode arrives as boolean masks: ``engaged_p = sign_p > 0`` and
+# ``engaged_m = sign_m < 0`` (computed once per call for all switches).
+# Parameters are rows of p (arrays) or fixed constants (floats); a constant
+# factor of exactly 1 (or term of exactly 0) is skipped, which is exact.
+def _play_spring(phi, play, engaged_p, engaged_m, k_p, k_m):
+    """Spring with play, mode from the masks: k_p (phi - play) when engaged on
+    the + side (takes precedence), k_m (phi + play) on the - side, 0 inside
+    the play.  Bitwise the same as the nested selection of the products."""
+    if k_p is k_m:
+        return k_p * np.where(engaged_p, phi - play, np.where(engaged_m, phi + play, 0.0))
+    k = np.where(engaged_p, k_p, np.where(engaged_m, k_m, 0.0))
+    return k * np.where(engaged_p, phi - play, phi + play)
 
 
 def _dead_zone(phi, play):
@@ -168,27 +175,56 @@ def _loss(omega, l2, l1, l0):
     return (l2 * n + l1) * n + l0
 
 
-def _reflect(torque, sign, i, eta, loss):
+def _reflect(torque, traction, i, eta, loss):
     """Torque at the input of a ratio-i stage with efficiency eta that delivers
     ``torque`` at its output (consistent form of (2.5b)/(2.8b), see the model
-    docstrings): traction (sign > 0) needs torque/(i eta), coast returns
-    eta torque / i; the drag loss always brakes the (forward) input."""
-    return np.where(sign > 0, torque / (i * eta), eta * torque / i) + loss
+    docstrings): traction (mask ``traction``) needs torque/(i eta), coast
+    returns eta torque / i; the drag loss always brakes the (forward) input."""
+    return np.where(traction, torque / (i * eta), eta * torque / i) + loss
+
+
+def _is_const(value, c):
+    return isinstance(value, float) and value == c
 
 
 def _car(omega_wh, v, r, m, mu_max, b, c, mu_roll, A, c_w, rho, h, l_wb, l_f,
-         beta, g):
-    """Tyre and car (2.11)-(2.15).  Returns (v_dot, F_acc, slip)."""
-    s = (r * omega_wh - v) / (r * omega_wh)                       # (2.14)
-    mu = mu_max * np.sin(c * np.arctan(b * s))                    # (2.13)
+         beta, g, with_force=True):
+    """Tyre and car (2.11)-(2.15).  Returns (v_dot, F_acc, slip); F_acc is
+    None without ``with_force`` (outputs need only v_dot)."""
+    rw = r * omega_wh
+    s = (rw - v) / rw                                             # (2.14)
+    mu = np.sin(c * np.arctan(b * s))                             # (2.13)
+    if not _is_const(mu_max, 1.0):
+        mu = mu_max * mu
     cb, sb = np.cos(beta), np.sin(beta)
-    f_stat = m * g * (l_f / l_wb * cb + h / l_wb * sb)            # (2.12b)
-    f_res = (mu_roll * m * g * cb                                  # (2.11b)
-             + 0.5 * rho * A * c_w * v * np.abs(v)                 # (2.11c)
-             + m * g * sb)                                         # (2.11d)
+    mg = m * g
+    if isinstance(h, float) and isinstance(l_wb, float) and isinstance(l_f, float) \
+            and isinstance(beta, float):
+        f_stat = mg * float(l_f / l_wb * cb + h / l_wb * sb)      # (2.12b)
+    else:
+        f_stat = mg * (l_f / l_wb * cb + h / l_wb * sb)
+    roll = mu_roll * m * g                                        # (2.11b)
+    if not _is_const(beta, 0.0):
+        roll = roll * cb
+    f_res = roll + 0.5 * rho * A * c_w * v * np.abs(v)            # (2.11c)
+    if not _is_const(beta, 0.0):
+        f_res = f_res + mg * sb                                   # (2.11d)
     v_dot = (f_stat * mu - f_res) / (m * (1.0 - h / l_wb * mu))   # (2.15)
-    f_acc = (f_stat + m * v_dot * h / l_wb) * mu                  # (2.12a,c)
+    f_acc = None
+    if with_force:
+        f_acc = (f_stat + m * v_dot * h / l_wb) * mu              # (2.12a,c)
     return v_dot, f_acc, s
+
+
+_SHORT_NAMES = {}
+
+
+def _short_names(cls):
+    """Parameter names without the 'p_' prefix, cached per class."""
+    names = _SHORT_NAMES.get(cls)
+    if names is None or len(names) != len(cls.params):
+        names = _SHORT_NAMES[cls] = tuple(n[2:] for n in cls.params)
+    return names
 
 
 class _PowertrainBase(Model):
@@ -214,11 +250,19 @@ class _PowertrainBase(Model):
                           **{k: float(v) for k, v in constants.items()}}
 
     def _vars(self, p):
-        """name (without 'p_') -> row of p, plus the fixed constants."""
-        out = dict(self.constants)
-        for name, row in zip(self.params, p):
-            out[name[2:]] = row
+        """name (without 'p_') -> row of p, plus the fixed constants (a copy
+        of the constants updated with the rows; the short names are made
+        once per class)."""
+        out = self.constants.copy()
+        out.update(zip(_short_names(type(self)), p))
         return out
+
+    @staticmethod
+    def _masks(sign):
+        """(sign > 0, sign < 0) for all switches at once: rows are the
+        engaged masks of the + and - edges and the traction masks."""
+        sign = np.asarray(sign)
+        return sign > 0, sign < 0
 
     # -- helpers for users and tests (not used by the integrator) ----------
     def param_vector(self, **overrides) -> np.ndarray:
@@ -313,12 +357,12 @@ class _PowertrainBase(Model):
         g.append(np.sign(M_input) * v["p_ss"] + M_input * i_tot / v["c_ss"])
         return np.array(g)
 
-    def _dmf(self, v, phi, dphi_dot, sign):
+    def _dmf(self, v, phi, dphi_dot, pos, neg):
         """M_spring (2.4b) with play (2.4c) and end stop."""
-        elastic = _play_spring(phi, v["p_dmf"], sign[0], sign[1],
+        elastic = _play_spring(phi, v["p_dmf"], pos[0], neg[1],
                                v["k_dmf_p"], v["k_dmf_m"])
-        stop = _play_spring(phi, v["dphi_max"], sign[2], sign[3],
-                            v["k_stop"], v["k_stop"])
+        k_stop = v["k_stop"]
+        stop = _play_spring(phi, v["dphi_max"], pos[2], neg[3], k_stop, k_stop)
         return v["d_dmf"] * dphi_dot + elastic + stop
 
     def _switch_dmf_ss(self, v, phi_dmf, phi_wh):
@@ -445,46 +489,57 @@ class Powertrain(_PowertrainBase):
     default_states = {}
     constants = {}
 
-    def _parts(self, t, x, p, u, sign):
-        v = self._vars(p)
+    def _torques(self, v, x, pos, neg):
+        """(w_gb, w_tr, M_cs, M_ss, w_tr - w_wh) shared by rhs and output."""
         w1, w2, phi_dmf, w_ad, phi_ad, w_wh, phi_wh, v_car = x
-        m_in = u[0]
-        dphi_dot = w1 - w2
-        m_spring = self._dmf(v, phi_dmf, dphi_dot, sign)
         w_gb = w2 / v["i_g"]
         m_cs = v["c_cs"] * phi_ad + v["d_cs"] * (w_gb - w_ad)
-        m_gb = _reflect(m_cs, sign[6], v["i_g"], v["eta_g"],
-                        _loss(w2, v["l2_g"], v["l1_g"], v["l0_g"]))
         w_tr = w_ad / v["i_tr"]
-        m_ss = (_play_spring(phi_wh, v["p_ss"], sign[4], sign[5], v["c_ss"], v["c_ss"])
-                + v["d_ss"] * (w_tr - w_wh))
-        m_tr = _reflect(m_ss, sign[7], v["i_tr"], v["eta_tr"],
+        dw_ss = w_tr - w_wh
+        c_ss = v["c_ss"]
+        m_ss = (_play_spring(phi_wh, v["p_ss"], pos[4], neg[5], c_ss, c_ss)
+                + v["d_ss"] * dw_ss)
+        return w_gb, w_tr, m_cs, m_ss, dw_ss
+
+    def _car_of(self, v, w_wh, v_car, with_force):
+        return _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
+                    v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
+                    v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
+                    v["l_f"], v["beta"], v["g"], with_force)
+
+    def rhs(self, t, x, p, u, sign):
+        v = self._vars(p)
+        pos, neg = self._masks(sign)
+        w1, w2, phi_dmf, w_ad, phi_ad, w_wh, phi_wh, v_car = x
+        w_gb, w_tr, m_cs, m_ss, dw_ss = self._torques(v, x, pos, neg)
+        dphi_dot = w1 - w2
+        m_spring = self._dmf(v, phi_dmf, dphi_dot, pos, neg)
+        m_gb = _reflect(m_cs, pos[6], v["i_g"], v["eta_g"],
+                        _loss(w2, v["l2_g"], v["l1_g"], v["l0_g"]))
+        m_tr = _reflect(m_ss, pos[7], v["i_tr"], v["eta_tr"],
                         _loss(w_ad, v["l2_tr"], v["l1_tr"], v["l0_tr"]))
-        a_car, f_acc, _ = _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
-                               v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
-                               v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
-                               v["l_f"], v["beta"], v["g"])
+        a_car, f_acc, _ = self._car_of(v, w_wh, v_car, True)
         j1 = v["J_mot"] + v["J_dmf1"]
-        rhs = [
-            (m_in - (v["d_mot"] + v["d_dmf1"]) * w1 - m_spring) / j1,
+        return [
+            (u[0] - (v["d_mot"] + v["d_dmf1"]) * w1 - m_spring) / j1,
             (m_spring - v["d_dmf2"] * w2 - m_gb) / v["J_dmf2"],
             dphi_dot,
             (m_cs - v["d_ad"] * w_ad - m_tr) / v["J_ad"],
             w_gb - w_ad,
             (m_ss - v["d_wh"] * w_wh - v["r_tyre"] * f_acc) / v["J_wh"],
-            w_tr - w_wh,
+            dw_ss,
             a_car,
         ]
-        out = [m_cs, m_ss, a_car, RPM_PER_RAD_S * w_gb, RPM_PER_RAD_S * w1,
-               RPM_PER_RAD_S * w_tr, KMH_PER_M_S * v_car,
-               KMH_PER_M_S * v["r_tyre"] * w_wh]
-        return rhs, out
-
-    def rhs(self, t, x, p, u, sign):
-        return self._parts(t, x, p, u, sign)[0]
 
     def output(self, t, x, p, u, sign):
-        return self._parts(t, x, p, u, sign)[1]
+        v = self._vars(p)
+        pos, neg = self._masks(sign)
+        w1, w2, phi_dmf, w_ad, phi_ad, w_wh, phi_wh, v_car = x
+        w_gb, w_tr, m_cs, m_ss, _ = self._torques(v, x, pos, neg)
+        a_car, _, _ = self._car_of(v, w_wh, v_car, False)
+        return [m_cs, m_ss, a_car, RPM_PER_RAD_S * w_gb, RPM_PER_RAD_S * w1,
+                RPM_PER_RAD_S * w_tr, KMH_PER_M_S * v_car,
+                KMH_PER_M_S * v["r_tyre"] * w_wh]
 
     def switch(self, t, x, p, u):
         v = self._vars(p)
@@ -589,43 +644,54 @@ class SmallPowertrain(_PowertrainBase):
         "c_pac", "c_w", "h_mc", "l_wb", "l_f", "beta", "rho_air", "g",
         "l2_g", "l1_g", "l0_g", "l2_tr", "l1_tr", "l0_tr")}
 
-    def _parts(self, t, x, p, u, sign):
-        v = self._vars(p)
+    def _torques(self, v, x, pos, neg):
+        """(w_gb, w_tr, M_ss, M_tr, w_tr - w_wh) shared by rhs and output."""
         w2, w_wh, phi_wh, v_car, w1, phi_dmf = x
-        m_in = u[0]
-        dphi_dot = w1 - w2
-        m_spring = self._dmf(v, phi_dmf, dphi_dot, sign)
         w_gb = w2 / v["i_g"]
         w_tr = w_gb / v["i_tr"]
-        m_ss = (_play_spring(phi_wh, v["p_ss"], sign[4], sign[5], v["c_ss"], v["c_ss"])
-                + v["d_ss"] * (w_tr - w_wh))
-        m_tr = _reflect(m_ss, sign[7], v["i_tr"], v["eta_tr"],
+        dw_ss = w_tr - w_wh
+        c_ss = v["c_ss"]
+        m_ss = (_play_spring(phi_wh, v["p_ss"], pos[4], neg[5], c_ss, c_ss)
+                + v["d_ss"] * dw_ss)
+        m_tr = _reflect(m_ss, pos[7], v["i_tr"], v["eta_tr"],
                         _loss(w_gb, v["l2_tr"], v["l1_tr"], v["l0_tr"]))
-        m_gb = _reflect(m_tr, sign[6], v["i_g"], v["eta_g"],
-                        _loss(w2, v["l2_g"], v["l1_g"], v["l0_g"]))
-        a_car, f_acc, _ = _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
-                               v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
-                               v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
-                               v["l_f"], v["beta"], v["g"])
-        j1 = v["J_mot"] + v["J_dmf1"]
-        rhs = [
-            (m_spring - v["d_dmf2"] * w2 - m_gb) / v["J_dmf2"],
-            (m_ss - v["d_wh"] * w_wh - v["r_tyre"] * f_acc) / v["J_wh"],
-            w_tr - w_wh,
-            a_car,
-            (m_in - (v["d_mot"] + v["d_dmf1"]) * w1 - m_spring) / j1,
-            dphi_dot,
-        ]
-        out = [m_tr, m_ss, a_car, RPM_PER_RAD_S * w_gb, RPM_PER_RAD_S * w1,
-               RPM_PER_RAD_S * w_tr, KMH_PER_M_S * v_car,
-               KMH_PER_M_S * v["r_tyre"] * w_wh]
-        return rhs, out
+        return w_gb, w_tr, m_ss, m_tr, dw_ss
+
+    def _car_of(self, v, w_wh, v_car, with_force):
+        return _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
+                    v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
+                    v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
+                    v["l_f"], v["beta"], v["g"], with_force)
 
     def rhs(self, t, x, p, u, sign):
-        return self._parts(t, x, p, u, sign)[0]
+        v = self._vars(p)
+        pos, neg = self._masks(sign)
+        w2, w_wh, phi_wh, v_car, w1, phi_dmf = x
+        w_gb, w_tr, m_ss, m_tr, dw_ss = self._torques(v, x, pos, neg)
+        dphi_dot = w1 - w2
+        m_spring = self._dmf(v, phi_dmf, dphi_dot, pos, neg)
+        m_gb = _reflect(m_tr, pos[6], v["i_g"], v["eta_g"],
+                        _loss(w2, v["l2_g"], v["l1_g"], v["l0_g"]))
+        a_car, f_acc, _ = self._car_of(v, w_wh, v_car, True)
+        j1 = v["J_mot"] + v["J_dmf1"]
+        return [
+            (m_spring - v["d_dmf2"] * w2 - m_gb) / v["J_dmf2"],
+            (m_ss - v["d_wh"] * w_wh - v["r_tyre"] * f_acc) / v["J_wh"],
+            dw_ss,
+            a_car,
+            (u[0] - (v["d_mot"] + v["d_dmf1"]) * w1 - m_spring) / j1,
+            dphi_dot,
+        ]
 
     def output(self, t, x, p, u, sign):
-        return self._parts(t, x, p, u, sign)[1]
+        v = self._vars(p)
+        pos, neg = self._masks(sign)
+        w2, w_wh, phi_wh, v_car, w1, phi_dmf = x
+        w_gb, w_tr, m_ss, m_tr, _ = self._torques(v, x, pos, neg)
+        a_car, _, _ = self._car_of(v, w_wh, v_car, False)
+        return [m_tr, m_ss, a_car, RPM_PER_RAD_S * w_gb, RPM_PER_RAD_S * w1,
+                RPM_PER_RAD_S * w_tr, KMH_PER_M_S * v_car,
+                KMH_PER_M_S * v["r_tyre"] * w_wh]
 
     def switch(self, t, x, p, u):
         v = self._vars(p)
