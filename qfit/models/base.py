@@ -112,12 +112,20 @@ class Model:
 def as_rows(value, n_rows: int, n_batch: int, model_name: str, what: str) -> np.ndarray:
     """Turn a model's return value (sequence of rows or array; scalar rows
     broadcast) into a float array of shape (n_rows, n_batch)."""
-    if isinstance(value, np.ndarray) and value.shape == (n_rows, n_batch):
-        return value.astype(float, copy=False)
-    if isinstance(value, np.ndarray) and value.ndim == 2:
-        rows = list(value)
-    else:
-        rows = list(value)
+    if isinstance(value, np.ndarray):
+        if value.shape == (n_rows, n_batch):
+            return value.astype(float, copy=False)
+    elif type(value) is list and len(value) == n_rows:
+        # fast path: rows that are all (n_batch,) arrays become one array in
+        # one call; anything else (scalars, broadcasting rows) is filled
+        # below.  (Ragged lists raise ValueError here.)
+        try:
+            out = np.array(value, dtype=float)
+        except (ValueError, TypeError):
+            out = None
+        if out is not None and out.shape == (n_rows, n_batch):
+            return out
+    rows = list(value)
     if len(rows) != n_rows:
         from qfit.errors import ModelError
 
