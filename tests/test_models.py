@@ -119,3 +119,19 @@ def test_check_model_names_near_miss_on_params():
 def test_check_model_names_rejects_unknown_kind():
     with pytest.raises(ValueError):
         check_model_names(BouncingBall(), "switches", [])
+
+
+def test_as_rows_fast_path_and_broadcasting():
+    import numpy as np
+
+    from qfit.models.base import as_rows
+
+    a, b = np.arange(3.0), np.arange(3) * 2
+    out = as_rows([a, b], 2, 3, "m", "rhs")
+    assert out.dtype == float and out.shape == (2, 3)
+    np.testing.assert_array_equal(out, [[0, 1, 2], [0, 2, 4]])
+    np.testing.assert_array_equal(as_rows([1.5, a], 2, 3, "m", "rhs"), [[1.5] * 3, [0, 1, 2]])
+    np.testing.assert_array_equal(as_rows([np.ones(1), 2], 2, 3, "m", "rhs"), [[1] * 3, [2] * 3])
+    np.testing.assert_array_equal(as_rows([1, 2], 2, 1, "m", "rhs"), [[1], [2]])
+    with pytest.raises(ModelError):
+        as_rows([a, a, a], 2, 3, "m", "rhs")

@@ -40,6 +40,15 @@ BURST_WINDOW = 1e-6
 MAX_BURST = 64
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
+#: park-and-batch: a step with a crossing is not handled at once; the
+#: trajectory is parked (its state is left as it was, so the next iteration
+#: recomputes the very same step bitwise) until PARK_FRACTION of the running
+#: trajectories are parked, one has waited PARK_AGE iterations, or all are
+#: parked; then all parked crossings are located and fired in one batch.
+#: Per-trajectory arithmetic does not depend on the batch, so results are
+#: unchanged; switch handling runs on fewer, larger batches.
+PARK_FRACTION = 0.3
+PARK_AGE = 12
 
 
 class _Store:
@@ -206,6 +215,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     accw = np.zeros(w.size, dtype=np.int64)
     lastw = np.full(w.size, -np.inf)
     burstw = np.zeros(w.size, dtype=np.int64)
+    parkw = np.zeros(w.size, dtype=np.int64)   # iterations parked (0: not parked)
 
     def sel(a, idx):
         return a if (a is None or idx is None) else a[..., idx]
@@ -233,6 +243,10 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
             err = np.where(finite, err, np.inf)
         fac = controller.factor(err, acc)
         attw += 1
+        parked_before = parkw > 0
+        if parked_before.any():
+            # a parked trajectory repeats its (already counted) attempt
+            attw -= parked_before
         over = attw > max_steps
         if over.any():
             k = int(np.flatnonzero(over)[0])
@@ -326,10 +340,19 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                 leave[pos] = fin_a[plain]
             ic = np.flatnonzero(crossing)
             posc = ic if ia is None else ia[ic]
-            _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a, x5a, k1n,
-                   x35a, sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig, sig_mid,
-                   sidew, scalew, simw, t1w, lastw, burstw, tw, Xw, K1w, sw, Dw, KD1w, hw,
-                   hn_a, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
+            # park (see PARK_FRACTION); a parked trajectory that no longer
+            # crosses cannot happen (same inputs, same step), but would
+            # simply have advanced as a plain step above
+            was = parkw[posc]
+            parkw[:] = 0
+            parkw[posc] = was + 1
+            if (ic.size >= PARK_FRACTION * n or ic.size == n
+                    or int(parkw[posc].max()) >= PARK_AGE):
+                parkw[posc] = 0
+                _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a,
+                       x5a, k1n, x35a, sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig,
+                       sig_mid, sidew, scalew, simw, t1w, lastw, burstw, tw, Xw, K1w, sw, Dw,
+                       KD1w, hw, hn_a, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
 
         if leave.any():
             done = np.flatnonzero(leave)
@@ -348,6 +371,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                 Dw, KD1w = Dw[:, :, keep], KD1w[:, :, keep]
             t1w, hminw, scalew, simw = t1w[keep], hminw[keep], scalew[keep], simw[keep]
             attw, accw, lastw, burstw = attw[keep], accw[keep], lastw[keep], burstw[keep]
+            parkw = parkw[keep]
 
     events = []
     if ev_traj:
