@@ -95,7 +95,8 @@ def make_data(truth: str, noise: float, seed: int, before=None):
     if before:
         before()
     (DATA / Path(truth).stem.replace("_truth", "")).mkdir(parents=True, exist_ok=True)
-    run(qfit_command() + ["simulate", str(HERE / truth), "--write-measurements", str(HERE),
+    run(qfit_command() + ["simulate", str(HERE / truth), "-o", str(DATA),
+                          "--write-measurements", str(HERE),
                           "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
 
 
