@@ -32,8 +32,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
-
 from qfit.bind import bind
 from qfit.errors import OptionError, QfitError
 from qfit.project import load_project
@@ -71,6 +69,8 @@ def _check_options(args) -> None:
 
 
 def _states_along(problem, times, rtol, restart=None):
+    import numpy as np
+
     """(x (nx, N), p (np,)) along the simulated or fitted trajectory."""
     from qfit.integrate import integrate
 
@@ -186,6 +186,8 @@ def _columns(rows) -> list[str]:
 
 
 def run(args, progress_factory) -> tuple[int, str]:
+    import numpy as np
+
     from qfit.io.atomic import write_text_atomic
 
     _check_options(args)

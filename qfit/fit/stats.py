@@ -83,7 +83,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as _dist
+# scipy.special, not scipy.stats: the distributions are the same functions,
+# and importing scipy.stats costs about 0.6 s on every fit.
+from scipy import special as _special
 
 
 @dataclass
@@ -211,11 +213,11 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
 
     alpha = 1.0 - confidence
     if applied:
-        quantile = float(_dist.t.ppf(1.0 - alpha / 2.0, dof))
-        joint = float(rank * _dist.f.ppf(1.0 - alpha, rank, dof)) if rank else None
+        quantile = float(_special.stdtrit(dof, 1.0 - alpha / 2.0))
+        joint = float(rank * _special.fdtri(rank, dof, 1.0 - alpha)) if rank else None
     else:
-        quantile = float(_dist.norm.ppf(1.0 - alpha / 2.0))
-        joint = float(_dist.chi2.ppf(1.0 - alpha, rank)) if rank else None
+        quantile = float(_special.ndtri(1.0 - alpha / 2.0))
+        joint = float(_special.chdtri(rank, alpha)) if rank else None
 
     std = np.sqrt(np.diag(cov_used).copy())
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -245,7 +247,7 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
         confidence_level=confidence, quantile=quantile,
         confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
         chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
-        goodness_of_fit=float(_dist.chi2.sf(chi2, dof)) if dof > 0 else None,
+        goodness_of_fit=float(_special.chdtrc(dof, chi2)) if dof > 0 else None,
         singular_values=sv, condition_number=condition,
         null_directions=null_directions, null_unknowns=null_unknowns)
 
