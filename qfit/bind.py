@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from qfit.errors import ModelError, ProjectError
+from qfit.errors import ModelError
 from qfit.project.transform import suggest
 from qfit.project.types import Project
 

@@ -149,13 +149,9 @@ def weighted_residuals(result, project=None, series=None) -> list[Residuals]:
 
 def _fit_samples(project, i: int, data, n: int) -> np.ndarray:
     """Mask of the samples the fit gives residuals (its nstop and horizon rules)."""
-    from qfit.fit.problem import _selected_samples
+    from qfit.fit.problem import residual_samples
 
-    geo = project.geometry[i]
-    lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
-              else (geo.delay_init, geo.delay_init))
-    index = _selected_samples(data, project.shooting_grid(), project.objective.nstop, lo, hi,
-                              geo.delay_init)
+    index = residual_samples(project, i, data)
     mask = np.zeros(n, dtype=bool)
     mask[np.asarray(index, dtype=np.int64)] = True
     return mask

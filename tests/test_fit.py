@@ -7,7 +7,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
 
 from fitkit import copy_models, fit_project, make_data, oscillator_text
 

@@ -129,7 +129,7 @@ def _estimates(problem: Problem, result, stats) -> tuple[Estimate, ...]:
 def _output_norms(problem: Problem, shooting: Shooting, result) -> tuple[OutputNorms, ...]:
     """Residual norms per output at the solution, for every output with data
     (unused outputs too: users compare them, as the seed's Tab. 5.5 does)."""
-    from qfit.fit.problem import _selected_samples, curvature_weights
+    from qfit.fit.problem import curvature_weights, residual_samples
 
     project, bound = problem.project, problem.bound
     sol = shooting._integrate(result.s, result.q, sensitivities=False)
@@ -138,10 +138,8 @@ def _output_norms(problem: Problem, shooting: Shooting, result) -> tuple[OutputN
     nodes = problem.nodes
     model_outputs = list(problem.model.outputs)
     norms = []
-    for i, (row, geo, series) in enumerate(zip(project.outputs, project.geometry, bound.outputs)):
-        lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
-                  else (geo.delay_init, geo.delay_init))
-        index = _selected_samples(series, nodes, project.objective.nstop, lo, hi, geo.delay_init)
+    for i, (row, series) in enumerate(zip(project.outputs, bound.outputs)):
+        index = residual_samples(project, i, series)
         values = np.asarray(series.values, dtype=float)
         t = np.clip(index * series.sample_time + delays[i], nodes[0], nodes[-1])
         k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(nodes) - 2)

@@ -242,6 +242,16 @@ def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_init) -> n
     return index[keep]
 
 
+def residual_samples(project, output: int, series) -> np.ndarray:
+    """Indices of the samples of project output ``output`` that carry
+    residuals (the nstop and horizon rules of the module docstring)."""
+    geo = project.geometry[output]
+    lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
+              else (geo.delay_init, geo.delay_init))
+    return _selected_samples(series, project.shooting_grid(), project.objective.nstop, lo, hi,
+                             geo.delay_init)
+
+
 def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
     """Lay out the unknowns and residuals of a bound project.  Without
     ``require_outputs`` (simulation), outputs whose data is missing carry no
@@ -274,16 +284,13 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
                                 g.offset_min, g.offset_max, outputs[i].sigma, math.inf))
 
     nodes = project.shooting_grid()
-    nstop = project.objective.nstop
     model_outputs = list(model.outputs)
     residual_sets = []
-    for i, (out, geo, series) in enumerate(zip(outputs, geometry, bound.outputs)):
+    for i, (out, series) in enumerate(zip(outputs, bound.outputs)):
         if not out.use or (series is None and not require_outputs):
             continue
-        lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
-                  else (geo.delay_init, geo.delay_init))
         weights = curvature_weights(np.asarray(series.values, dtype=float), out.curvature)
-        index = _selected_samples(series, nodes, nstop, lo, hi, geo.delay_init)
+        index = residual_samples(project, i, series)
         residual_sets.append(ResidualSet(
             output=i, model_output=model_outputs.index(out.name), tau=index * series.sample_time,
             observed=np.asarray(series.values, dtype=float)[index],

@@ -19,7 +19,7 @@ from pathlib import Path
 from qfit.errors import ProjectError
 from qfit.project import types as t
 from qfit.project.columns import BLOCKS, BOOL, DOUBLE, INT, KEYS, KIND_DESCRIPTION, STRING, BlockSpec
-from qfit.project.parse import HeaderLine, KeyLine, RowLine, Token, parse_lines
+from qfit.project.parse import HeaderLine, KeyLine, RowLine, parse_lines
 
 _INT = re.compile(r"[+-]?[0-9]+\Z")
 _DOUBLE = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z")

@@ -160,8 +160,6 @@ class Project:
 
     def error(self, row: Row | None, column: str | None, message: str):
         """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""
-        from qfit.errors import ProjectError
-
         span = None
         if row is not None:
             span = row.span(column) if column else None

@@ -1,6 +1,5 @@
 """A user model loaded as 'models/decay.py:Decay' (tests the file:Class route)."""
 
-import numpy as np
 
 from qfit import Model
 
