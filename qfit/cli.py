@@ -19,7 +19,8 @@ from qfit import __version__
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
 
 #: command name -> module in qfit.commands with HELP, add_arguments(parser)
-#: and run(args, progress_factory) returning an exit status or (status, text)
+#: and run(args, progress_factory) returning an exit status or (status, text);
+#: optional module flags: TAKES_PROJECT = False, TEXT_IS_RESULT = True
 COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps", "eig")
 
 
@@ -152,10 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     from qfit.errors import QfitError
 
     try:
-        outcome = command_module(args.command).run(args, Progress)
+        module = command_module(args.command)
+        outcome = module.run(args, Progress)
         if isinstance(outcome, tuple):
             status, text = outcome
-            if text and not args.quiet:
+            # -q silences messages, not a command's product (deps prints rules)
+            if text and (not args.quiet or getattr(module, "TEXT_IS_RESULT", False)):
                 print(text)
             return status
         return outcome

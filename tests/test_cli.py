@@ -80,6 +80,7 @@ def test_warm_start_switches(fitted, tmp_path):
         out = run_qfit(folder / "fit.qfp", flag, check=True)
         iterations = [line for line in out.stdout.splitlines()[1:] if line[:4].strip().isdigit()]
         assert len(iterations) <= 2, out.stdout  # iteration 0 and at most one step
+    assert "qfit.options.warm_start = true;" in (folder / "fit.m").read_text()
     out = run_qfit(folder / "fit.qfp", "-c", "-o", tmp_path)
     assert out.returncode == 2
     assert "no restart file to continue from" in out.stderr

@@ -156,3 +156,12 @@ def test_makefile_batch_fits_and_refits_only_what_changed(tmp_path):
     assert not (results / "alpha.yaml").exists() or (
         (results / "alpha.yaml").stat().st_mtime_ns
         < (tmp_path / "data_alpha" / "x.txt").stat().st_mtime_ns)
+
+
+def test_deps_prints_its_rules_even_when_quiet(tmp_path):
+    from fitkit import make_data, oscillator_text, run_qfit
+
+    make_data(tmp_path, oscillator_text())
+    loud = run_qfit("deps", tmp_path / "truth.qfp", check=True).stdout
+    quiet = run_qfit("deps", "-q", tmp_path / "truth.qfp", check=True).stdout
+    assert quiet == loud and "truth.m" in quiet and "data/x.txt" in quiet

@@ -48,7 +48,7 @@ def test_fit_writes_yaml_beside_m(fitted):
     l2 = data["outputs"]["position"]["weighted_l2"]
     assert data["outputs"]["position"]["weighted_l2_per_sample"] == pytest.approx(l2 / n ** 0.5)
     assert data["options"] == {"integrator_tol": 1e-8, "kkt_tol": 1e-6, "levenberg": 0.0,
-                               "max_iter": 100}
+                               "max_iter": 100, "warm_start": False}
     names = data["covariance_names"]
     assert names == ["x", "k", "c", "delay(position)", "offset(position)"]
     assert len(data["correlation"]) == len(names)
@@ -191,3 +191,10 @@ def test_unreadable_result_files(tmp_path, text, suffix):
     assert str(path) in str(info.value) and info.value.exit_status == 2
     with pytest.raises(SummaryError, match="not found"):
         read_summary(tmp_path / "missing.yaml")
+
+
+def test_names_that_clean_to_the_same_matlab_field_stay_distinct():
+    from qfit.io.matlab import unique_field_names
+
+    assert unique_field_names(["a-b", "a_b", "a.b", "1x", "k"]) == ["a_b", "a_b_2", "a_b_3",
+                                                                    "x_1x", "k"]

@@ -19,6 +19,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+#: the rules are the product: printed even with -q
+TEXT_IS_RESULT = True
+
 HELP = "print make rules: the project's result files depend on its project, data and model files"
 
 

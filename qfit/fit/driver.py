@@ -81,7 +81,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         covariance=stats.covariance[np.ix_(keep, keep)],
         correlation=stats.correlation[np.ix_(keep, keep)],
         null_directions=tuple(tuple(n) for n in stats.null_names()), outputs=norms,
-        trajectory=trajectory, history=tuple(history), options=options.as_dict(),
+        trajectory=trajectory, history=tuple(history),
+        options={**options.as_dict(), "warm_start": restart is not None},
         nodes=result.s, node_times=problem.nodes, q=result.q)
 
 

@@ -32,6 +32,21 @@ def field_name(name: str) -> str:
     return clean[:63]
 
 
+def unique_field_names(names) -> list[str]:
+    """MATLAB field names for ``names``, made distinct with _2, _3 ... where
+    two names clean to the same field (``a-b`` and ``a_b``)."""
+    used, out = set(), []
+    for name in names:
+        base = field_name(name)
+        candidate, n = base, 1
+        while candidate in used:
+            n += 1
+            candidate = f"{base[:60]}_{n}"
+        used.add(candidate)
+        out.append(candidate)
+    return out
+
+
 def string(text: str) -> str:
     return "'" + str(text).replace("'", "''") + "'"
 
@@ -76,8 +91,8 @@ def format_matlab(result: FitResult) -> str:
         items = [e for e in result.estimates if e.kind == kind]
         if not items:
             put(groups[kind], "struct()")
-        for e in items:
-            base = f"{groups[kind]}.{field_name(e.name)}"
+        for e, field in zip(items, unique_field_names(e.name for e in items)):
+            base = f"{groups[kind]}.{field}"
             put(f"{base}.name", string(e.name))
             put(f"{base}.unit", string(e.unit))
             put(f"{base}.value", num(e.value))
@@ -92,8 +107,8 @@ def format_matlab(result: FitResult) -> str:
 
     if not result.outputs:
         put("outputs", "struct()")
-    for o in result.outputs:
-        base = f"outputs.{field_name(o.name)}"
+    for o, field in zip(result.outputs, unique_field_names(o.name for o in result.outputs)):
+        base = f"outputs.{field}"
         put(f"{base}.name", string(o.name))
         put(f"{base}.unit", string(o.unit))
         put(f"{base}.used", num(bool(o.used)))
