@@ -139,24 +139,56 @@ class BatchRHS:
         return f, FD
 
 
-#: the nonzero weights (index, value) of each stage sum and of the outputs;
-#: the nominal sums are formed term by term in index order (bitwise the
-#: textbook sums), the direction sums as matrix products
-_ROWS = [[(j, B[i, j]) for j in range(i) if B[i, j] != 0.0] for i in range(6)]
-_W5 = [(j, w) for j, w in enumerate(C5) if w != 0.0]
-_WE = [(j, w) for j, w in enumerate(C_ERR) if w != 0.0]
-_W35 = [(j, w) for j, w in enumerate(W35) if w != 0.0]
+#: Nominal sums (stages and outputs) are accumulated row by row as the stages
+#: come in: accumulator rows 0..4 hold the increments of stages 2..6, rows
+#: 5, 6, 7 the sums of x5, eta_3/5 and the error estimate.  When k_j is known
+#: it is added to every row with a nonzero weight for it, so each row is
+#: formed term by term in index order, acc = w_j0 k_j0, acc = acc + w_j k_j
+#: (bitwise the textbook sums), but with one multiply and one add per stage
+#: for all rows at once.  The direction sums are matrix products.
+_OUT_ROWS = [C5, W35, C_ERR]
+_ACC_W = np.array([[B[i, j] for j in range(6)] for i in range(1, 6)] +
+                  [[w[j] for j in range(6)] for w in _OUT_ROWS])      # (8, 6)
+_N_ACC = _ACC_W.shape[0]
+
+
+def _acc_plan(W):
+    """Per stage j: runs (lo, hi, first, weights (hi-lo, 1, 1)) of
+    consecutive accumulator rows with a nonzero weight for k_j; ``first``:
+    the term starts the row (multiply) rather than adding to it."""
+    started = np.zeros(W.shape[0], dtype=bool)
+    plan = []
+    for j in range(W.shape[1]):
+        runs = []
+        r = 0
+        while r < W.shape[0]:
+            if W[r, j] == 0.0:
+                r += 1
+                continue
+            first = not started[r]
+            lo = r
+            while r < W.shape[0] and W[r, j] != 0.0 and (not started[r]) == first:
+                r += 1
+            runs.append((lo, r, first, W[lo:r, j].copy()[:, None, None]))
+        for lo, hi, _, _ in runs:
+            started[lo:hi] = True
+        plan.append(runs)
+    return plan
+
+
+_PLAN = _acc_plan(_ACC_W)
 _OUT_WD = np.stack([C5, W35])
 
 
-def _wsum(terms, K, out, tmp):
-    """out = sum_j w_j K[j] in index order (as acc = acc + w_j K[j])."""
-    (j0, w0), rest = terms[0], terms[1:]
-    np.multiply(w0, K[j0], out=out)
-    for j, w in rest:
-        np.multiply(w, K[j], out=tmp)
-        out += tmp
-    return out
+def _accumulate(A, T, j, kj):
+    """Add the terms of k_j to the accumulator rows (see _PLAN)."""
+    for lo, hi, first, wts in _PLAN[j]:
+        if first:
+            np.multiply(wts, kj, out=A[lo:hi])
+        else:
+            t = T[:hi - lo]
+            np.multiply(wts, kj, out=t)
+            A[lo:hi] += t
 
 
 def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
@@ -164,10 +196,11 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
 
     Returns (x5, D5, est, x35, D35): the 5th-order solution, its directions,
     the embedded error estimate (eq. 4.14) and Horn's eta_3/5 (eq. 4.55).
-    Stages live in preallocated arrays; no temporaries per term."""
+    x5, x35 and est are rows of one fresh (3, nx, n) block."""
     nx, n = x.shape
-    K = np.empty((6, nx, n))
-    K[0] = k1
+    A = np.empty((_N_ACC, nx, n))
+    T = np.empty((_N_ACC, nx, n))
+    _accumulate(A, T, 0, k1)
     with_d = D is not None
     if with_d:
         nd = D.shape[1]
@@ -175,9 +208,8 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
         KD[0] = KD1
         KDf = KD.reshape(6, nx * nd * n)
         hd = h[None, None, :]
-    tmp = np.empty((nx, n))
     for i in range(1, 6):
-        xi = _wsum(_ROWS[i], K, np.empty((nx, n)), tmp)
+        xi = A[i - 1]
         xi *= h
         xi += x
         Di = None
@@ -186,17 +218,13 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
             Di *= hd
             Di += D
         ki, kdi = rhs(cols, t + ALPHA[i] * h, xi, Di, sign)
-        K[i] = ki
+        _accumulate(A, T, i, ki)
         if with_d:
             KD[i] = kdi
-    x5 = _wsum(_W5, K, np.empty((nx, n)), tmp)
-    x5 *= h
-    x5 += x
-    est = _wsum(_WE, K, np.empty((nx, n)), tmp)
-    est *= h
-    x35 = _wsum(_W35, K, np.empty((nx, n)), tmp)
-    x35 *= h
-    x35 += x
+    out = A[5:8]
+    out *= h
+    out[:2] += x
+    x5, x35, est = out[0], out[1], out[2]
     D5 = D35 = None
     if with_d:
         RD = (_OUT_WD @ KDf).reshape(2, nx, nd, n)
