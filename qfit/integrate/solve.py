@@ -73,43 +73,73 @@ class _Store:
             self.VD.append(np.empty((self.cap, 5, self.nx, self.nd)))
         self.fill = 0
 
-    def add(self, traj, t, h, sign, x, k1, x5, k1n, x35, D, KD1, D5, KD1n, D35):
-        keep = h > 0
-        if not keep.all():
-            if not keep.any():
+    def add(self, traj, t, h, sign, x, k1, x5, k1n, x35, D, KD1, D5, KD1n, D35, idx=None):
+        """Store the pieces of columns ``idx`` (None: all) of the given
+        arrays (pieces of length h <= 0 are skipped).  Everything is copied."""
+        if idx is None:
+            keep = h > 0
+            if not keep.all():
+                idx = np.flatnonzero(keep)
+        else:
+            keep = h[idx] > 0
+            if not keep.all():
+                idx = idx[keep]
+        nx, nd = self.nx, self.nd if D is not None else 0
+        if idx is None:
+            n = traj.size
+            traj, t, h, sign = np.array(traj, dtype=np.int64), np.array(t), np.array(h), \
+                np.array(sign)
+            # staging (5, nx, n) in the order of the working arrays, then one
+            # transposing copy per block
+            S = np.empty((5, nx, n))
+            S[0] = x
+            np.multiply(k1, h, out=S[1])
+            S[2] = x5
+            np.multiply(k1n, h, out=S[3])
+            S[4] = x35
+            if nd:
+                SD = np.empty((5, nx, nd, n))
+                SD[0] = D
+                np.multiply(KD1, h, out=SD[1])
+                SD[2] = D5
+                np.multiply(KD1n, h, out=SD[3])
+                SD[4] = D35
+        else:
+            n = idx.size
+            if n == 0:
                 return
-            sel = np.flatnonzero(keep)
-            traj, t, h, sign = traj[sel], t[sel], h[sel], sign[:, sel]
-            x, k1, x5, k1n, x35 = (a[:, sel] for a in (x, k1, x5, k1n, x35))
-            if D is not None:
-                D, KD1, D5, KD1n, D35 = (a[:, :, sel] for a in (D, KD1, D5, KD1n, D35))
-        # copies: t and sign may be the integrator's working arrays
-        self.traj.append(np.array(traj, dtype=np.int64))
-        self.t.append(np.array(t))
-        self.h.append(np.array(h))
-        self.sign.append(np.array(sign))
-        n = traj.size
+            traj = traj[idx].astype(np.int64, copy=False)
+            t, h, sign = t[idx], h[idx], sign[:, idx]
+            S = np.empty((5, nx, n))
+            np.take(x, idx, axis=1, out=S[0], mode="clip")
+            np.take(k1, idx, axis=1, out=S[1], mode="clip")
+            S[1] *= h
+            np.take(x5, idx, axis=1, out=S[2], mode="clip")
+            np.take(k1n, idx, axis=1, out=S[3], mode="clip")
+            S[3] *= h
+            np.take(x35, idx, axis=1, out=S[4], mode="clip")
+            if nd:
+                SD = np.empty((5, nx, nd, n))
+                np.take(D, idx, axis=2, out=SD[0], mode="clip")
+                np.take(KD1, idx, axis=2, out=SD[1], mode="clip")
+                SD[1] *= h
+                np.take(D5, idx, axis=2, out=SD[2], mode="clip")
+                np.take(KD1n, idx, axis=2, out=SD[3], mode="clip")
+                SD[3] *= h
+                np.take(D35, idx, axis=2, out=SD[4], mode="clip")
+        self.traj.append(traj)
+        self.t.append(t)
+        self.h.append(h)
+        self.sign.append(sign)
         a = 0
         while a < n:
             if self.fill == self.cap:
                 self._block()
             m = min(n - a, self.cap - self.fill)
             f = self.fill
-            Vb = self.V[-1][f:f + m]
-            hh = h[a:a + m, None]
-            Vb[:, 0] = x[:, a:a + m].T
-            np.multiply(k1[:, a:a + m].T, hh, out=Vb[:, 1])
-            Vb[:, 2] = x5[:, a:a + m].T
-            np.multiply(k1n[:, a:a + m].T, hh, out=Vb[:, 3])
-            Vb[:, 4] = x35[:, a:a + m].T
-            if D is not None:
-                Wb = self.VD[-1][f:f + m]
-                hh = hh[:, :, None]
-                Wb[:, 0] = D[:, :, a:a + m].transpose(2, 0, 1)
-                np.multiply(KD1[:, :, a:a + m].transpose(2, 0, 1), hh, out=Wb[:, 1])
-                Wb[:, 2] = D5[:, :, a:a + m].transpose(2, 0, 1)
-                np.multiply(KD1n[:, :, a:a + m].transpose(2, 0, 1), hh, out=Wb[:, 3])
-                Wb[:, 4] = D35[:, :, a:a + m].transpose(2, 0, 1)
+            self.V[-1][f:f + m] = S[:, :, a:a + m].transpose(2, 0, 1)
+            if nd:
+                self.VD[-1][f:f + m] = SD[..., a:a + m].transpose(3, 0, 1, 2)
             self.fill += m
             self.n += m
             a += m
@@ -216,12 +246,12 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     lastw = np.full(w.size, -np.inf)
     burstw = np.zeros(w.size, dtype=np.int64)
     parkw = np.zeros(w.size, dtype=np.int64)   # iterations parked (0: not parked)
+    any_parked = False
 
-    def sel(a, idx):
-        return a if (a is None or idx is None) else a[..., idx]
-
+    it = 0
     while w.size:
         n = w.size
+        it += 1
         ta = tw
         if breakpoints.size:
             # end steps at kinks of the controls (sample times)
@@ -242,117 +272,113 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
             acc &= finite
             err = np.where(finite, err, np.inf)
         fac = controller.factor(err, acc)
-        attw += 1
-        parked_before = parkw > 0
-        if parked_before.any():
+        if any_parked:
             # a parked trajectory repeats its (already counted) attempt
-            attw -= parked_before
-        over = attw > max_steps
-        if over.any():
-            k = int(np.flatnonzero(over)[0])
-            fail(IntegrationStatus.MAX_STEPS, w[k], ta[k], max_steps=max_steps)
+            attw += parkw == 0
+        else:
+            attw += 1
+        if it > max_steps:  # no trajectory can have more attempts than iterations
+            over = attw > max_steps
+            if over.any():
+                k = int(np.flatnonzero(over)[0])
+                fail(IntegrationStatus.MAX_STEPS, w[k], ta[k], max_steps=max_steps)
         h_next = ha * fac
-        all_acc = bool(acc.all())
-        if not all_acc:
-            rej = ~acc
-            small = rej & (h_next < hminw)
+        rej = None
+        if not acc.all():
+            rej_mask = ~acc
+            small = rej_mask & (h_next < hminw)
             if small.any():
                 k = int(np.flatnonzero(small)[0])
                 if not np.isfinite(Xw[:, k]).all() or not finite[k]:
                     fail(IntegrationStatus.NOT_FINITE, w[k], ta[k])
                 fail(IntegrationStatus.STEP_UNDERFLOW, w[k], ta[k], h=h_next[k],
                      h_min=hminw[k])
-            hw = np.where(rej, h_next, hw)
             if not acc.any():
+                hw = h_next
                 continue
+            rej = np.flatnonzero(rej_mask)
 
         # ---- accepted steps ------------------------------------------------
-        # ia: positions (in w) of the accepted steps, None for all of them
-        ia = None if all_acc else np.flatnonzero(acc)
-        cols = w if ia is None else w[ia]
-        ta_a, ha_a = sel(ta, ia), sel(ha, ia)
-        tb = np.where(sel(land, ia), sel(target, ia), ta_a + ha_a)
-        hb = ha_a
-        xa, k1a, x5a, x35a, sab = sel(Xw, ia), sel(K1w, ia), sel(x5, ia), sel(x35, ia), sel(sw, ia)
-        Dq, KDq, D5a, D35a = sel(Dw, ia), sel(KD1w, ia), sel(D5, ia), sel(D35, ia)
+        # All working columns go on: the new working arrays are the step's
+        # results, with the old values put back for the columns that do not
+        # advance (rejected now, parked below).  A rejected column's k1 is
+        # its old one, its switching functions are not looked at.
+        tb = np.where(land, target, ta + ha)
+        if rej is not None:
+            tb[rej] = ta[rej]
+            x5[:, rej] = Xw[:, rej]
+            x35[:, rej] = Xw[:, rej]
+            if nd:
+                D5[:, :, rej] = Dw[:, :, rej]
         u_b = rhs.controls(tb)
-        k1n, KD1n = rhs(cols, tb, x5a, D5a, sab, u=u_b)
+        k1n, KD1n = rhs(w, tb, x5, D5, sw, u=u_b)
+        if np.may_share_memory(k1n, x5):
+            k1n = k1n.copy()  # written to below (a model may return its input)
+        if rej is not None:
+            k1n[:, rej] = K1w[:, rej]
+            if nd:
+                KD1n[:, :, rej] = KD1w[:, :, rej]
         any_cross = False
         if nsw:
             # sign check at the step end and at tau = 3/5, where the dense
             # output equals eta_3/5 exactly: catches many double crossings
-            tmid = ta_a + 0.6 * hb
-            pa = rhs.select(cols)[0]
-            sig = model.eval_switch(tb, x5a, pa, u_b)
-            sig_mid = model.eval_switch(tmid, x35a, pa, rhs.controls(tmid))
-            side_a = sel(sidew, ia)
-            off_mid = sig_mid * side_a < 0
-            cross = (sig * side_a < 0) | off_mid
+            tmid = ta + 0.6 * ha
+            pw = rhs.select(w)[0]
+            sig = model.eval_switch(tb, x5, pw, u_b)
+            sig_mid = model.eval_switch(tmid, x35, pw, rhs.controls(tmid))
+            off_mid = sig_mid * sidew < 0
+            cross = (sig * sidew < 0) | off_mid
             crossing = cross.any(axis=0)
+            if rej is not None:
+                crossing[rej] = False
             any_cross = bool(crossing.any())
-        hn_a = sel(h_next, ia)
-        fin_a = sel(finish, ia)
 
         if not any_cross:
             # every accepted step is plain
             if store is not None:
-                store.add(cols, ta_a, hb, sab, xa, k1a, x5a, k1n, x35a, Dq, KDq, D5a, KD1n, D35a)
-            if ia is None:
-                tw, Xw, K1w, hw = tb, x5a, k1n, hn_a
-                if nd:
-                    Dw, KD1w = D5a, KD1n
+                store.add(w, ta, ha, sw, Xw, K1w, x5, k1n, x35, Dw, KD1w, D5, KD1n, D35,
+                          None if rej is None else np.flatnonzero(acc))
+            if rej is None:
                 accw += 1
+                leave = finish
             else:
-                tw[ia] = tb
-                Xw[:, ia] = x5a
-                K1w[:, ia] = k1n
-                hw[ia] = hn_a
-                if nd:
-                    Dw[:, :, ia] = D5a
-                    KD1w[:, :, ia] = KD1n
-                accw[ia] += 1
-            leave = np.zeros(n, dtype=bool)
-            if ia is None:
-                leave = fin_a
-            else:
-                leave[ia] = fin_a
+                accw += acc
+                leave = finish & acc
         else:
-            if not tw.flags.writeable:
-                tw = tw.copy()
-            leave = np.zeros(n, dtype=bool)
-            plain = np.flatnonzero(~crossing)
-            if plain.size:
-                # store first: with ia None, xa/k1a are the working arrays
-                if store is not None:
-                    store.add(cols[plain], ta_a[plain], hb[plain], sab[:, plain], xa[:, plain],
-                              k1a[:, plain], x5a[:, plain], k1n[:, plain], x35a[:, plain],
-                              sel(Dq, plain), sel(KDq, plain), sel(D5a, plain),
-                              sel(KD1n, plain), sel(D35a, plain))
-                pos = plain if ia is None else ia[plain]
-                tw[pos] = tb[plain]
-                Xw[:, pos] = x5a[:, plain]
-                K1w[:, pos] = k1n[:, plain]
-                if nd:
-                    Dw[:, :, pos] = D5a[:, :, plain]
-                    KD1w[:, :, pos] = KD1n[:, :, plain]
-                hw[pos] = hn_a[plain]
-                accw[pos] += 1
-                leave[pos] = fin_a[plain]
             ic = np.flatnonzero(crossing)
-            posc = ic if ia is None else ia[ic]
+            adv = acc & ~crossing
+            if store is not None:
+                store.add(w, ta, ha, sw, Xw, K1w, x5, k1n, x35, Dw, KD1w, D5, KD1n, D35,
+                          np.flatnonzero(adv))
+            accw += adv
+            leave = finish & adv
             # park (see PARK_FRACTION); a parked trajectory that no longer
             # crosses cannot happen (same inputs, same step), but would
             # simply have advanced as a plain step above
-            was = parkw[posc]
+            was = parkw[ic]
             parkw[:] = 0
-            parkw[posc] = was + 1
+            parkw[ic] = was + 1
             if (ic.size >= PARK_FRACTION * n or ic.size == n
-                    or int(parkw[posc].max()) >= PARK_AGE):
-                parkw[posc] = 0
-                _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a,
-                       x5a, k1n, x35a, sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig,
-                       sig_mid, sidew, scalew, simw, t1w, lastw, burstw, tw, Xw, K1w, sw, Dw,
-                       KD1w, hw, hn_a, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
+                    or int(parkw[ic].max()) >= PARK_AGE):
+                parkw[ic] = 0
+                any_parked = False
+                _cross(model, rhs, ctx, store, ic, ic, w, ta, ha, None, tmid, Xw, K1w,
+                       x5, k1n, x35, sw, Dw, KD1w, D5, KD1n, D35, cross, off_mid, sig,
+                       sig_mid, sidew, scalew, simw, t1w, lastw, burstw, tb, x5, k1n, sw, D5,
+                       KD1n, h_next, h_next, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
+            else:
+                # parked: the old state stays (the step is recomputed as is)
+                any_parked = True
+                tb[ic] = ta[ic]
+                x5[:, ic] = Xw[:, ic]
+                k1n[:, ic] = K1w[:, ic]
+                h_next[ic] = hw[ic]
+                if nd:
+                    D5[:, :, ic] = Dw[:, :, ic]
+                    KD1n[:, :, ic] = KD1w[:, :, ic]
+        tw, Xw, K1w, hw = tb, x5, k1n, h_next
+        if nd:
+            Dw, KD1w = D5, KD1n
 
         if leave.any():
             done = np.flatnonzero(leave)
