@@ -26,10 +26,15 @@ import numpy as np
 
 def scaled_error_norm(est, y_old, y_new, rtol, atol) -> np.ndarray:
     """err (N,) from est, y_old, y_new of shape (n_states, N)."""
-    scale = atol + rtol * np.maximum(np.abs(y_old), np.abs(y_new))
     if est.shape[0] == 0:
         return np.zeros(est.shape[1])
-    return np.max(np.abs(est) / scale, axis=0)
+    scale = np.abs(y_old)
+    np.maximum(scale, np.abs(y_new), out=scale)
+    scale *= rtol
+    scale += atol
+    q = np.abs(est)
+    q /= scale
+    return q.max(axis=0)
 
 
 @dataclass(frozen=True)
@@ -43,9 +48,12 @@ class StepSizeController:
 
     def factor(self, err: np.ndarray, accepted: np.ndarray) -> np.ndarray:
         """Factor for the next step size from the error norms err (N,)."""
-        with np.errstate(divide="ignore"):
-            raw = self.safety * np.where(err > 0, err, 1e-300) ** (-self.exponent)
-        fac = np.clip(raw, self.factor_min, self.factor_max)
+        # err > 0 after the where (no division by zero; inf ** -a is 0)
+        raw = np.power(np.where(err > 0, err, 1e-300), -self.exponent)
+        raw *= self.safety
+        fac = np.clip(raw, self.factor_min, self.factor_max, out=raw)
+        if accepted.all():
+            return fac
         return np.where(accepted, fac, np.minimum(fac, self.safety))
 
 

@@ -584,7 +584,7 @@ class Solution:
         nx = model.n_states
         self.Gx_end = D_end[:, :nx, :] if nd else None
         self.Gp_end = D_end[:, nx:, :] if nd else None
-        self.events = sorted(events, key=lambda e: (e[0], e[1], e[2]))
+        self.events = events  # sorted by (trajectory, time, switch) by integrate
         self.n_steps = n_steps
         self.steps_per_trajectory = steps_per_trajectory
         self.n_attempts = n_attempts
