@@ -59,8 +59,11 @@ class _Store:
     sensitivities VD (5, nx, nd).  Blocks of ``cap`` pieces are filled in
     order (no per-step stacking); :meth:`arrays` joins them once."""
 
-    def __init__(self, nx, nsw, nd, N):
+    def __init__(self, nx, nsw, nd, N, sign_dtype=float):
         self.nx, self.nsw, self.nd = nx, nsw, nd
+        # modes are stored as int8 when they are all +-1 (exact; a quarter
+        # of the memory of the pieces' time data)
+        self.sign_dtype = sign_dtype
         self.cap = max(4096, 16 * N)
         self.traj, self.t, self.h, self.sign = [], [], [], []
         self.V, self.VD = [], []
@@ -88,7 +91,7 @@ class _Store:
         if idx is None:
             n = traj.size
             traj, t, h, sign = np.array(traj, dtype=np.int64), np.array(t), np.array(h), \
-                np.array(sign)
+                np.array(sign, dtype=self.sign_dtype)
             # staging (5, nx, n) in the order of the working arrays, then one
             # transposing copy per block
             S = np.empty((5, nx, n))
@@ -109,7 +112,8 @@ class _Store:
             if n == 0:
                 return
             traj = traj[idx].astype(np.int64, copy=False)
-            t, h, sign = t[idx], h[idx], sign[:, idx]
+            t, h = t[idx], h[idx]
+            sign = sign.take(idx, axis=1).astype(self.sign_dtype, copy=False)
             S = np.empty((5, nx, n))
             np.take(x, idx, axis=1, out=S[0], mode="clip")
             np.take(k1, idx, axis=1, out=S[1], mode="clip")
@@ -229,7 +233,10 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     attempts = np.zeros(N, dtype=np.int64)
     accepted_steps = np.zeros(N, dtype=np.int64)
     ev_traj, ev_t, ev_sw = [], [], []
-    store = _Store(nx, nsw, nd, N) if dense else None
+    store = None
+    if dense:
+        unit = bool(np.all(np.abs(sign) == 1.0))  # modes stay +-1 (they only flip)
+        store = _Store(nx, nsw, nd, N, np.int8 if unit else float)
 
     # The running trajectories live in compact working arrays (columns w of
     # the full arrays); they are written back and compacted only when some
@@ -604,10 +611,11 @@ class Solution:
             # iteration at most): a stable sort by trajectory orders by
             # (trajectory, start time)
             order = np.argsort(traj.astype(np.int16 if N < 2 ** 15 else np.int64), kind="stable")
-            self._traj = traj[order]
-            self._tstart = np.concatenate(store.t)[order]
-            self._h = np.concatenate(store.h)[order]
-            self._sign = np.concatenate(store.sign, axis=1)[:, order]
+            self._traj = traj.take(order)
+            self._tstart = np.concatenate(store.t).take(order)
+            self._h = np.concatenate(store.h).take(order)
+            # take along axis 1 (fancy indexing [:, order] is several times slower)
+            self._sign = np.concatenate(store.sign, axis=1).take(order, axis=1)
             # the big coefficient arrays stay in storage order (joined on
             # first use); queries go through the permutation (gathers only
             # the pieces asked for)
@@ -709,7 +717,7 @@ class Solution:
     def _outputs_chunk(self, t, traj, sensitivities, time_derivative, out):
         model, rhs = self.model, self._rhs
         idx, x, D = self._eval(t, traj, sensitivities)
-        sign = self._sign[:, idx]
+        sign = self._sign[:, idx].astype(float, copy=False)
         p = self.p[:, traj]
         u = rhs.controls(t)
         y = model.eval_output(t, x, p, u, sign)
