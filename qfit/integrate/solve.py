@@ -52,29 +52,23 @@ PARK_AGE = 12
 
 
 class _Store:
-    """Accepted pieces for dense output, written into preallocated blocks.
+    """Accepted pieces for dense output.
 
     Per piece: trajectory, start time, length, modes, and the interpolation
     data V = (y_k, h k1, y_k+1, h k1_new, eta_3/5) (5, nx) and for
-    sensitivities VD (5, nx, nd).  Blocks of ``cap`` pieces are filled in
-    order (no per-step stacking); :meth:`arrays` joins them once."""
+    sensitivities VD (5, nx, nd).  Each :meth:`add` writes its pieces into
+    one fresh chunk laid out like the working arrays, (5, nx, m) and
+    (5, nx, nd, m) (contiguous copies, no per-step stacking);
+    :meth:`arrays` transposes and joins them once, on first use."""
 
     def __init__(self, nx, nsw, nd, N, sign_dtype=float):
         self.nx, self.nsw, self.nd = nx, nsw, nd
         # modes are stored as int8 when they are all +-1 (exact; a quarter
         # of the memory of the pieces' time data)
         self.sign_dtype = sign_dtype
-        self.cap = max(4096, 16 * N)
         self.traj, self.t, self.h, self.sign = [], [], [], []
         self.V, self.VD = [], []
-        self.fill = self.cap  # no block yet
         self.n = 0
-
-    def _block(self):
-        self.V.append(np.empty((self.cap, 5, self.nx)))
-        if self.nd:
-            self.VD.append(np.empty((self.cap, 5, self.nx, self.nd)))
-        self.fill = 0
 
     def add(self, traj, t, h, sign, x, k1, x5, k1n, x35, D, KD1, D5, KD1n, D35, idx=None):
         """Store the pieces of columns ``idx`` (None: all) of the given
@@ -135,32 +129,26 @@ class _Store:
         self.t.append(t)
         self.h.append(h)
         self.sign.append(sign)
-        a = 0
-        while a < n:
-            if self.fill == self.cap:
-                self._block()
-            m = min(n - a, self.cap - self.fill)
-            f = self.fill
-            self.V[-1][f:f + m] = S[:, :, a:a + m].transpose(2, 0, 1)
-            if nd:
-                self.VD[-1][f:f + m] = SD[..., a:a + m].transpose(3, 0, 1, 2)
-            self.fill += m
-            self.n += m
-            a += m
+        self.V.append(S)
+        if nd:
+            self.VD.append(SD)
+        self.n += n
 
     def arrays(self):
-        """(V, VD) of all pieces in storage order (VD None without directions)."""
-        def join(blocks):
-            if not blocks:
-                return None
-            last = self.fill
-            if len(blocks) == 1:
-                return blocks[0][:last]
-            return np.concatenate(blocks[:-1] + [blocks[-1][:last]])
-        V = join(self.V)
-        if V is None:
-            V = np.zeros((0, 5, self.nx))
-        return V, join(self.VD)
+        """(V (P, 5, nx), VD (P, 5, nx, nd) or None) of all pieces in storage
+        order."""
+        def join(chunks, shape):
+            out = np.empty((self.n,) + shape)
+            a = 0
+            for c in chunks:
+                m = c.shape[-1]
+                out[a:a + m] = np.moveaxis(c, -1, 0)
+                a += m
+            return out
+        V = join(self.V, (5, self.nx))
+        VD = join(self.VD, (5, self.nx, self.nd)) if self.nd and self.VD else None
+        self.V = self.VD = None
+        return V, VD
 
 
 def _as_batch(name, value, rows, n):
@@ -438,21 +426,27 @@ def _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a, 
     V_pair = V[:, :, pair_k]
     t0_pair, h_pair = tc0[pair_k], hc[pair_k]
     npair = pair_k.size
+    ar_pair = np.arange(npair)
+
+    cache = [None, None]  # the last live set (Brent keeps it until some finish)
 
     def g(tq, live):
         if live.size == npair:
-            tl, Vl, pl, swl = tq, V_pair, p_pair, pair_sw
-            t0l, hl = t0_pair, h_pair
+            tl = tq
+            Vl, pl, swl, t0l, hl, arl = V_pair, p_pair, pair_sw, t0_pair, h_pair, ar_pair
         else:
-            tl, Vl, pl, swl = tq[live], V_pair[:, :, live], p_pair[:, live], pair_sw[live]
-            t0l, hl = t0_pair[live], h_pair[live]
+            tl = tq[live]
+            if cache[0] is not live:
+                cache[0] = live
+                cache[1] = (V_pair[:, :, live], p_pair[:, live], pair_sw[live],
+                            t0_pair[live], h_pair[live], np.arange(live.size))
+            Vl, pl, swl, t0l, hl, arl = cache[1]
         tau = (tl - t0l) / hl
         wts = interpolant_weights(tau)
         xq = np.einsum("im,ixm->xm", wts, Vl)
         s = model.eval_switch(tl, xq, pl, rhs.controls(tl))
-        return s[swl, np.arange(live.size)]
+        return s[swl, arl]
 
-    ar_pair = np.arange(npair)
     f0 = model.eval_switch(t0_pair, xc0[:, pair_k], p_pair,
                            rhs.controls(t0_pair))[pair_sw, ar_pair]
     f1 = sig[:, ic][pair_sw, pair_k]
