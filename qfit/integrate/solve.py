@@ -86,8 +86,8 @@ class _Store:
             n = traj.size
             traj, t, h, sign = np.array(traj, dtype=np.int64), np.array(t), np.array(h), \
                 np.array(sign, dtype=self.sign_dtype)
-            # staging (5, nx, n) in the order of the working arrays, then one
-            # transposing copy per block
+            # the chunk (5, nx, n) in the layout of the working arrays
+            # (arrays() transposes it into (n, 5, nx) when joining)
             S = np.empty((5, nx, n))
             S[0] = x
             np.multiply(k1, h, out=S[1])
