@@ -254,3 +254,28 @@ def test_plot_file_loads_in_gnuplot(fitted):
     records, max_x = out.stderr.split()[-2:] if not out.stdout.strip() else out.stdout.split()
     data = np.loadtxt(folder / "fit.plot")
     assert int(records) == data.shape[0] and float(max_x) == pytest.approx(10.0)
+
+
+def test_progress_is_shown_only_on_a_terminal(monkeypatch):
+    import io
+
+    from qfit.cli import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    progress = Progress("data/x.txt", enabled=True)
+    for fraction in (0.0, 0.004, 0.5, 1.0):
+        progress(fraction)
+    assert terminal.getvalue() == ("\rqfit: reading data/x.txt:   0%\rqfit: reading data/x.txt:  50%"
+                                   "\rqfit: reading data/x.txt: 100%\n")
+    quiet = Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    Progress("x", enabled=False)(0.5)  # -q
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    Progress("x", enabled=True)(0.5)   # not a terminal
+    assert quiet.getvalue() == "" and pipe.getvalue() == ""
