@@ -365,6 +365,13 @@ class _PowertrainBase(Model):
         stop = _play_spring(phi, v["dphi_max"], pos[2], neg[3], k_stop, k_stop)
         return v["d_dmf"] * dphi_dot + elastic + stop
 
+    def _car_of(self, v, w_wh, v_car, with_force):
+        """Tyre and car (2.11)-(2.15) with this model's parameters."""
+        return _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
+                    v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
+                    v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
+                    v["l_f"], v["beta"], v["g"], with_force)
+
     def _switch_dmf_ss(self, v, phi_dmf, phi_wh):
         return [phi_dmf - v["p_dmf"], phi_dmf + v["p_dmf"],
                 phi_dmf - v["dphi_max"], phi_dmf + v["dphi_max"],
@@ -500,12 +507,6 @@ class Powertrain(_PowertrainBase):
         m_ss = (_play_spring(phi_wh, v["p_ss"], pos[4], neg[5], c_ss, c_ss)
                 + v["d_ss"] * dw_ss)
         return w_gb, w_tr, m_cs, m_ss, dw_ss
-
-    def _car_of(self, v, w_wh, v_car, with_force):
-        return _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
-                    v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
-                    v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
-                    v["l_f"], v["beta"], v["g"], with_force)
 
     def rhs(self, t, x, p, u, sign):
         v = self._vars(p)
@@ -656,12 +657,6 @@ class SmallPowertrain(_PowertrainBase):
         m_tr = _reflect(m_ss, pos[7], v["i_tr"], v["eta_tr"],
                         _loss(w_gb, v["l2_tr"], v["l1_tr"], v["l0_tr"]))
         return w_gb, w_tr, m_ss, m_tr, dw_ss
-
-    def _car_of(self, v, w_wh, v_car, with_force):
-        return _car(w_wh, v_car, v["r_tyre"], v["m_car"], v["mu_max"],
-                    v["b_pac"], v["c_pac"], v["mu_roll"], v["A_car"],
-                    v["c_w"], v["rho_air"], v["h_mc"], v["l_wb"],
-                    v["l_f"], v["beta"], v["g"], with_force)
 
     def rhs(self, t, x, p, u, sign):
         v = self._vars(p)
