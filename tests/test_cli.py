@@ -279,3 +279,30 @@ def test_progress_is_shown_only_on_a_terminal(monkeypatch):
     monkeypatch.setattr(sys, "stderr", pipe)
     Progress("x", enabled=True)(0.5)   # not a terminal
     assert quiet.getvalue() == "" and pipe.getvalue() == ""
+
+
+def test_restart_files_are_checked(fitted, tmp_path):
+    """A warm start takes fixed initial states from the project, refuses a
+    restart file of another project and reports a damaged one (exit 2)."""
+    import json
+
+    folder, _ = fitted
+    work = tmp_path / "w"
+    shutil.copytree(folder, work)
+    run_qfit(work / "fit.qfp", "-q", check=True)
+    (work / "other.qfp").write_text((work / "fit.qfp").read_text())
+    shutil.copy(work / "fit.restart.json", work / "other.restart.json")
+    out = run_qfit(work / "other.qfp", "-c")
+    assert out.returncode == 2 and "belongs to project 'fit.qfp', not 'other.qfp'" in out.stderr
+
+    data = json.loads((work / "fit.restart.json").read_text())
+    data["nodes"][3][0] = float("nan")
+    (work / "fit.restart.json").write_text(json.dumps(data))
+    out = run_qfit(work / "fit.qfp", "-c")
+    assert out.returncode == 2 and "is damaged (values that are not finite)" in out.stderr
+
+    run_qfit(work / "fit.qfp", "-q", check=True)
+    (work / "fit.qfp").write_text(oscillator_text(**START).replace(
+        "  1 v m/s -5 0 5 inf 1 y", "  1 v m/s -5 0.7 5 inf 1 y"))
+    run_qfit(work / "fit.qfp", "-c", "-q", "-i", "0")
+    assert "qfit.states.v.value = 0.7;" in (work / "fit.m").read_text()

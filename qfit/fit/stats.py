@@ -70,7 +70,9 @@ Deliberate weights (curvature weighting)
     the residuals as the noise model sees them, and the degrees of freedom
     are the effective :math:`\nu = E\|\hat e\|^2/\beta^2 = n - 2p +
     \operatorname{tr}(C X^\top X C A^\top W^2 A)` of the oblique projection
-    (:math:`= n - p` when all :math:`w_i = 1`, exactly the plain covariance).
+    (:math:`= n - p` when all :math:`w_i = 1`, exactly the plain covariance);
+    the variance factor, the t quantile of the intervals and Q all use this
+    :math:`\nu` (the reported integer ``dof`` stays :math:`n_r - n_\text{est}`).
 
 Goodness of fit (5.16)
     :math:`Q = P(\chi^2_\nu \ge \|r\|^2)`, the chi-square survival function
@@ -213,8 +215,8 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
 
     alpha = 1.0 - confidence
     if applied:
-        quantile = float(_special.stdtrit(dof, 1.0 - alpha / 2.0))
-        joint = float(rank * _special.fdtri(rank, dof, 1.0 - alpha)) if rank else None
+        quantile = float(_special.stdtrit(dof_effective, 1.0 - alpha / 2.0))
+        joint = float(rank * _special.fdtri(rank, dof_effective, 1.0 - alpha)) if rank else None
     else:
         quantile = float(_special.ndtri(1.0 - alpha / 2.0))
         joint = float(_special.chdtri(rank, alpha)) if rank else None
@@ -247,7 +249,8 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
         confidence_level=confidence, quantile=quantile,
         confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
         chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
-        goodness_of_fit=float(_special.chdtrc(dof, chi2)) if dof > 0 else None,
+        goodness_of_fit=(float(_special.chdtrc(dof_effective, chi2))
+                         if dof > 0 and dof_effective > 0 else None),
         singular_values=sv, condition_number=condition,
         null_directions=null_directions, null_unknowns=null_unknowns)
 

@@ -13,7 +13,7 @@ from qfit.io.atomic import write_text_atomic
 
 
 def format_restart(result: FitResult, unknowns) -> str:
-    data = {"format": "qfit-restart-1", "project": result.project,
+    data = {"format": "qfit-restart-1", "project": result.project, "model": result.model,
             "unknowns": list(unknowns),
             "node_times": [float(t) for t in result.node_times],
             "nodes": [[float(v) for v in row] for row in result.nodes],
