@@ -173,6 +173,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the last line of defence for users
         if args.debug or os.environ.get("QFIT_DEBUG"):
             raise
+        if isinstance(exc, OSError) and exc.filename is not None:
+            # a path the user gave cannot be written or read (a file where a
+            # folder should be, permissions, a full disk): their input, exit 2
+            sys.stderr.write(f"qfit: error: {exc.filename}: {exc.strerror or exc}\n")
+            return EXIT_BAD_INPUT
         sys.stderr.write(f"qfit: internal error: {type(exc).__name__}: {exc}\n"
                          f"qfit: run again with --debug for a traceback to report\n")
         return EXIT_FAILURE

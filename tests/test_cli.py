@@ -306,3 +306,30 @@ def test_restart_files_are_checked(fitted, tmp_path):
         "  1 v m/s -5 0 5 inf 1 y", "  1 v m/s -5 0.7 5 inf 1 y"))
     run_qfit(work / "fit.qfp", "-c", "-q", "-i", "0")
     assert "qfit.states.v.value = 0.7;" in (work / "fit.m").read_text()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["-l", "inf"], "-l (Levenberg-Marquardt factor) must be >= 0, got inf"),
+    (["--window", "0:inf"], "window 0:inf: T0 and T1 must be finite"),
+])
+def test_infinite_option_values_exit_2(fitted, args, message):
+    folder, _ = fitted
+    out = run_qfit(folder / "fit.qfp", *args)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr
+
+
+def test_output_dir_that_is_a_file_fails_before_fitting(fitted, tmp_path):
+    folder, _ = fitted
+    (tmp_path / "afile").write_text("")
+    out = run_qfit(folder / "fit.qfp", "-o", tmp_path / "afile")
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"qfit: error: -o {tmp_path / 'afile'}: exists and is not a folder"
+    assert out.stdout == ""
+
+
+def test_unwritable_output_paths_exit_2(tmp_path):
+    make_data(tmp_path, oscillator_text())
+    (tmp_path / "afile").write_text("")
+    out = run_qfit("simulate", tmp_path / "truth.qfp", "-o", tmp_path / "afile")
+    assert out.returncode == 2 and out.stderr.startswith(f"qfit: error: {tmp_path / 'afile'}")
+    assert "Traceback" not in out.stderr and "internal error" not in out.stderr

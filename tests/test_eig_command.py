@@ -167,7 +167,7 @@ def test_from_fit_without_results(project):
         run_eig(project, "--from-fit")
 
 
-@pytest.mark.parametrize("option,message", [(("--times", "0"), "--times must be >= 1"),
+@pytest.mark.parametrize("option,message", [(("--times", "0"), "--times must lie in 1..100000"),
                                             (("-t", "2"), "-t (integrator tolerance)"),
                                             (("--gap", "1"), "--gap must be > 1")])
 def test_bad_options(project, option, message):

@@ -254,3 +254,16 @@ print("ok")
                           cwd=Path(__file__).resolve().parents[1])
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().endswith("ok")
+
+
+def test_dpi_option_is_bounded():
+    import argparse
+
+    import pytest as _pytest
+
+    from qfit.commands.plot import dpi
+
+    assert dpi("150") == 150
+    for bad in ("0", "-5", "100000", "x"):
+        with _pytest.raises(argparse.ArgumentTypeError):
+            dpi(bad)

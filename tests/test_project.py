@@ -363,3 +363,20 @@ def test_unreadable_project_files(tmp_path):
 def test_error_messages_name_the_path():
     err = error_of(MINIMAL.replace("states: 1", "states: x"))
     assert str(err).startswith("p.qfp:6:9: object count of 'states:' must be an integer")
+
+
+def test_huge_counts_are_errors_not_hangs():
+    err = error_of(MINIMAL.replace("states: 1", "states: 3000000000"))
+    assert err.detail == "object count 3000000000 of 'states:' is too large (at most 100000)"
+    err = error_of(MINIMAL.replace("states: 1", "states: 40"))
+    assert err.detail.endswith("(missing numbers 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, ...)")
+    err = error_of(MINIMAL.replace("0 10 5", "0 10 100000000"))
+    assert err.detail == "100000000 shooting intervals in all is too many (at most 10000)"
+    err = error_of(MINIMAL.replace("0 LSQ - 0 1 1 0", "0 LSQ - 0 1 1 100000000"))
+    assert err.detail.startswith("nstop 100000000 is too large")
+
+
+def test_excerpt_is_the_reported_line_despite_form_feeds():
+    text = MINIMAL.replace("timing: 1", "timing: 1 * a \f form feed \x85 here")
+    err = error_of(text.replace("0 k 1/s 0 0.5 10", "0 k 1/s 0 0,5 10"))
+    assert err.line == 9 and err.source_line.strip().startswith("0 k 1/s 0 0,5")

@@ -62,4 +62,4 @@ def test_noise_is_reproducible_and_has_the_requested_level(tmp_path):
 def test_bad_noise_option(tmp_path):
     (tmp_path / "p.qfp").write_text(oscillator_text())
     out = run_qfit("simulate", tmp_path / "p.qfp", "--noise", "-1")
-    assert out.returncode == 2 and "--noise must be >= 0, got -1" in out.stderr
+    assert out.returncode == 2 and "--noise must be a finite number >= 0, got -1" in out.stderr

@@ -38,7 +38,7 @@ def make_escape(path) -> str:
     """A path as a make target or prerequisite: '$' doubled, blanks, '#', ':'
     and '\\' before them escaped."""
     text = str(path)
-    text = text.replace("\\", "\\\\").replace("$", "$$").replace("#", "\\#")
+    text = text.replace("\\", "\\\\").replace("$", "$$").replace("#", "\\#").replace("%", "\\%")
     return text.replace(" ", "\\ ").replace("\t", "\\\t").replace(":", "\\:")
 
 

@@ -60,8 +60,8 @@ def add_arguments(parser) -> None:
 
 
 def _check_options(args) -> None:
-    if args.times < 1:
-        raise OptionError(f"--times must be >= 1, got {args.times}")
+    if not 1 <= args.times <= 100_000:
+        raise OptionError(f"--times must lie in 1..100000, got {args.times}")
     if not (0 < args.tol < 1):
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
     if not args.gap > 1:

@@ -49,10 +49,20 @@ def check_options(args) -> None:
         raise OptionError(f"-a (KKT tolerance) must be > 0, got {args.kkt_tol:g}")
     if args.max_iter < 0:
         raise OptionError(f"-i (maximum iterations) must be >= 0, got {args.max_iter}")
-    if not args.levenberg >= 0:
+    if not (args.levenberg >= 0 and math.isfinite(args.levenberg)):
         raise OptionError(f"-l (Levenberg-Marquardt factor) must be >= 0, got {args.levenberg:g}")
     if not (0 < args.tol < 1):
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+
+
+def check_output_dir(folder: Path) -> None:
+    """Fail before the work, not after it, if results cannot go to ``folder``."""
+    if folder.exists() and not folder.is_dir():
+        raise OptionError(f"-o {folder}: exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptionError(f"-o {folder}: cannot create the folder ({exc.strerror})") from None
 
 
 def iteration_line(info, verbose: bool = False) -> str:
@@ -118,6 +128,7 @@ def run(args, progress_factory) -> int:
     project_path = Path(args.project)
     project = load_project(project_path)
     paths = result_paths(project_path, args.output_dir)
+    check_output_dir(paths["m"].parent)
     bound = bind(project, force=args.force,
                  progress=lambda label: progress_factory(label, not args.quiet))
     problem = build_problem(bound)

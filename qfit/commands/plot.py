@@ -38,9 +38,25 @@ def window(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"window must be T0:T1 (seconds), got '{text}'") \
             from None
+    import math
+
+    if not (math.isfinite(t0) and math.isfinite(t1)):
+        raise argparse.ArgumentTypeError(f"window {text}: T0 and T1 must be finite")
     if not t0 < t1:
         raise argparse.ArgumentTypeError(f"window {text}: T0 must be less than T1")
     return t0, t1
+
+
+def dpi(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: '{text}'") from None
+    if not 10 <= value <= 2400:
+        raise argparse.ArgumentTypeError(f"--dpi must lie in 10..2400, got {value}")
+    return value
 
 
 def add_plot_options(parser, for_fit: bool = False) -> None:
@@ -54,7 +70,7 @@ def add_plot_options(parser, for_fit: bool = False) -> None:
     parser.add_argument("--format", dest="plot_format", choices=FORMATS, default=None,
                         help="figure file format (default png)")
     if not for_fit:
-        parser.add_argument("--dpi", type=int, default=120, help="resolution of PNG figures "
+        parser.add_argument("--dpi", type=dpi, default=120, help="resolution of PNG figures "
                             "(default 120)")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from qfit.bind import bind
@@ -32,8 +33,8 @@ def run(args, progress_factory) -> tuple[int, str]:
     from qfit.io.plotfile import format_plot_trajectory
     from qfit.simulate import format_series, simulate, synthetic_measurements
 
-    if args.noise < 0:
-        raise OptionError(f"--noise must be >= 0, got {args.noise:g}")
+    if not (args.noise >= 0 and math.isfinite(args.noise)):
+        raise OptionError(f"--noise must be a finite number >= 0, got {args.noise:g}")
     if not (0 < args.tol < 1):
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
     project_path = Path(args.project)

@@ -81,7 +81,7 @@ def parse_lines(text: str, path) -> list:
 
     if not text.endswith("\n"):
         text += "\n"
-    lines = text.splitlines()
+    lines = text.split("\n")
 
     def fail(line, col, message, width=1):
         source = lines[line - 1] if 0 < line <= len(lines) else None

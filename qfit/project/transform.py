@@ -26,6 +26,10 @@ _DOUBLE = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z")
 _INF = re.compile(r"[+-]?inf(inity)?\Z", re.IGNORECASE)
 
 
+#: more objects than this in one block is a typo, not a project
+MAX_OBJECTS = 100_000
+
+
 def convert(text: str, kind: str):
     """Convert one field; raises ValueError if it is not of ``kind``."""
     if kind == INT:
@@ -54,7 +58,7 @@ class _Assembler:
 
     def __init__(self, path: Path, text: str):
         self.path = path
-        self.lines = text.splitlines()
+        self.lines = text.split("\n")
         self.blocks: dict[str, tuple[HeaderLine, list[RowLine]]] = {}
         self.keys: dict[str, KeyLine] = {}
         self.current: str | None = None
@@ -83,6 +87,9 @@ class _Assembler:
                             f"found {item.count.text!r}") from None
         if count < 0:
             raise self.fail(item.count.span, "object count must not be negative")
+        if count > MAX_OBJECTS:
+            raise self.fail(item.count.span, f"object count {count} of '{name}:' is too large "
+                            f"(at most {MAX_OBJECTS})")
         self.blocks[canonical] = (item, [])
         self.current = canonical
 
@@ -126,9 +133,10 @@ class _Assembler:
             return tuple(by_number[i] for i in sorted(by_number))
         if len(by_number) != count:
             missing = sorted(set(range(count)) - set(by_number))
+            shown = ", ".join(map(str, missing[:10])) + (", ..." if len(missing) > 10 else "")
             raise self.fail(header.count.span, f"block '{header.name.text}:' declares {count} "
                             f"objects but lists {len(by_number)} (missing number"
-                            f"{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))})")
+                            f"{'s' if len(missing) > 1 else ''} {shown})")
         return tuple(by_number[i] for i in range(count))
 
     def _object(self, spec: BlockSpec, row: RowLine, count: int, numbered_as=None):

@@ -172,6 +172,6 @@ class Project:
 
         if span is None:
             return ProjectError(self.path, None, None, message)
-        lines = self.source.splitlines()
+        lines = self.source.split("\n")
         text = lines[span.line - 1] if 0 < span.line <= len(lines) else None
         return ProjectError(self.path, span.line, span.col, message, text, span.width)

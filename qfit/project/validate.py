@@ -19,6 +19,11 @@ import math
 from qfit.project.types import Project
 
 
+#: limits that catch typos before they exhaust memory
+MAX_INTERVALS = 10_000
+MAX_NSTOP = 100_000
+
+
 def validate(project: Project, check_files: bool = True) -> None:
     err = project.error
 
@@ -36,6 +41,13 @@ def validate(project: Project, check_files: bool = True) -> None:
                       f"interval, found {piece.n_intervals}")
         previous = piece.t_end
 
+    total = sum(piece.n_intervals for piece in project.timing)
+    if total > MAX_INTERVALS:
+        raise err(project.timing[-1], "#shoot", f"{total} shooting intervals in all is too "
+                  f"many (at most {MAX_INTERVALS})")
+    if project.objective.nstop > MAX_NSTOP:
+        raise err(project.objective, "nstop", f"nstop {project.objective.nstop} is too large "
+                  f"(at most {MAX_NSTOP}; 0 takes every measurement sample)")
     if project.objective.nstop < 0:
         raise err(project.objective, "nstop", f"nstop must be >= 0 (0: one residual per "
                   f"measurement sample), found {project.objective.nstop}")
