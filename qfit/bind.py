@@ -97,13 +97,13 @@ def bind(project: Project, *, force: bool = False,
             if block == "output" and not outputs_required and not path.is_file():
                 series.append(None)
                 continue
+            if not path.is_file():
+                what = "is a folder, not a file" if path.is_dir() else "not found"
+                raise project.error(row, "file", f"data file of {block} '{row.name}' {what}: "
+                                    f"{path} (paths are relative to the project file)")
             callback = progress(row.file) if progress else None
-            try:
-                data = load_series(path, row.sample_time, row.smooth, force=force,
-                                   progress=callback)
-            except FileNotFoundError:
-                raise project.error(row, "file", f"data file of {block} '{row.name}' not "
-                                    f"found: {path}") from None
+            data = load_series(path, row.sample_time, row.smooth, force=force,
+                               progress=callback)
             if data.t_end < horizon - END_TOLERANCE_SAMPLES * row.sample_time - 1e-12:
                 raise DataError(path, f"{block} '{row.name}': {data.n_samples} samples at "
                                 f"{row.sample_time:g} s cover 0 .. {data.t_end:g} s, shorter "

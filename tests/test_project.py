@@ -380,3 +380,11 @@ def test_excerpt_is_the_reported_line_despite_form_feeds():
     text = MINIMAL.replace("timing: 1", "timing: 1 * a \f form feed \x85 here")
     err = error_of(text.replace("0 k 1/s 0 0.5 10", "0 k 1/s 0 0,5 10"))
     assert err.line == 9 and err.source_line.strip().startswith("0 k 1/s 0 0,5")
+
+
+def test_data_path_that_is_a_folder(tmp_path):
+    (tmp_path / "c.txt").mkdir()
+    (tmp_path / "p.qfp").write_text(MINIMAL)
+    with pytest.raises(ProjectError) as info:
+        load_project(tmp_path / "p.qfp")
+    assert info.value.detail.startswith("data file of output 'z_c' is a folder, not a file")

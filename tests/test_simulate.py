@@ -63,3 +63,29 @@ def test_bad_noise_option(tmp_path):
     (tmp_path / "p.qfp").write_text(oscillator_text())
     out = run_qfit("simulate", tmp_path / "p.qfp", "--noise", "-1")
     assert out.returncode == 2 and "--noise must be a finite number >= 0, got -1" in out.stderr
+
+
+def test_missing_control_file_points_into_the_project(tmp_path):
+    from fitkit import copy_models
+
+    copy_models(tmp_path)
+    (tmp_path / "p.qfp").write_text("""\
+model = models/decay.py:DrivenDecay
+timing: 1
+  0 1 1
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c - 0 0 5 inf 1 y
+params: 2
+  0 k - 0 1 10 inf 1 n
+  1 b - 0 1 10 inf 1 n
+controls: 1
+  0 u - nope.txt n 0.01
+outputs: 1
+  0 z_c - z.txt n 0.1 1 0 y
+""")
+    out = run_qfit("simulate", tmp_path / "p.qfp")
+    assert out.returncode == 2
+    assert out.stderr.startswith(f"qfit: error: {tmp_path / 'p.qfp'}:12:9: data file of control "
+                                 f"'u' not found")

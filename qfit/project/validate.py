@@ -96,7 +96,8 @@ def validate(project: Project, check_files: bool = True) -> None:
             for row in rows:
                 path = project.resolve(row.file)
                 if not path.is_file():
-                    raise err(row, "file", f"data file of {block} '{row.name}' not found: "
+                    what = "is a folder, not a file" if path.is_dir() else "not found"
+                    raise err(row, "file", f"data file of {block} '{row.name}' {what}: "
                               f"{path} (paths are relative to the project file)")
 
 
