@@ -198,3 +198,11 @@ def test_names_that_clean_to_the_same_matlab_field_stay_distinct():
 
     assert unique_field_names(["a-b", "a_b", "a.b", "1x", "k"]) == ["a_b", "a_b_2", "a_b_3",
                                                                     "x_1x", "k"]
+
+
+def test_damaged_summary_value_is_an_input_error():
+    from qfit.io.summary import SummaryError, result_from_summary
+
+    with pytest.raises(SummaryError, match="x.yaml: not a qfit result file \\(a value of the "
+                                           "wrong type"):
+        result_from_summary({"objective": "abc"}, path="x.yaml")

@@ -154,7 +154,7 @@ def run(args, progress_factory):
     from qfit.plot import read_trajectory, write_figures
 
     trajectory = read_trajectory(paths["plot"])
-    result = result_from_summary(read_summary(summary_path), trajectory)
+    result = result_from_summary(read_summary(summary_path), trajectory, summary_path)
     _check_windows(args.window, trajectory)
     written = write_figures(result, folder, stem, project=project,
                             series=_series(project, args.force), windows=args.window,

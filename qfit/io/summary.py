@@ -378,9 +378,18 @@ def _by_name(group) -> dict:
 
 # ----------------------------------------------------------------------------- back to a result
 
-def result_from_summary(data: dict, trajectory=None):
+def result_from_summary(data: dict, trajectory=None, path=""):
     """A :class:`qfit.fit.result.FitResult` rebuilt from a summary (no history,
-    nodes or restart data), for the plots."""
+    nodes or restart data), for the plots.  A value of the wrong type is a
+    :class:`SummaryError`, not a crash."""
+    try:
+        return _result_from_summary(data, trajectory)
+    except (TypeError, ValueError, AttributeError, IndexError, KeyError) as exc:
+        raise SummaryError(f"{path or 'result file'}: not a qfit result file (a value of the "
+                           f"wrong type: {exc})") from None
+
+
+def _result_from_summary(data: dict, trajectory=None):
     import numpy as np
 
     from qfit.fit.result import Estimate, FitResult, OutputNorms
