@@ -206,16 +206,23 @@ def fire_switch(ctx, j, cols, traj_ids, ts, x_minus, f_minus, D_minus, sign, sid
     return x_plus, f_plus, D_plus, sign_plus, side_plus
 
 
+def _perturbed_points(ctx, cols, ts, x_minus, D):
+    """The switch points moved along every sensitivity direction (states by
+    eps D, parameters by eps e), flattened for one batched model call."""
+    nx, nd, n = D.shape
+    p = ctx.p[:, cols]
+    eps = direction_eps(x_minus, D, ctx.rhs.p_term[:, cols])        # (nd, n)
+    xd = (x_minus[:, None, :] + eps[None] * D).reshape(nx, nd * n)
+    pd = (p[:, None, :] + eps[None] * ctx.E[:, :, None]).reshape(p.shape[0], nd * n)
+    return p, eps, xd, pd, np.tile(ts, nd)
+
+
 def _update_directions(ctx, j, cols, ts, x_minus, f_minus, D, x_plus, f_plus,
                        sdot_minus, sign_plus):
     """D_+ of eq. (4.47)-(4.48) for all directions, directional differences."""
     nx, nd, n = D.shape
     rhs = ctx.rhs
-    p = ctx.p[:, cols]
-    eps = direction_eps(x_minus, D, rhs.p_term[:, cols])            # (nd, n)
-    xd = (x_minus[:, None, :] + eps[None] * D).reshape(nx, nd * n)
-    pd = (p[:, None, :] + eps[None] * ctx.E[:, :, None]).reshape(p.shape[0], nd * n)
-    td = np.tile(ts, nd)
+    p, eps, xd, pd, td = _perturbed_points(ctx, cols, ts, x_minus, D)
     s0 = ctx.sigma(j, cols, ts, x_minus)
     sd = ctx.model.eval_switch(td, xd, pd, rhs.controls(td))[j].reshape(nd, n)
     sigma_dir = (sd - s0[None]) / eps                                # sigma_x D + sigma_p e
@@ -306,11 +313,7 @@ def _update_directions_rows(ctx, jj, cols, ts, x_minus, f_minus, D, f_plus, sdot
     """_update_directions without jumps, switch jj[k] for column k."""
     nx, nd, n = D.shape
     rhs = ctx.rhs
-    p = ctx.p[:, cols]
-    eps = direction_eps(x_minus, D, rhs.p_term[:, cols])            # (nd, n)
-    xd = (x_minus[:, None, :] + eps[None] * D).reshape(nx, nd * n)
-    pd = (p[:, None, :] + eps[None] * ctx.E[:, :, None]).reshape(p.shape[0], nd * n)
-    td = np.tile(ts, nd)
+    p, eps, xd, pd, td = _perturbed_points(ctx, cols, ts, x_minus, D)
     ar = np.arange(n)
     s0 = ctx.model.eval_switch(ts, x_minus, p, rhs.controls(ts))[jj, ar]
     sd = ctx.model.eval_switch(td, xd, pd, rhs.controls(td))[np.tile(jj, nd), np.arange(nd * n)]
