@@ -22,7 +22,6 @@ from __future__ import annotations
 import numpy as np
 
 from qfit.bind import BoundProject
-from qfit.fit.result import Trajectory
 
 
 def _solve(bound: BoundProject, rtol: float):
@@ -37,33 +36,15 @@ def _solve(bound: BoundProject, rtol: float):
 
 
 def simulate(bound: BoundProject, rtol: float = 1e-8, per_interval: int = 1000):
-    """(Trajectory, solution) of the forward simulation."""
+    """(Trajectory, solution) of the forward simulation; the observations are
+    shifted by the project's initial delays and offsets."""
+    from qfit.fit.driver import plot_times, trajectory_at
+
     problem, sol = _solve(bound, rtol)
-    project = bound.project
-    nodes = problem.nodes
-    frac = np.arange(per_interval) / per_interval
-    t = np.concatenate([(nodes[:-1, None] + np.diff(nodes)[:, None] * frac[None, :]).ravel(),
-                        nodes[-1:]])
-    traj = np.zeros(t.size, dtype=np.int64)
-    states = sol.states(t, traj)
-    y = sol.outputs(t, traj)
-    model_outputs = list(bound.model.outputs)
-    order = [model_outputs.index(o.name) for o in project.outputs]
-    observed = np.full((len(project.outputs), t.size), np.nan)
-    for i, (series, geo) in enumerate(zip(bound.outputs, project.geometry)):
-        if series is None:
-            continue
-        tau = t - geo.delay_init
-        samples = series.times()
-        inside = (tau >= samples[0]) & (tau <= samples[-1])
-        observed[i, inside] = (np.interp(tau[inside], samples, np.asarray(series.values))
-                               + geo.offset_init)
-    units = {row.name: row.unit for row in project.states}
-    trajectory = Trajectory(time=t, states=states, outputs=y[order], observed=observed,
-                            state_names=tuple(bound.model.states),
-                            state_units=tuple(units.get(n, "-") for n in bound.model.states),
-                            output_names=tuple(o.name for o in project.outputs),
-                            output_units=tuple(o.unit for o in project.outputs))
+    t, _ = plot_times(problem.nodes, per_interval)
+    geometry = bound.project.geometry
+    trajectory = trajectory_at(bound, sol, t, np.zeros(t.size, dtype=np.int64),
+                               [g.delay_init for g in geometry], [g.offset_init for g in geometry])
     return trajectory, sol
 
 

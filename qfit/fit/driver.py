@@ -155,37 +155,49 @@ def _output_norms(problem: Problem, shooting: Shooting, result) -> tuple[OutputN
     return tuple(norms)
 
 
-def _trajectory(problem: Problem, shooting: Shooting, s, q, per_interval: int) -> Trajectory:
-    """States, outputs and shifted observations at ``per_interval`` equidistant
-    samples per shooting interval, plus the final time."""
-    project, bound = problem.project, problem.bound
-    sol = shooting._integrate(s, q, sensitivities=False)
-    nodes = problem.nodes
+def plot_times(nodes: np.ndarray, per_interval: int):
+    """``per_interval`` equidistant times per shooting interval plus the final
+    time, and the interval each belongs to (the .plot rows, seed A.4.2)."""
     m = len(nodes) - 1
     frac = np.arange(per_interval) / per_interval
     t = np.concatenate([(nodes[:-1, None] + np.diff(nodes)[:, None] * frac[None, :]).ravel(),
                         nodes[-1:]])
     k = np.concatenate([np.repeat(np.arange(m), per_interval), [m - 1]])
-    states = sol.states(t, k)
-    if isinstance(states, tuple):
-        states = states[0]
-    model_outputs = list(problem.model.outputs)
-    y = sol.outputs(t, k)
+    return t, k
+
+
+def trajectory_at(bound, sol, t, traj, delays, offsets) -> Trajectory:
+    """The Tab. A.10 columns at times ``t`` of trajectories ``traj`` of a
+    solution: states, the project's model outputs, and the observations
+    shifted by the delays and offsets (xi(t - d) + o, linear interpolation
+    for display, NaN without data)."""
+    project, model = bound.project, bound.model
+    states = sol.states(t, traj, sensitivities=False)
+    y = sol.outputs(t, traj)
+    model_outputs = list(model.outputs)
     order = [model_outputs.index(o.name) for o in project.outputs]
-    delays, offsets = problem.delay_values(q), problem.offset_values(q)
     observed = np.full((len(project.outputs), len(t)), np.nan)
     for i, series in enumerate(bound.outputs):
+        if series is None:
+            continue
         tau = t - delays[i]
         samples = series.times()
         inside = (tau >= samples[0]) & (tau <= samples[-1])
         observed[i, inside] = np.interp(tau[inside], samples, np.asarray(series.values)) + offsets[i]
-    model_states = list(problem.model.states)
     units = {row.name: row.unit for row in project.states}
     return Trajectory(time=t, states=states, outputs=y[order], observed=observed,
-                      state_names=tuple(model_states),
-                      state_units=tuple(units.get(n, "-") for n in model_states),
+                      state_names=tuple(model.states),
+                      state_units=tuple(units.get(n, "-") for n in model.states),
                       output_names=tuple(o.name for o in project.outputs),
                       output_units=tuple(o.unit for o in project.outputs))
+
+
+def _trajectory(problem: Problem, shooting: Shooting, s, q, per_interval: int) -> Trajectory:
+    """The .plot trajectory of the multiple-shooting solution (s, q)."""
+    sol = shooting._integrate(s, q, sensitivities=False)
+    t, k = plot_times(problem.nodes, per_interval)
+    return trajectory_at(problem.bound, sol, t, k, problem.delay_values(q),
+                         problem.offset_values(q))
 
 
 def _check_restart(problem: Problem, restart: dict):
