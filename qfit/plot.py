@@ -317,7 +317,7 @@ def figure_eigenvalues(eig: dict, title: str = ""):
 
 def save_figure(fig, path, fmt: str = "png", dpi: int = 120) -> Path:
     """Write ``fig`` to ``path`` atomically: a temporary file in the same folder, then rename."""
-    from qfit.io.atomic import write_atomic
+    from qfit.atomic import write_atomic
 
     return write_atomic(path, lambda handle: fig.savefig(
         handle, format=fmt, dpi=dpi, metadata=_metadata(fmt)), binary=True)

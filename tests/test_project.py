@@ -388,3 +388,42 @@ def test_data_path_that_is_a_folder(tmp_path):
     with pytest.raises(ProjectError) as info:
         load_project(tmp_path / "p.qfp")
     assert info.value.detail.startswith("data file of output 'z_c' is a folder, not a file")
+
+
+# -- the built parser is cached ----------------------------------------------
+
+def _fresh_parse(monkeypatch, cache_dir):
+    from qfit.project import parse as parse_module
+
+    monkeypatch.setenv("QFIT_CACHE_DIR", str(cache_dir))
+    parse_module._parser.cache_clear()
+    try:
+        return parse(MINIMAL)
+    finally:
+        parse_module._parser.cache_clear()
+
+
+def test_built_parser_is_cached_and_reused(tmp_path, monkeypatch):
+    expected = parse(MINIMAL)
+    assert _fresh_parse(monkeypatch, tmp_path) == expected
+    entries = list(tmp_path.glob("qfp-parser-*.lark"))
+    assert len(entries) == 1 and entries[0].stat().st_size > 0
+    stamp = entries[0].stat().st_mtime_ns
+    assert _fresh_parse(monkeypatch, tmp_path) == expected
+    assert entries[0].stat().st_mtime_ns == stamp          # loaded, not rebuilt
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_damaged_parser_cache_is_rebuilt(tmp_path, monkeypatch):
+    expected = parse(MINIMAL)
+    _fresh_parse(monkeypatch, tmp_path)
+    (entry,) = tmp_path.glob("qfp-parser-*.lark")
+    entry.write_bytes(b"not a pickle")
+    assert _fresh_parse(monkeypatch, tmp_path) == expected
+    assert entry.read_bytes() != b"not a pickle"
+
+
+def test_unwritable_parser_cache_only_costs_the_rebuild(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")                 # the cache folder would be inside a file
+    assert _fresh_parse(monkeypatch, blocker / "cache") == parse(MINIMAL)

@@ -108,7 +108,7 @@ def rules(project_path, output_dir=None, depfile=None, phony=False) -> str:
 def run(args, progress_factory):
     text = rules(args.project, args.output_dir, args.depfile, args.phony)
     if args.depfile:
-        from qfit.io.atomic import write_text_atomic
+        from qfit.atomic import write_text_atomic
 
         write_text_atomic(args.depfile, text)
         return 0, ""

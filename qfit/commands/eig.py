@@ -188,7 +188,7 @@ def _columns(rows) -> list[str]:
 def run(args, progress_factory) -> tuple[int, str]:
     import numpy as np
 
-    from qfit.io.atomic import write_text_atomic
+    from qfit.atomic import write_text_atomic
 
     _check_options(args)
     project_path = Path(args.project)

@@ -29,7 +29,7 @@ def add_arguments(simulate) -> None:
 
 
 def run(args, progress_factory) -> tuple[int, str]:
-    from qfit.io.atomic import write_text_atomic
+    from qfit.atomic import write_text_atomic
     from qfit.io.plotfile import format_plot_trajectory
     from qfit.simulate import format_series, simulate, synthetic_measurements
 

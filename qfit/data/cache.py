@@ -60,6 +60,8 @@ from pathlib import Path
 
 import numpy as np
 
+from qfit.paths import ENV_CACHE_DIR, user_cache_dir
+
 __all__ = [
     "FORMAT_VERSION", "CacheKey", "cache_candidates", "digest_bytes",
     "digest_file", "lookup", "read_cache", "start_digest", "write_cache",
@@ -72,7 +74,6 @@ FORMAT_VERSION = 1
 #: than the moment the status was taken (coarse timestamps, clock steps)
 RACY_MARGIN_NS = 2_000_000_000
 CACHE_SUBDIR = ".qfit-cache"
-ENV_CACHE_DIR = "QFIT_CACHE_DIR"
 
 # --------------------------------------------------------------------------
 # Content digest
@@ -208,12 +209,10 @@ def cache_candidates(path, variant: str, env=None) -> list[Path]:
     path = Path(path)
     absolute = path.resolve()
     tagged = f"{absolute.name}-{_path_tag(absolute)}.{variant}.h5"
-    override = env.get(ENV_CACHE_DIR)
-    if override:
-        return [Path(override).expanduser() / tagged]
+    if env.get(ENV_CACHE_DIR):
+        return [user_cache_dir(env) / tagged]
     beside = absolute.parent / CACHE_SUBDIR / f"{absolute.name}.{variant}.h5"
-    xdg = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return [beside, Path(xdg) / "qfit" / tagged]
+    return [beside, user_cache_dir(env) / tagged]
 
 
 # --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from __future__ import annotations
 import re
 
 from qfit.fit.result import FitResult, OutputNorms
-from qfit.io.atomic import write_text_atomic
+from qfit.atomic import write_text_atomic
 from qfit.io.numbers import matlab_number as num
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from qfit.errors import QfitError
 from qfit.fit.result import FitResult
-from qfit.io.atomic import write_text_atomic
+from qfit.atomic import write_text_atomic
 
 
 def format_restart(result: FitResult, unknowns) -> str:

@@ -4,13 +4,22 @@ The grammar (``grammar/qfp.lark``, installed as package data of
 ``qfit.grammar``) only fixes the shape of lines; :mod:`qfit.project.transform`
 gives them meaning.  Lark's own errors are mapped to :class:`ProjectError`
 with the offending line and a caret.
+
+Building the LALR tables takes about 15 ms, a tenth of a small fit, so the
+built parser is kept in the user cache folder (:func:`qfit.paths.user_cache_dir`)
+under a name derived from the grammar text, the parser options and lark's
+version (``Lark.save``/``Lark.load``, written via a temporary file and
+rename).  A missing, stale or unreadable entry is rebuilt; a cache folder that
+cannot be written only costs the rebuild.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
+from pathlib import Path
 
 from qfit.errors import ProjectError
 from qfit.project.types import Span
@@ -42,15 +51,40 @@ class RowLine:
 
 
 def grammar_text() -> str:
-    return resources.files("qfit.grammar").joinpath("qfp.lark").read_text(encoding="utf-8")
+    # the package's folder, not importlib.resources: that import alone costs 10 ms
+    import qfit.grammar
+
+    return (Path(qfit.grammar.__file__).parent / "qfp.lark").read_text(encoding="utf-8")
+
+
+PARSER_OPTIONS = {"parser": "lalr", "lexer": "contextual"}
 
 
 @lru_cache(maxsize=1)
 def _parser():
-    from lark import Lark
+    import lark
 
-    return Lark(grammar_text(), parser="lalr", lexer="contextual",
-                propagate_positions=True)
+    from qfit.paths import user_cache_dir
+
+    grammar = grammar_text()
+    key = hashlib.sha256(repr((grammar, sorted(PARSER_OPTIONS.items()), lark.__version__))
+                         .encode("utf-8")).hexdigest()[:16]
+    cached = user_cache_dir() / f"qfp-parser-{key}.lark"
+    try:
+        with open(cached, "rb") as handle:
+            return lark.Lark.load(handle)
+    except Exception:  # missing, or written by another lark: rebuild
+        pass
+    parser = lark.Lark(grammar, **PARSER_OPTIONS)
+    try:
+        from qfit.atomic import write_atomic
+
+        buffer = io.BytesIO()
+        parser.save(buffer)
+        write_atomic(cached, lambda handle: handle.write(buffer.getvalue()), binary=True)
+    except OSError:
+        pass
+    return parser
 
 
 def _token(tok, strip: str = "") -> Token:
