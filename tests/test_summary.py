@@ -3,18 +3,24 @@ Octave and by our own .m parser), written for unconverged fits too."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import os
 import re
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
 from qfit.io.matlab import format_matlab
-from qfit.io.summary import (FORMAT, SummaryError, format_summary, parse_matlab, read_summary,
-                             result_from_summary, summary_dict)
+from qfit.io.summary import (FORMAT, SummaryError, dump_yaml, format_summary, parse_matlab,
+                             read_summary, result_from_summary, summary_dict)
 from resultkit import fit, synthetic_result, write_project
 
 
@@ -206,3 +212,179 @@ def test_damaged_summary_value_is_an_input_error():
     with pytest.raises(SummaryError, match="x.yaml: not a qfit result file \\(a value of the "
                                            "wrong type"):
         result_from_summary({"objective": "abc"}, path="x.yaml")
+
+
+# ----------------------------------------------------------------------------- the YAML writer
+# format_summary writes the YAML with its own emitter (qfit.io.summary.dump_yaml),
+# not with PyYAML; it must write exactly what this Dumper (the one it replaced) writes.
+
+
+@functools.lru_cache(maxsize=None)
+def _reference_dumper():
+    class Dumper(yaml.SafeDumper):
+        """Mappings in block style, lists (vectors, matrix rows, names) in flow style."""
+
+    def represent_list(dumper, data):
+        flow = all(not isinstance(v, list) for v in data)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+    def represent_dict(dumper, data):
+        return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=False)
+
+    Dumper.add_representer(list, represent_list)
+    Dumper.add_representer(dict, represent_dict)
+    return Dumper
+
+
+def _reference(data) -> str:
+    return yaml.dump(data, Dumper=_reference_dumper(), sort_keys=False, allow_unicode=True,
+                     width=1 << 16)
+
+
+def _assert_same_as_pyyaml(data):
+    expected = _reference(data)
+    assert dump_yaml(data) == expected
+    return expected
+
+
+def _body(text: str) -> str:
+    header, body = text.split("\n", 1)
+    assert header.startswith("# qfit ")
+    return body
+
+
+def test_writer_matches_pyyaml_on_fit_results(fitted, tmp_path):
+    from dataclasses import replace
+
+    import numpy as np
+
+    _, out = fitted
+    written = (out / "osc.yaml").read_text(encoding="utf-8")
+    data = read_summary(out / "osc.yaml")  # floats read back exactly
+    assert _assert_same_as_pyyaml(data) == _body(written)
+
+    project = write_project(tmp_path, k_init=6.0, c_init=0.1)
+    assert fit(project, "-i", "1") == 3  # unconverged
+    written = (tmp_path / "osc.yaml").read_text(encoding="utf-8")
+    assert _assert_same_as_pyyaml(read_summary(tmp_path / "osc.yaml")) == _body(written)
+
+    result = synthetic_result(with_trajectory=False)
+    empty = replace(result, covariance_names=(), covariance=np.zeros((0, 0)),
+                    correlation=np.zeros((0, 0)), null_directions=(), options={})
+    one = replace(result, covariance_names=("k",), covariance=np.array([[2e-6]]),
+                  correlation=np.array([[1.0]]), null_directions=(("k",),))
+    odd = replace(result, project="yes", model="models/a b.py:Odd", version="1e3",
+                  message="it's \"odd\": 100% (ok)\n#2 - x\ttab ünïcødé",
+                  objective=math.nan, chi2=math.inf, confidence_level=1e16,
+                  estimates=tuple(replace(e, unit=u) for e, u in
+                                  zip(result.estimates, ["1/min", "mol/l", "N m", "", "~",
+                                                         "null", "- m"])))
+    for r in (result, empty, one, odd):
+        text = format_summary(r)
+        assert _body(text) == _assert_same_as_pyyaml(summary_dict(r))
+        assert _nan_free(yaml.safe_load(text)) == _nan_free(summary_dict(r))
+
+
+def _nan_free(data):
+    """nan != nan: compare nan as a marker."""
+    if isinstance(data, dict):
+        return {k: _nan_free(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_nan_free(v) for v in data]
+    if isinstance(data, float) and data != data:
+        return "<nan>"
+    return data
+
+
+TRICKY = ["yes", "No", "ON", "off", "null", "Null", "~", "", " ", "  ", "1e3", "1.0e3", "1.5",
+          ".5", "1_000", "0x1f", "0b101", "017", "-1", "+1", "1:20", "190:20:30.15", ".inf",
+          "-.Inf", ".NaN", "2001-12-14", "2001-12-14t21:59:43.10-05:00", "=", "<<", "!", "&",
+          "*", " a", "a ", "a: b", "a:b", "a :b", ":a", "?", "? a", "-", "- x", "-x", "--- a",
+          "...", "..x", "#x", "a #x", "a#x", "it's", "'q'", '"q"', "[a]", "{a}", "a, b", "a,b",
+          "%x", "@x", "`x", "|", ">", "1/min", "mol/l", "N m", "models/consecutive.py:Consecutive",
+          "delay(position)", "converged: the KKT measure (predicted ...) fell below",
+          "a\nb", "a\n", "\na", "a\n\nb", "a \nb", "a\n b", "a\tb", "\t", "\x00", "\x07", "\x1b",
+          "\x7f", "\x85", "\xa0", "\u2028", "\u2029", "\ufeff", "\ufffe", "é", "ü m", "μs",
+          "日本語", "😀", "a😀b", "\U0010ffff", "\\", "\\n", "x" * 122, "x" * 123, "x" * 200,
+          "a\x85b", "a\u2028b", "\r", "a\rb", "0.1.0", "0.1.0\n", "09", "00", "0", "0190",
+          ".", "..", "1.", "1..2", "true\n", "~\n", "!\n", "12:30", "1_0", "+", "+.inf",
+          ".5e+3", "1.0e+3", "2001-1-1 1:00:00", "2001-12-14 21:59:43.10 -5"]
+
+YAML_ALPHABET = (" \t\n\r:#-?,[]{}'\"!&*|>%@`~.=<_+/()0123456789abexyzTNn"
+                 "\x00\x07\x1b\x7f\x85\xa0\u2028\u2029\ufeff\ufffe\ufffd\u00e9\u03bc\u65e5"
+                 "\U0001f600\U0010ffff")
+
+texts = st.one_of(st.sampled_from(TRICKY), st.text(alphabet=YAML_ALPHABET, max_size=12),
+                  st.text(alphabet="0123456789._-+:eEx \n", max_size=8), st.text(max_size=20))
+floats = st.one_of(st.floats(), st.sampled_from([math.inf, -math.inf, math.nan, -0.0, 0.0,
+                                                  1e-300, 5e-324, 1e16, 1e17, -1e16, 1e-8,
+                                                  1.5e300, 1.7976931348623157e308, 0.1, 3.0]))
+scalars = st.one_of(texts, floats, st.integers(), st.integers(-10, 10), st.booleans(),
+                    st.none())
+vectors = st.lists(scalars, max_size=5)
+matrices = st.lists(st.lists(floats, max_size=4), max_size=4)
+nested = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
+                      | st.dictionaries(texts, inner, max_size=4), max_leaves=12)
+values = st.one_of(scalars, vectors, matrices, nested, st.just({}).map(dict),
+                   st.just([]).map(list))
+entries = st.dictionaries(texts, values, max_size=6)
+summaries = st.fixed_dictionaries(
+    {"format": st.just(FORMAT), "project": texts, "model": texts, "message": texts,
+     "converged": st.booleans(), "iterations": st.integers(), "objective": floats,
+     "variance_factor": st.one_of(st.none(), floats),
+     "options": st.dictionaries(texts, scalars, max_size=5),
+     "params": st.dictionaries(texts, entries, max_size=4),
+     "outputs": st.dictionaries(texts, entries, max_size=3),
+     "covariance_names": st.lists(texts, max_size=4), "covariance": matrices,
+     "null_directions": st.lists(st.lists(texts, max_size=3), max_size=3)})
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(summaries)
+@example({"format": FORMAT, "project": "", "model": " a", "message": "a\n b",
+          "converged": True, "iterations": 0, "objective": -0.0, "variance_factor": None,
+          "options": {}, "params": {"": {"": []}, "x" * 123: {"a\nb": {}}}, "outputs": {},
+          "covariance_names": [], "covariance": [[]], "null_directions": [["~", "a: b"]]})
+def test_writer_matches_pyyaml_on_summary_shaped_data(data):
+    _assert_same_as_pyyaml(data)
+
+
+@settings(max_examples=1000, deadline=None)
+@given(texts)
+def test_plain_text_resolves_as_pyyaml_resolves_it(text):
+    from yaml.nodes import ScalarNode
+
+    from qfit.io.summary import _resolves_to_other_tag
+
+    tag = yaml.resolver.Resolver().resolve(ScalarNode, text, (True, False))
+    assert _resolves_to_other_tag(text) == (tag != "tag:yaml.org,2002:str")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(nested, st.dictionaries(texts, nested, max_size=5)))
+def test_writer_matches_pyyaml_on_any_nesting(data):
+    _assert_same_as_pyyaml(data)
+
+
+@pytest.mark.parametrize("text", [
+    "word " * 14000, "it's " * 14000, "tab\t " * 12000 + "\n", "a\n" * 10 + "b " * 33000,
+    "x" * 70000, ("a" * 65530 + " ") * 3])
+def test_writer_matches_pyyaml_on_lines_past_the_width(text):
+    # strings (plain, single and double quoted) and flow sequences are folded
+    # at the width; the summary never gets there, but the writer must still agree
+    _assert_same_as_pyyaml({"message": text, "k": {text[:30]: [text, 1.0]}})
+    _assert_same_as_pyyaml({"names": [text[:50]] * 2000, "row": [[0.1] * 7000]})
+
+
+def test_format_summary_does_not_import_yaml():
+    tests = Path(__file__).resolve().parent
+    code = (f"import sys; sys.path.insert(0, {str(tests)!r})\n"
+            "from resultkit import synthetic_result\n"
+            "import qfit.io.summary\n"
+            "text = qfit.io.summary.format_summary(synthetic_result(with_trajectory=False))\n"
+            "assert text.startswith('# qfit ')\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('yaml', '_yaml')))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
