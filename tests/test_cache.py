@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from qfit.data import cache, load_series
+from qfit.data import cache, load_series, series
 from qfit.data.smooth import gaussian_smooth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(autouse=True)
 def env(tmp_path, monkeypatch):
+    # these tests are about the cache: cache even the tiny files they use
+    monkeypatch.setattr(series, "CACHE_MIN_BYTES", 0)
     monkeypatch.delenv("QFIT_CACHE_DIR", raising=False)
     xdg = tmp_path / "xdg"
     monkeypatch.setenv("XDG_CACHE_HOME", str(xdg))
@@ -496,3 +498,19 @@ def test_racy_status_is_not_trusted(tmp_path, monkeypatch):
     monkeypatch.setattr(cache_module, "digest_file",
                         lambda p: hashed.append(p) or real_digest(p))
     assert load_series(path, 0.1).from_cache and hashed == [path]
+
+
+def test_small_files_bypass_the_cache_and_h5py(tmp_path):
+    """Parsing a small file is faster than importing h5py: no cache for it."""
+    small = tmp_path / "small.txt"
+    small.write_text("1.0\n2.0\n3.0\n")
+    code = ("import sys\nfrom qfit.data import load_series\n"
+            f"s = load_series({str(small)!r}, 0.1, smooth=True)\n"
+            "print(s.from_cache, 'h5py' in sys.modules, s.values.tolist())")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True)
+    expected = gaussian_smooth(np.array([1.0, 2.0, 3.0])).tolist()
+    assert out.stdout.split(" ", 2)[:2] == ["False", "False"]
+    assert out.stdout.split(" ", 2)[2].strip() == str(expected)
+    assert not (tmp_path / ".qfit-cache").exists()

@@ -111,14 +111,27 @@ def test_bad_options_exit_2(fitted, args, message):
     assert "Traceback" not in out.stderr
 
 
-def test_force_rebuilds_the_cache(fitted, caplog):
+def test_force_rebuilds_the_cache(tmp_path):
     from qfit.data import load_series
+    from qfit.data.series import CACHE_MIN_BYTES
 
-    folder, _ = fitted
-    run_qfit("check", folder / "fit.qfp", "-q", check=True)
-    assert load_series(folder / "data" / "x.txt", 0.01).from_cache
-    out = run_qfit(folder / "fit.qfp", "-F", "-q", "-o", folder / "forced", check=True)
-    assert out.returncode == 0
+    make_data(tmp_path, oscillator_text(), noise=0.001, seed=1)
+    data = tmp_path / "data" / "x.txt"
+    lines = data.read_text().splitlines()
+    # samples past the horizon are unused; they make the file big enough to be cached
+    lines += lines[-1:] * (CACHE_MIN_BYTES // len(lines[-1]) + 1)
+    data.write_text("\n".join(lines) + "\n")
+    (tmp_path / "fit.qfp").write_text(oscillator_text(**START))
+    run_qfit("check", tmp_path / "fit.qfp", "-q", check=True)
+    entry = tmp_path / "data" / ".qfit-cache" / "x.txt.raw.h5"
+    assert load_series(data, 0.01).from_cache
+    before = entry.stat().st_mtime_ns
+    run_qfit(tmp_path / "fit.qfp", "-q", "-o", tmp_path / "cached", check=True)
+    assert entry.stat().st_mtime_ns == before
+    run_qfit(tmp_path / "fit.qfp", "-F", "-q", "-o", tmp_path / "forced", check=True)
+    assert entry.stat().st_mtime_ns != before
+    assert ((tmp_path / "forced" / "fit.yaml").read_text()
+            == (tmp_path / "cached" / "fit.yaml").read_text())
 
 
 def test_project_error_shows_position_and_caret(tmp_path):
