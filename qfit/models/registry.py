@@ -17,7 +17,6 @@ import importlib
 import importlib.util
 import pathlib
 import sys
-from importlib import metadata
 
 from qfit.errors import ModelError
 from qfit.models.base import Model
@@ -37,6 +36,10 @@ KINDS = ("states", "params", "controls", "outputs")
 
 
 def _entry_points():
+    # imported here: importlib.metadata costs 10 ms, and only a model name
+    # that is neither a file nor a built-in needs it
+    from importlib import metadata
+
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
