@@ -15,10 +15,18 @@ directions D_i = D + h sum_j B_ij KD_j, so this equals internal numerical
 differentiation (seed 4.4.2, eq. 4.38) of the RK scheme while storing the
 directions themselves (no cancellation in x_perturbed - x_nominal).  Step
 sizes and switching decisions come from the nominal trajectory only.
-``eps`` is chosen per stage and column so the perturbation is about
-sqrt(machine eps) relative to each component:
+``eps`` is chosen per step and column, from the directions at the start of
+the step, so the perturbation is about sqrt(machine eps) relative to each
+component:
 
     eps = FD_STEP / max( max_i |D_i| / (1 + |x_i|), max_j |e_j| / (1 + |p_j|) ).
+
+All five inner stages of a step use that eps (the stage directions differ
+from D by O(h), so the perturbation stays of the same size); the parameter
+columns p + eps e are then built once per step too.  Per stage this leaves
+the state columns x_i + eps D_i, one model call and the difference quotient,
+which matters for small problems, where numpy's per-call overhead, not
+arithmetic, is the cost.
 
 Every model call gets the nominal columns followed by all direction columns
 of the batch, so one call per stage serves all trajectories and directions.
@@ -41,8 +49,12 @@ def direction_eps(x, D, p_term):
     """eps (nd, n) for directions D (nx, nd, n) at nominal x (nx, n);
     ``p_term`` (nd, n) = max_j |e_j|/(1+|p_j|) of each direction."""
     if D.shape[0]:
-        size = np.max(np.abs(D) / (1.0 + np.abs(x))[:, None, :], axis=0)
-        size = np.maximum(size, p_term)
+        # ufunc methods, not np.max: its Python wrapper costs more than the
+        # arithmetic on the small batches of a small problem
+        size = np.abs(D)
+        size /= (1.0 + np.abs(x))[:, None, :]
+        size = np.maximum.reduce(size, axis=0)
+        np.maximum(size, p_term, out=size)
     else:
         size = p_term
     return FD_STEP / np.where(size > 0, size, 1.0)
@@ -66,6 +78,8 @@ class BatchRHS:
         self.n_calls = 0
         self._cols = None
         self._sel = None
+        self._repeat_n = -1
+        self._repeat = None
         if E is not None and self.nd:
             self.p_term = np.max(np.abs(E)[:, :, None] / (1.0 + np.abs(p))[:, None, :], axis=0) \
                 if p.shape[0] else np.zeros((self.nd, p.shape[1]))
@@ -87,47 +101,63 @@ class BatchRHS:
             self._cols = cols
             pt = None if self.p_term is None else self.p_term[:, cols]
             self._sel = (self.p[:, cols], pt)
+            self._p_block = None
         return self._sel
 
-    def perturbed(self, cols, x, D, t, u=None, p=None, p_term=None):
+    def repeat_index(self, n):
+        """Column index that repeats n columns nd + 1 times (as np.tile)."""
+        if n != self._repeat_n:
+            self._repeat_n = n
+            self._repeat = np.tile(np.arange(n), self.nd + 1)
+        return self._repeat
+
+    def perturbation(self, cols, x, D):
+        """(eps (nd, n), parameter columns (np, (nd+1) n)) for directions D
+        at x: the part of a model call's columns that one step shares."""
+        p, p_term = self.select(cols)
+        eps = direction_eps(x, D, p_term)
+        n = x.shape[1]
+        if self._p_block is None:
+            # the parameters of the selected columns, repeated: built once
+            # per selection, copied per step (the rows of E change below)
+            self._p_block = p[:, self.repeat_index(n)]
+        pp = self._p_block.copy()
+        if self._e_rows.size:
+            r, d = self._e_rows, self._e_dirs
+            pp.reshape(p.shape[0], self.nd + 1, n)[r, d + 1] = \
+                p[r] + eps[d] * self._e_vals[:, None]
+        return eps, pp
+
+    def perturbed(self, cols, x, D, t, u=None, perturbation=None):
         """Columns for one model call: (t, x, p, u, eps) with nominal columns
         first, then the nd*n direction columns (direction-major)."""
         n = x.shape[1]
-        if p is None:
-            p, p_term = self.select(cols)
         if u is None:
             u = self.controls(t)
         if self.nd == 0:
-            return t, x, p, u, None
-        nd = self.nd
-        nx, npar = x.shape[0], p.shape[0]
-        eps = direction_eps(x, D, p_term)
+            return t, x, self.select(cols)[0], u, None
+        eps, pp = self.perturbation(cols, x, D) if perturbation is None else perturbation
+        nx, nd = x.shape[0], self.nd
         xx = np.empty((nx, (nd + 1) * n))
         xx[:, :n] = x
         xd = xx[:, n:].reshape(nx, nd, n)
         np.multiply(eps[None], D, out=xd)
         xd += x[:, None, :]
-        pp = np.empty((npar, (nd + 1) * n))
-        pv = pp.reshape(npar, nd + 1, n)
-        pv[:] = p[:, None, :]
-        if self._e_rows.size:
-            r, d = self._e_rows, self._e_dirs
-            pv[r, d + 1] = p[r] + eps[d] * self._e_vals[:, None]
-        tt = np.tile(t, nd + 1)
-        uu = np.tile(u, (1, nd + 1))
-        return tt, xx, pp, uu, eps
+        rep = self.repeat_index(n)
+        return t[rep], xx, pp, u[:, rep], eps
 
-    def __call__(self, cols, t, x, D, sign, u=None):
+    def __call__(self, cols, t, x, D, sign, u=None, perturbation=None):
         """(f (nx, n), FD (nx, nd, n) or None).  ``u``: the controls at t if
-        the caller has them."""
+        the caller has them; ``perturbation``: :meth:`perturbation` of the
+        step (default: from x and D)."""
         n = x.shape[1]
         nominal_only = D is None or self.nd == 0
         if nominal_only:
             p = self.select(cols)[0]
             tt, xx, pp, uu, ss = t, x, p, (self.controls(t) if u is None else u), sign
         else:
-            tt, xx, pp, uu, eps = self.perturbed(cols, x, D, t, u)
-            ss = None if sign is None else np.tile(sign, (1, self.nd + 1))
+            tt, xx, pp, uu, eps = self.perturbed(cols, x, D, t, u, perturbation)
+            ss = None if sign is None else sign[:, self.repeat_index(n)]
         self.n_calls += 1
         F = self.model.eval_rhs(tt, xx, pp, uu, ss)
         if nominal_only:
@@ -208,6 +238,9 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
         KD[0] = KD1
         KDf = KD.reshape(6, nx * nd * n)
         hd = h[None, None, :]
+        perturbation = rhs.perturbation(cols, x, D)
+    else:
+        perturbation = None
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
@@ -217,7 +250,7 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
             Di = np.matmul(B[i, :i], KDf[:i]).reshape(nx, nd, n)
             Di *= hd
             Di += D
-        ki, kdi = rhs(cols, t + ALPHA[i] * h, xi, Di, sign)
+        ki, kdi = rhs(cols, t + ALPHA[i] * h, xi, Di, sign, perturbation=perturbation)
         _accumulate(A, T, i, ki)
         if with_d:
             KD[i] = kdi
