@@ -7,6 +7,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
 from fitkit import copy_models, fit_project, make_data, oscillator_text
 
@@ -135,6 +136,20 @@ def test_curvature_weight_of_a_sample_ignores_its_own_value():
     assert np.all(curvature_weights(signal, 0.0) == 1.0)
 
 
+@pytest.mark.parametrize("n", [1, 2, 5, 9, 10, 137])
+def test_zero_padded_correlation_matches_scipy_ndimage(n):
+    """The curvature smoothing does without scipy (start-up); same numbers."""
+    from scipy.ndimage import correlate1d
+
+    from qfit.fit.problem import _correlate_zero_padded
+
+    rng = np.random.Generator(np.random.PCG64(n))
+    kernel, values = rng.normal(size=9), rng.normal(size=n)
+    np.testing.assert_allclose(_correlate_zero_padded(values, kernel),
+                               correlate1d(values, kernel, mode="constant"),
+                               rtol=0, atol=1e-14)
+
+
 def test_delay_of_a_50hz_signal(tmp_path):
     """-31 ms on a 50 Hz signal: within three standard deviations, std < 5 ms."""
     make_data(tmp_path, oscillator_text(dt=0.02, delay=-0.031, offset=0.0, sigma=0.01),
@@ -225,6 +240,75 @@ def test_objective_is_smooth_in_the_delay(tmp_path):
     interior_minima = np.flatnonzero((values[1:-1] < values[:-2]) & (values[1:-1] < values[2:]))
     assert len(interior_minima) == 1
     assert abs(delays[interior_minima[0] + 1] - 0.02) < 0.002
+
+
+def test_initial_nodes_follow_the_forward_simulation(tmp_path, monkeypatch):
+    """The starting nodes are one forward simulation over the horizon (through
+    the dead-zone switches) read at the node times; if that fails, interval
+    by interval, restarting a failed interval from the previous node."""
+    import qfit.integrate
+    from qfit.bind import bind
+    from qfit.errors import IntegrationError
+    from qfit.fit import shooting as shooting_module
+    from qfit.fit.problem import build_problem
+    from qfit.project import load_project
+
+    make_data(tmp_path, oscillator_text(), noise=0.0, seed=0)
+    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    shooting = shooting_module.Shooting(problem, rtol=1e-8)
+    q0 = problem.q_init
+    nodes = shooting.initial_nodes(q0)
+    exact = np.empty_like(nodes)
+    exact[0] = problem.s0_init
+    for k in range(len(problem.nodes) - 1):   # sequential at 1e-12
+        one = qfit.integrate.integrate(problem.model, problem.nodes[k:k + 1],
+                                       problem.nodes[k + 1:k + 2], exact[k][:, None],
+                                       problem.params(q0)[:, None], rtol=1e-12, atol=1e-12)
+        exact[k + 1] = one.x_end[:, 0]
+    error = np.max(np.abs(nodes - exact))
+    assert 0 < error < 1e-4, error            # INITIAL_TOL = 1e-6, over 10 s
+
+    calls = []
+    real = qfit.integrate.integrate
+
+    def failing(model, t0, t1, x0, p, **options):
+        calls.append((float(t0[0]), float(t1[0])))
+        if float(t1[0]) - float(t0[0]) > 1.5 or abs(float(t0[0]) - 3.0) < 1e-9:
+            raise IntegrationError("refused by the test", 0, float(t0[0]))
+        return real(model, t0, t1, x0, p, **options)
+
+    monkeypatch.setattr(qfit.integrate, "integrate", failing)
+    fallback = shooting.initial_nodes(q0)
+    assert calls[0] == (0.0, 10.0) and len(calls) == 11
+    np.testing.assert_array_equal(fallback[4], fallback[3])   # [3, 4] failed: restart
+    assert np.max(np.abs(fallback[:4] - exact[:4])) < 1e-4
+
+
+def test_result_trajectory_reuses_the_last_linearization(tmp_path):
+    """The .plot and norms read the last linearization's dense output; its
+    nominal trajectory is bitwise the nominal-only integration's (switches
+    included), and any other point integrates anew."""
+    from qfit.bind import bind
+    from qfit.fit.driver import plot_times
+    from qfit.fit.problem import build_problem
+    from qfit.fit.shooting import Shooting
+    from qfit.project import load_project
+
+    make_data(tmp_path, oscillator_text(), noise=0.0, seed=0)
+    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    shooting = Shooting(problem)
+    q = problem.q_init
+    s = shooting.initial_nodes(q)
+    shooting.linearize(s, q)
+    reused = shooting.solution_at(s, q)
+    assert reused is shooting.last_solution
+    fresh = shooting._integrate(s, q, sensitivities=False)
+    t, k = plot_times(problem.nodes, 1000)
+    np.testing.assert_array_equal(reused.outputs(t, k), fresh.outputs(t, k))
+    np.testing.assert_array_equal(reused.states(t, k, sensitivities=False), fresh.states(t, k))
+    other = q.copy()
+    other[0] *= 1.01
+    assert shooting.solution_at(s, other) is not shooting.last_solution
 
 
 def test_priors_pull_towards_the_initial_value(tmp_path):

@@ -133,7 +133,7 @@ def _output_norms(problem: Problem, shooting: Shooting, result) -> tuple[OutputN
     from qfit.fit.problem import curvature_weights, residual_samples
 
     project, bound = problem.project, problem.bound
-    sol = shooting._integrate(result.s, result.q, sensitivities=False)
+    sol = shooting.solution_at(result.s, result.q)
     delays = problem.delay_values(result.q)
     offsets = problem.offset_values(result.q)
     nodes = problem.nodes
@@ -194,7 +194,7 @@ def trajectory_at(bound, sol, t, traj, delays, offsets) -> Trajectory:
 
 def _trajectory(problem: Problem, shooting: Shooting, s, q, per_interval: int) -> Trajectory:
     """The .plot trajectory of the multiple-shooting solution (s, q)."""
-    sol = shooting._integrate(s, q, sensitivities=False)
+    sol = shooting.solution_at(s, q)
     t, k = plot_times(problem.nodes, per_interval)
     return trajectory_at(problem.bound, sol, t, k, problem.delay_values(q),
                          problem.offset_values(q))

@@ -192,8 +192,6 @@ def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
     observed = np.asarray(observed, dtype=float)
     if factor == 0 or observed.size < 3:
         return np.ones_like(observed)
-    from scipy.ndimage import correlate1d
-
     from qfit.data.smooth import gaussian_kernel
 
     kernel = gaussian_kernel(CURVATURE_SIGMA)
@@ -201,8 +199,8 @@ def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
     g0, g1 = kernel[centre], kernel[centre + 1]
     valid = np.isfinite(observed)
     values = np.where(valid, observed, 0.0)
-    numerator = correlate1d(values, kernel, mode="constant")
-    denominator = correlate1d(valid.astype(float), kernel, mode="constant")
+    numerator = _correlate_zero_padded(values, kernel)
+    denominator = _correlate_zero_padded(valid.astype(float), kernel)
     own = np.where(valid, 1.0, 0.0)
 
     def without_sample_j(i_shift, g):
@@ -223,6 +221,12 @@ def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
         return np.ones_like(observed)
     kappa[~finite] = 0.0
     return 1.0 + factor * kappa / mean
+
+
+def _correlate_zero_padded(values: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """sum_i kernel[i] * values[j + i - centre], zeros outside (odd kernel)."""
+    centre = kernel.size // 2
+    return np.convolve(values, kernel[::-1])[centre:centre + values.size]
 
 
 def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_init) -> np.ndarray:

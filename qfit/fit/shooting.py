@@ -35,6 +35,14 @@ from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem
 
 
+#: tolerance of the forward simulation that makes the starting nodes: they
+#: are a guess, which the first iteration's integration at the fit's
+#: tolerance replaces; a defect of ~1e-6 at the start is far below the error
+#: of the initial parameters (the demo's start simulation: 6.5 s at 1e-8,
+#: 3.4 s at 1e-6, the same 7 iterations)
+INITIAL_TOL = 1e-6
+
+
 class Shooting:
     """The evaluate/linearize callbacks of the Gauss–Newton solver for a Problem."""
 
@@ -60,6 +68,7 @@ class Shooting:
         self.prior_init = np.array([problem.unknowns[i].init for i in prior_rows])
         self.prior_sigma = np.array([problem.unknowns[i].sigma for i in prior_rows])
         self.last_solution = None
+        self._last_point = None
 
     # -- integration ----------------------------------------------------------
     def _integrate(self, s, q, sensitivities: bool):
@@ -73,6 +82,15 @@ class Shooting:
                          np.repeat(p[:, None], m, axis=1), control=problem.control,
                          rtol=self.rtol, atol=self.atol, sensitivities=sensitivities,
                          sens_params=problem.free_params if sensitivities else None)
+
+    def solution_at(self, s, q):
+        """The integration at (s, q): the last linearization's if it was made
+        there (its nominal trajectory is the same: step sizes and switches
+        follow the nominal solution only), else a new nominal one."""
+        if self._last_point is not None and np.array_equal(self._last_point[0], s) \
+                and np.array_equal(self._last_point[1], q):
+            return self.last_solution
+        return self._integrate(s, q, sensitivities=False)
 
     def residual_times(self, q):
         """Model times of all residuals and the interval each belongs to."""
@@ -114,6 +132,7 @@ class Shooting:
         problem = self.problem
         sol = self._integrate(s, q, sensitivities=True)
         self.last_solution = sol
+        self._last_point = (np.array(s, dtype=float), np.array(q, dtype=float))
         t, k = self.residual_times(q)
         order = np.argsort(k, kind="stable")
         t, k = t[order], k[order]
@@ -153,22 +172,35 @@ class Shooting:
 
     # -- starting nodes -----------------------------------------------------------
     def initial_nodes(self, q) -> np.ndarray:
-        """Nodes from a forward simulation with the initial guesses, interval by
-        interval; where an interval cannot be integrated, the next node
-        restarts from the previous node's values."""
+        """Nodes from a forward simulation with the initial guesses: one
+        trajectory over the whole horizon, read at the node times; if that
+        fails, interval by interval, where an interval that cannot be
+        integrated restarts the next node from the previous node's values.
+        Tolerance :data:`INITIAL_TOL` (or the fit's, if looser)."""
         from qfit.integrate import integrate
 
         problem = self.problem
         nodes = problem.nodes
         p = problem.params(q)[:, None]
+        tol = max(self.rtol, INITIAL_TOL)
         s = np.empty((len(nodes), problem.model.n_states))
         s[0] = problem.s0_init
+        try:
+            sol = integrate(problem.model, nodes[:1], nodes[-1:], s[0][:, None], p,
+                            control=problem.control, rtol=tol, atol=tol,
+                            max_steps=100_000 * self.n_intervals)
+            s[1:-1] = sol.states(nodes[1:-1], np.zeros(len(nodes) - 2, dtype=np.int64)).T
+            s[-1] = sol.x_end[:, 0]
+            if np.isfinite(s).all():
+                return s
+        except IntegrationError:
+            pass
         sign = None
         for k in range(self.n_intervals):
             try:
                 sol = integrate(problem.model, nodes[k:k + 1], nodes[k + 1:k + 2], s[k][:, None],
-                                p, control=problem.control, sign0=sign, rtol=self.rtol,
-                                atol=self.atol)
+                                p, control=problem.control, sign0=sign, rtol=tol, atol=tol,
+                                dense=False)
                 s[k + 1] = sol.x_end[:, 0]
                 sign = sol.sign_end if problem.model.n_switches else None
             except IntegrationError:
