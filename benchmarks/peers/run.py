@@ -59,6 +59,13 @@ def qfit_command() -> list[str]:
 
 def env() -> dict:
     e = dict(os.environ)
+    # Installed packages run from bytecode (pip compiles it at install time);
+    # an editable checkout only has it once some run was allowed to write it.
+    # This machine sets PYTHONDONTWRITEBYTECODE, which would leave qfit (and
+    # only qfit, the one package here not installed into site-packages)
+    # compiling ~40 modules from source on every run: ~70 ms, not what a
+    # user's installation pays.  The warm-up run writes the bytecode.
+    e.pop("PYTHONDONTWRITEBYTECODE", None)
     e["QFIT_CACHE_DIR"] = str(DATA / ".qfit-cache")
     e.setdefault("OMP_NUM_THREADS", "1")
     e.setdefault("OPENBLAS_NUM_THREADS", "1")
