@@ -227,43 +227,98 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
     Returns (x5, D5, est, x35, D35): the 5th-order solution, its directions,
     the embedded error estimate (eq. 4.14) and Horn's eta_3/5 (eq. 4.55).
     x5, x35 and est are rows of one fresh (3, nx, n) block."""
+    if D is not None and rhs.nd:
+        return _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign)
     nx, n = x.shape
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
     _accumulate(A, T, 0, k1)
-    with_d = D is not None
-    if with_d:
-        nd = D.shape[1]
-        KD = np.empty((6, nx, nd, n))
-        KD[0] = KD1
-        KDf = KD.reshape(6, nx * nd * n)
-        hd = h[None, None, :]
-        perturbation = rhs.perturbation(cols, x, D)
-    else:
-        perturbation = None
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
         xi += x
-        Di = None
-        if with_d:
-            Di = np.matmul(B[i, :i], KDf[:i]).reshape(nx, nd, n)
-            Di *= hd
-            Di += D
-        ki, kdi = rhs(cols, t + ALPHA[i] * h, xi, Di, sign, perturbation=perturbation)
+        ki, _ = rhs(cols, t + ALPHA[i] * h, xi, None, sign)
         _accumulate(A, T, i, ki)
-        if with_d:
-            KD[i] = kdi
     out = A[5:8]
     out *= h
     out[:2] += x
-    x5, x35, est = out[0], out[1], out[2]
-    D5 = D35 = None
-    if with_d:
-        RD = (_OUT_WD @ KDf).reshape(2, nx, nd, n)
-        RD *= hd
-        D5 = RD[0]
-        D5 += D
-        D35 = RD[1]
-        D35 += D
-    return x5, D5, est, x35, D35
+    return out[0], None, out[2], out[1], None
+
+
+_PLAN_STAGES = _acc_plan(_ACC_W[:5])
+_PLAN_OUTPUTS = _acc_plan(_ACC_W[5:])
+
+
+def _accumulate_plan(plan, A, T, j, kj):
+    for lo, hi, first, wts in plan[j]:
+        if first:
+            np.multiply(wts, kj, out=A[lo:hi])
+        else:
+            t = T[:hi - lo]
+            np.multiply(wts, kj, out=t)
+            A[lo:hi] += t
+
+
+def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign):
+    """rk_step with sensitivity directions, in the *wide* layout of a model
+    call: nominal columns, then the perturbed states x + eps D of every
+    direction (eps of :meth:`BatchRHS.perturbation`, fixed for the step).
+
+    With eps fixed, the stage of the perturbed trajectory is exactly the
+    perturbed stage of the directions, x_i + eps D_i = (x + eps D) +
+    h sum_j B_ij (k_j + eps KD_j) with k_j + eps KD_j = f(x_j + eps D_j), so
+    the stages of all columns are formed together, as for nominal
+    trajectories, and the difference quotients KD_j = (f(x_j + eps D_j) -
+    k_j) / eps are taken once per step for the outputs D5 and D35.  The
+    nominal columns go through the same operations in the same order as in
+    the nominal-only step, so the nominal solution is bitwise the same with
+    and without sensitivities.  Per stage this is a handful of numpy calls
+    on one array, which is what matters for small problems."""
+    nx, n = x.shape
+    nd = D.shape[1]
+    eps, pp = rhs.perturbation(cols, x, D)
+    rep = rhs.repeat_index(n)
+    wide = (nd + 1) * n
+    X = np.empty((nx, wide))
+    X[:, :n] = x
+    Xd = X[:, n:].reshape(nx, nd, n)
+    np.multiply(eps[None], D, out=Xd)
+    Xd += x[:, None, :]
+    K = np.empty((6, nx, wide))          # f at the stages, all columns
+    K[0, :, :n] = k1
+    Kd = K[0, :, n:].reshape(nx, nd, n)
+    np.multiply(eps[None], KD1, out=Kd)
+    Kd += k1[:, None, :]
+    h_wide = h[rep]
+    sign_wide = None if sign is None else sign[:, rep]
+    S = np.empty((5, nx, wide))          # stage increments, all columns
+    TS = np.empty((5, nx, wide))
+    A = np.empty((3, nx, n))             # x5, eta_3/5 and error increments, nominal
+    TA = np.empty((3, nx, n))
+    _accumulate_plan(_PLAN_STAGES, S, TS, 0, K[0])
+    _accumulate_plan(_PLAN_OUTPUTS, A, TA, 0, k1)
+    model = rhs.model
+    for i in range(1, 6):
+        Xi = S[i - 1]
+        Xi *= h_wide
+        Xi += X
+        ti = t + ALPHA[i] * h
+        rhs.n_calls += 1
+        Ki = model.eval_rhs(ti[rep], Xi, pp, rhs.controls(ti)[:, rep], sign_wide)
+        K[i] = Ki
+        if i < 5:
+            _accumulate_plan(_PLAN_STAGES, S, TS, i, K[i])
+        _accumulate_plan(_PLAN_OUTPUTS, A, TA, i, K[i, :, :n])
+    A *= h
+    A[:2] += x
+    KD = np.empty((6, nx, nd, n))
+    KD[0] = KD1
+    np.subtract(K[1:, :, n:].reshape(5, nx, nd, n), K[1:, :, None, :n], out=KD[1:])
+    KD[1:] /= eps[None, None]
+    RD = (_OUT_WD @ KD.reshape(6, nx * nd * n)).reshape(2, nx, nd, n)
+    RD *= h[None, None, :]
+    D5 = RD[0]
+    D5 += D
+    D35 = RD[1]
+    D35 += D
+    return A[0], D5, A[2], A[1], D35

@@ -51,6 +51,10 @@ PARK_FRACTION = 0.3
 PARK_AGE = 12
 
 
+#: dense-output stores up to this many values are joined by concatenation
+_SMALL_JOIN = 1 << 18
+
+
 class _Store:
     """Accepted pieces for dense output.
 
@@ -138,6 +142,10 @@ class _Store:
         """(V (P, 5, nx), VD (P, 5, nx, nd) or None) of all pieces in storage
         order."""
         def join(chunks, shape):
+            if len(chunks) > 1 and self.n * int(np.prod(shape)) <= _SMALL_JOIN:
+                # few elements in many chunks: two whole-array copies cost
+                # less than a moveaxis per chunk
+                return np.ascontiguousarray(np.moveaxis(np.concatenate(chunks, axis=-1), -1, 0))
             out = np.empty((self.n,) + shape)
             a = 0
             for c in chunks:
