@@ -128,6 +128,12 @@ class BatchRHS:
                 p[r] + eps[d] * self._e_vals[:, None]
         return eps, pp
 
+    def keep_columns(self, perturbation, keep):
+        """:meth:`perturbation` restricted to the columns ``keep`` (n,)."""
+        eps, pp = perturbation
+        npar, n = pp.shape[0], eps.shape[1]
+        return eps[:, keep], pp.reshape(npar, self.nd + 1, n)[:, :, keep].reshape(npar, -1)
+
     def perturbed(self, cols, x, D, t, u=None, perturbation=None):
         """Columns for one model call: (t, x, p, u, eps) with nominal columns
         first, then the nd*n direction columns (direction-major)."""
@@ -221,14 +227,16 @@ def _accumulate(A, T, j, kj):
             A[lo:hi] += t
 
 
-def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign):
-    """One RKF4(5) step of length h (n,) for the trajectories ``cols``.
+def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
+    """One RKF4(5) step of length h (n,) for the trajectories ``cols``;
+    ``perturbation``: :meth:`BatchRHS.perturbation` at (x, D) if the caller
+    has it (else computed here).
 
     Returns (x5, D5, est, x35, D35): the 5th-order solution, its directions,
     the embedded error estimate (eq. 4.14) and Horn's eta_3/5 (eq. 4.55).
     x5, x35 and est are rows of one fresh (3, nx, n) block."""
     if D is not None and rhs.nd:
-        return _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign)
+        return _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
     nx, n = x.shape
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
@@ -259,7 +267,7 @@ def _accumulate_plan(plan, A, T, j, kj):
             A[lo:hi] += t
 
 
-def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign):
+def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation):
     """rk_step with sensitivity directions, in the *wide* layout of a model
     call: nominal columns, then the perturbed states x + eps D of every
     direction (eps of :meth:`BatchRHS.perturbation`, fixed for the step).
@@ -276,7 +284,7 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign):
     on one array, which is what matters for small problems."""
     nx, n = x.shape
     nd = D.shape[1]
-    eps, pp = rhs.perturbation(cols, x, D)
+    eps, pp = rhs.perturbation(cols, x, D) if perturbation is None else perturbation
     rep = rhs.repeat_index(n)
     wide = (nd + 1) * n
     X = np.empty((nx, wide))

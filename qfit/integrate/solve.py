@@ -250,6 +250,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     burstw = np.zeros(w.size, dtype=np.int64)
     parkw = np.zeros(w.size, dtype=np.int64)   # iterations parked (0: not parked)
     any_parked = False
+    pert = None   # BatchRHS.perturbation at (Xw, Dw), when known
 
     it = 0
     while w.size:
@@ -267,7 +268,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         land = hw * (1.0 + 1e-6) >= remaining
         ha = np.where(land, remaining, hw)
         finish = (land & (target == t1w)) if breakpoints.size else land
-        x5, D5, est, x35, D35 = rk_step(rhs, w, ta, ha, Xw, K1w, Dw, KD1w, sw)
+        x5, D5, est, x35, D35 = rk_step(rhs, w, ta, ha, Xw, K1w, Dw, KD1w, sw, pert)
         err = scaled_error_norm(est, Xw, x5, rtol, atol)
         acc = err <= 1.0
         finite = np.isfinite(err)
@@ -314,7 +315,10 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
             if nd:
                 D5[:, :, rej] = Dw[:, :, rej]
         u_b = rhs.controls(tb)
-        k1n, KD1n = rhs(w, tb, x5, D5, sw, u=u_b)
+        # the perturbation at the new point serves k1 there and the next
+        # step's stages (dropped where a switch changes columns in place)
+        pert_next = rhs.perturbation(w, x5, D5) if nd else None
+        k1n, KD1n = rhs(w, tb, x5, D5, sw, u=u_b, perturbation=pert_next)
         if np.may_share_memory(k1n, x5):
             k1n = k1n.copy()  # written to below (a model may return its input)
         if rej is not None:
@@ -336,6 +340,8 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                 crossing[rej] = False
             any_cross = bool(crossing.any())
 
+        if any_cross:
+            pert_next = None
         if not any_cross:
             # every accepted step is plain
             if store is not None:
@@ -380,6 +386,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                     D5[:, :, ic] = Dw[:, :, ic]
                     KD1n[:, :, ic] = KD1w[:, :, ic]
         tw, Xw, K1w, hw = tb, x5, k1n, h_next
+        pert = pert_next
         if nd:
             Dw, KD1w = D5, KD1n
 
@@ -398,6 +405,8 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
             Xw, K1w, sw, sidew = Xw[:, keep], K1w[:, keep], sw[:, keep], sidew[:, keep]
             if nd:
                 Dw, KD1w = Dw[:, :, keep], KD1w[:, :, keep]
+                if pert is not None:
+                    pert = rhs.keep_columns(pert, keep)
             t1w, hminw, scalew, simw = t1w[keep], hminw[keep], scalew[keep], simw[keep]
             attw, accw, lastw, burstw = attw[keep], accw[keep], lastw[keep], burstw[keep]
             parkw = parkw[keep]
