@@ -427,3 +427,67 @@ def test_unwritable_parser_cache_only_costs_the_rebuild(tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")                 # the cache folder would be inside a file
     assert _fresh_parse(monkeypatch, blocker / "cache") == parse(MINIMAL)
+
+
+# -- the line items of an unchanged project file are cached ------------------
+
+def _lark_must_not_run(monkeypatch):
+    from qfit.project import parse as parse_module
+
+    def refuse(text, path):
+        raise AssertionError("lark was asked to parse")
+
+    monkeypatch.setattr(parse_module, "_parse_with_lark", refuse)
+
+
+def test_unchanged_project_file_is_read_from_the_line_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
+    path = tmp_path / "p.qfp"
+    path.write_text(MINIMAL)
+    first = parse_project(path.read_text(), path, check_files=False)
+    (entry,) = (tmp_path / "cache" / "projects").glob("p.qfp-*.json")
+    with monkeypatch.context() as patch:
+        _lark_must_not_run(patch)
+        assert parse_project(path.read_text(), path, check_files=False) == first
+        path.write_text(MINIMAL.replace("0.5 10", "0.6 10"))    # any edit misses
+        with pytest.raises(AssertionError, match="lark was asked"):
+            parse_project(path.read_text(), path, check_files=False)
+    changed = parse_project(path.read_text(), path, check_files=False)
+    assert changed.params[0].init == 0.6
+    entry.write_text("{damaged")
+    assert parse_project(path.read_text(), path, check_files=False) == changed
+    assert entry.read_text().startswith('{"format":1')
+
+
+@pytest.mark.parametrize("bad, cached", [
+    ("model = Decay\nsolver =\n", False),        # lark's syntax error: never cached
+    ("timing 1\n", True),                         # lines parse; the block check fails
+])
+def test_errors_are_the_same_from_the_line_cache(tmp_path, monkeypatch, bad, cached):
+    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
+    path = tmp_path / "bad.qfp"
+    path.write_text(bad + MINIMAL.replace("model = Decay\n", ""))
+    messages = []
+    for _ in range(2):
+        with pytest.raises(ProjectError) as info:
+            parse_project(path.read_text(), path, check_files=False)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+    assert bool(list((tmp_path / "cache").rglob("*.json"))) is cached
+
+
+def test_second_run_on_an_unchanged_project_does_not_import_lark(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    path = tmp_path / "p.qfp"
+    path.write_text(MINIMAL)
+    code = ("import sys\nfrom qfit.project import parse_project\n"
+            f"p = {str(path)!r}\n"
+            "parse_project(open(p).read(), p, check_files=False)\n"
+            "print('lark' in sys.modules)")
+    env = dict(os.environ, QFIT_CACHE_DIR=str(tmp_path / "cache"))
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=env, check=True).stdout.strip() for _ in range(2)]
+    assert runs == ["True", "False"]

@@ -11,6 +11,15 @@ under a name derived from the grammar text, the parser options and lark's
 version (``Lark.save``/``Lark.load``, written via a temporary file and
 rename).  A missing, stale or unreadable entry is rebuilt; a cache folder that
 cannot be written only costs the rebuild.
+
+Importing lark alone costs about 30 ms, a sixth of a small fit.  So the line
+items of a project *file* that parsed without error are kept as well, in one
+JSON entry per project path (``projects/<name>-<path digest>.json`` in the
+same folder), keyed by a SHA-256 of the text, the grammar, this module's
+source and lark's version.  A run on an unchanged project reads that entry
+and never imports lark; any change to the text (or to qfit's parser or to
+lark) misses and parses again, so the entry can only repeat what lark said.
+Files that do not parse are never cached: their errors always come from lark.
 """
 
 from __future__ import annotations
@@ -93,8 +102,101 @@ def _token(tok, strip: str = "") -> Token:
     return Token(core, Span(tok.line, tok.column, max(len(core), 1)))
 
 
+LINES_FORMAT = 1
+
+
+def _lines_key(text: str) -> str:
+    import importlib.util
+
+    lark_init = importlib.util.find_spec("lark").origin  # its version line, without importing it
+    parts = [text, grammar_text(), Path(__file__).read_text(encoding="utf-8"),
+             Path(lark_init).read_text(encoding="utf-8")]
+    digest = hashlib.sha256()
+    for part in parts:
+        data = part.encode("utf-8", "surrogatepass")
+        digest.update(len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def _lines_entry(path) -> Path | None:
+    from qfit.paths import user_cache_dir
+
+    try:
+        source = Path(path).resolve()
+        if not source.is_file():
+            return None
+    except (OSError, ValueError, TypeError):
+        return None
+    tag = hashlib.sha256(str(source).encode("utf-8", "surrogatepass")).hexdigest()[:16]
+    return user_cache_dir() / "projects" / f"{source.name}-{tag}.json"
+
+
+def _encode(item) -> list:
+    def tok(t):
+        return None if t is None else [t.text, t.span.line, t.span.col, t.span.width]
+
+    if isinstance(item, HeaderLine):
+        return ["header", tok(item.name), tok(item.count)]
+    if isinstance(item, KeyLine):
+        return ["key", tok(item.key), tok(item.value)]
+    return ["row", [tok(f) for f in item.fields], item.line, item.end_col]
+
+
+def _decode(entry) -> object:
+    def tok(t):
+        return None if t is None else Token(str(t[0]), Span(int(t[1]), int(t[2]), int(t[3])))
+
+    kind = entry[0]
+    if kind == "header":
+        return HeaderLine(tok(entry[1]), tok(entry[2]))
+    if kind == "key":
+        return KeyLine(tok(entry[1]), tok(entry[2]))
+    if kind == "row":
+        return RowLine(tuple(tok(f) for f in entry[1]), int(entry[2]), int(entry[3]))
+    raise ValueError(f"unknown line kind {kind!r}")
+
+
+def _cached_lines(entry: Path, key: str):
+    import json
+
+    try:
+        data = json.loads(entry.read_text(encoding="utf-8"))
+        if data.get("format") != LINES_FORMAT or data.get("key") != key:
+            return None
+        return [_decode(item) for item in data["items"]]
+    except Exception:  # missing, stale, damaged: parse again
+        return None
+
+
+def _store_lines(entry: Path, key: str, items) -> None:
+    import json
+
+    from qfit.atomic import write_text_atomic
+
+    text = json.dumps({"format": LINES_FORMAT, "key": key,
+                       "items": [_encode(item) for item in items]}, separators=(",", ":"))
+    try:
+        write_text_atomic(entry, text + "\n")
+    except OSError:
+        pass
+
+
 def parse_lines(text: str, path) -> list:
-    """Parse project text into HeaderLine / KeyLine / RowLine items."""
+    """Parse project text into HeaderLine / KeyLine / RowLine items (from the
+    line cache when the file is unchanged, see the module doc)."""
+    entry = _lines_entry(path)
+    if entry is None:
+        return _parse_with_lark(text, path)
+    key = _lines_key(text)
+    items = _cached_lines(entry, key)
+    if items is None:
+        items = _parse_with_lark(text, path)
+        _store_lines(entry, key, items)
+    return items
+
+
+def _parse_with_lark(text: str, path) -> list:
     from lark import Transformer
     from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
