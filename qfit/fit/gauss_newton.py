@@ -74,9 +74,11 @@ raises :class:`~qfit.errors.IntegrationError` is a failed trial and shrinks
 The full step is tried with ``linearize`` directly when the previous
 iteration took the full step (accepted full steps, the common case near the
 solution, then cost one callback); after a damped step, when the full step
-is likely to be rejected again, it is tried with the cheaper ``evaluate``
-like every shorter trial, and ``linearize`` runs only once a point is
-accepted (on the small peer benchmark this saves 3 of 14 linearizations).  Bounds hold at
+is likely to be rejected again, it is tried with the cheaper ``evaluate``.
+The interpolated step that follows a rejected full step is usually accepted
+and is tried with ``linearize``; later trials use ``evaluate`` and
+``linearize`` runs once a point is accepted.  (On the small peer benchmark
+this takes 11 linearizations and 4 evaluations instead of 14 and 4.)  Bounds hold at
 every trial point because the box is convex.
 
 Termination: KKT measure
@@ -393,7 +395,10 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
             trials += 1
             s_try, q_try = point(alpha, ds, dy, side)
             try:
-                optimistic = alpha == 1.0 and alpha_prev in (0.0, 1.0)
+                # linearize at once where acceptance is likely: the full step
+                # after a full step, and the interpolated step after a
+                # rejected full one (accepted at once on the peer problems)
+                optimistic = (alpha == 1.0 and alpha_prev in (0.0, 1.0)) or trials == 2
                 trial = (linearize if optimistic else evaluate)(s_try, q_try)
                 merit = trial.objective() + mu * _scaled_l1(trial.defect, scale_s)
                 finite = bool(np.isfinite(merit))
