@@ -30,7 +30,6 @@ from typing import Callable
 
 import numpy as np
 
-from qfit.data import cache as _cache
 from qfit.data.reader import parse_bytes, read_bytes
 from qfit.data.smooth import SIGMA, TRUNCATE, gaussian_smooth
 
@@ -115,11 +114,6 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
         raise ValueError(f"sigma must be a positive number, got {sigma!r}")
     path = Path(path)
 
-    def key_for(digest: str, size: int) -> _cache.CacheKey:
-        if smooth:
-            return _cache.CacheKey(digest, size, True, sigma, TRUNCATE)
-        return _cache.CacheKey(digest, size, False)
-
     try:
         cached = os.stat(path).st_size >= CACHE_MIN_BYTES
     except OSError:
@@ -129,6 +123,14 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
         if smooth:
             values = gaussian_smooth(values, sigma, TRUNCATE)
         return Series(_readonly(values), sample_time, path, smooth, False)
+
+    # imported here: small files never need the cache (hashlib, threads, h5py)
+    from qfit.data import cache as _cache
+
+    def key_for(digest: str, size: int) -> _cache.CacheKey:
+        if smooth:
+            return _cache.CacheKey(digest, size, True, sigma, TRUNCATE)
+        return _cache.CacheKey(digest, size, False)
 
     if not force:
         try:

@@ -51,7 +51,9 @@ class StepSizeController:
         # err > 0 after the where (no division by zero; inf ** -a is 0)
         raw = np.power(np.where(err > 0, err, 1e-300), -self.exponent)
         raw *= self.safety
-        fac = np.clip(raw, self.factor_min, self.factor_max, out=raw)
+        # np.minimum/np.maximum, not np.clip: the same result without its
+        # Python wrapper, which costs more than the arithmetic on small batches
+        fac = np.minimum(np.maximum(raw, self.factor_min, out=raw), self.factor_max, out=raw)
         if accepted.all():
             return fac
         return np.where(accepted, fac, np.minimum(fac, self.safety))

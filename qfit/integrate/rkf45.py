@@ -80,6 +80,7 @@ class BatchRHS:
         self._sel = None
         self._repeat_n = -1
         self._repeat = None
+        self._no_controls = {}
         if E is not None and self.nd:
             self.p_term = np.max(np.abs(E)[:, :, None] / (1.0 + np.abs(p))[:, None, :], axis=0) \
                 if p.shape[0] else np.zeros((self.nd, p.shape[1]))
@@ -92,7 +93,12 @@ class BatchRHS:
 
     def controls(self, t):
         if self.control is None:
-            return np.zeros((self.model.n_controls, t.shape[0]))
+            # a model without controls (integrate checks that): one (0, n)
+            # array per n serves every call, it has nothing to overwrite
+            n = t.shape[0]
+            if n not in self._no_controls:
+                self._no_controls[n] = np.zeros((0, n))
+            return self._no_controls[n]
         return np.asarray(self.control(t), dtype=float).reshape(-1, t.shape[0])
 
     def select(self, cols):

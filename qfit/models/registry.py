@@ -11,7 +11,6 @@ A spec is one of
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib
 import importlib.util
@@ -108,7 +107,7 @@ def load_model(spec: str, base_dir: pathlib.Path) -> Model:
                              f"{type(exc).__name__}: {exc}") from exc
         return _instantiate(cls, f"entry point '{spec}' ({entry.value})")
     names = available_models()
-    close = difflib.get_close_matches(spec, names, n=1)
+    close = _close_matches(spec, names, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     raise ModelError(f"unknown model '{spec}'{hint}; available models: {', '.join(names)}; "
                      f"or give path/to/file.py:ClassName")
@@ -134,10 +133,16 @@ def check_model_names(model: Model, kind: str, given_names) -> None:
     if extra:
         described = []
         for name in extra:
-            close = difflib.get_close_matches(name, missing, n=1, cutoff=0.5)
+            close = _close_matches(name, missing, n=1, cutoff=0.5)
             described.append(f"{name} (did you mean {close[0]}?)" if close else name)
         parts.append("not in the model: " + ", ".join(described))
     if duplicates:
         parts.append("given more than once: " + ", ".join(duplicates))
     raise ModelError(f"model {model.name}: {kind} do not match the model's {kind} "
                      f"({', '.join(expected) or 'none'}); " + "; ".join(parts))
+
+
+def _close_matches(word, choices, **options):
+    import difflib  # only for error messages
+
+    return difflib.get_close_matches(word, choices, **options)

@@ -12,7 +12,6 @@ Columns are typed by the block tables in :mod:`qfit.project.columns`:
 
 from __future__ import annotations
 
-import difflib
 import re
 from pathlib import Path
 
@@ -49,7 +48,7 @@ def convert(text: str, kind: str):
 
 
 def suggest(word: str, choices) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.5)
+    close = _close_matches(word, list(choices), n=1, cutoff=0.5)
     return f"; did you mean '{close[0]}'?" if close else ""
 
 
@@ -224,3 +223,9 @@ def build_project(text: str, path) -> t.Project:
         outputs=outputs, geometry=geometry, model_span=model.span,
         block_spans=tuple((name, hdr.name.span) for name, (hdr, _) in asm.blocks.items()),
         source=text)
+
+
+def _close_matches(word, choices, **options):
+    import difflib  # only for error messages
+
+    return difflib.get_close_matches(word, choices, **options)
