@@ -23,6 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def env(tmp_path, monkeypatch):
     # these tests are about the cache: cache even the tiny files they use
     monkeypatch.setattr(series, "CACHE_MIN_BYTES", 0)
+    # an earlier in-process qfit.cli.main() stops "qfit" records from
+    # propagating (to its own stderr handler); caplog listens at the root
+    monkeypatch.setattr(logging.getLogger("qfit"), "propagate", True)
     monkeypatch.delenv("QFIT_CACHE_DIR", raising=False)
     xdg = tmp_path / "xdg"
     monkeypatch.setenv("XDG_CACHE_HOME", str(xdg))
