@@ -85,9 +85,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-# scipy.special, not scipy.stats: the distributions are the same functions,
-# and importing scipy.stats costs about 0.6 s on every fit.
-from scipy import special as _special
+
+from qfit.fit.distributions import chi2_isf, chi2_sf, f_quantile, normal_quantile, t_quantile
 
 
 @dataclass
@@ -215,11 +214,11 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
 
     alpha = 1.0 - confidence
     if applied:
-        quantile = float(_special.stdtrit(dof_effective, 1.0 - alpha / 2.0))
-        joint = float(rank * _special.fdtri(rank, dof_effective, 1.0 - alpha)) if rank else None
+        quantile = float(t_quantile(dof_effective, 1.0 - alpha / 2.0))
+        joint = float(rank * f_quantile(rank, dof_effective, 1.0 - alpha)) if rank else None
     else:
-        quantile = float(_special.ndtri(1.0 - alpha / 2.0))
-        joint = float(_special.chdtri(rank, alpha)) if rank else None
+        quantile = float(normal_quantile(1.0 - alpha / 2.0))
+        joint = float(chi2_isf(rank, alpha)) if rank else None
 
     std = np.sqrt(np.diag(cov_used).copy())
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -249,7 +248,7 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
         confidence_level=confidence, quantile=quantile,
         confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
         chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
-        goodness_of_fit=(float(_special.chdtrc(dof_effective, chi2))
+        goodness_of_fit=(float(chi2_sf(dof_effective, chi2))
                          if dof > 0 and dof_effective > 0 else None),
         singular_values=sv, condition_number=condition,
         null_directions=null_directions, null_unknowns=null_unknowns)
