@@ -57,14 +57,15 @@ def _common(parser: argparse.ArgumentParser, takes_project: bool = True) -> None
                         help="rebuild the measurement-data cache even if it is up to date")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
+    """The parser with the sub-parsers of ``commands`` (default: all)."""
     parser = _Parser(prog="qfit", description="Estimate unknown parameters of ODE models from "
                      "measured time series.  'qfit project.qfp' fits; see the commands below.",
                      epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"qfit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
 
-    for name in COMMANDS:
+    for name in commands:
         module = command_module(name)
         command = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -144,8 +145,16 @@ def main(argv: list[str] | None = None) -> int:
     if argv == ["--version"]:  # answered before any command module is imported
         print(f"qfit {__version__}")
         return EXIT_OK
-    parser = build_parser()
-    args = parser.parse_args(_arrange(argv, parser))
+    if argv and not argv[0].startswith("-"):
+        # 'qfit check p.qfp' or 'qfit p.qfp': the command is known without
+        # the option tables of the others, so only its parser is built
+        # (importing and building all seven takes about 4 ms)
+        command = argv[0] if argv[0] in COMMANDS else "fit"
+        parser = build_parser((command,))
+        args = parser.parse_args(argv if argv[0] in COMMANDS else ["fit", *argv])
+    else:
+        parser = build_parser()
+        args = parser.parse_args(_arrange(argv, parser))
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
