@@ -183,7 +183,7 @@ def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
     """Write control, truth project and measurements into ``out``; return
     {output name: values written}."""
     from qfit.bind import bind
-    from qfit.io.atomic import write_text_atomic
+    from qfit.atomic import write_text_atomic
     from qfit.project import load_project
     from qfit.simulate import simulate, synthetic_measurements
 
