@@ -546,3 +546,65 @@ def test_every_trial_failing_reports_integration_failed():
                    np.array([np.inf, 10.0]), np.ones(1), np.ones(1))
     assert result.status is FitStatus.INTEGRATION_FAILED
     assert result.q[0] == 0.5 and result.iterations == 0
+
+
+# --------------------------------------------------------------------------
+# Watchdog
+
+def kinetics_problem(seed=0):
+    """A -> B -> C, B and C measured (the peer benchmark's small problem)."""
+    def A_of(p):
+        return np.array([[-p[0], 0, 0], [p[0], -p[1], 0], [0, p[1], 0.0]])
+
+    def dA_of(p):
+        return [np.array([[-1.0, 0, 0], [1, 0, 0], [0, 0, 0]]),
+                np.array([[0, 0, 0], [0, -1.0, 0], [0, 1, 0]])]
+
+    times = np.linspace(0, 10, 21)
+    truth = np.array([expm(A_of([0.8, 0.3]) * t) @ [1.0, 0, 0] for t in times])[:, 1:]
+    data = truth + 0.02 * np.random.default_rng(seed).standard_normal(truth.shape)
+    nodes = np.linspace(0, 10, 11)
+    problem = LinearOdeProblem(A_of, dA_of, [[0, 1.0, 0], [0, 0, 1.0]], nodes, times, data, 0.02)
+    s_init = np.array([expm(A_of([2.0, 0.1]) * t) @ [0.7, 0, 0] for t in nodes])
+    return problem, s_init
+
+
+def run_kinetics(problem, s_init):
+    return solve(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
+                 np.array([True, False, False]), lower=np.array([0.1, 1e-3, 1e-3]),
+                 upper=np.array([5, 20, 20.0]), scale_s=np.ones(3), scale_q=np.ones(2))
+
+
+def test_watchdog_takes_the_full_step_that_pays_off_next(monkeypatch):
+    """From a coarse start the second full step raises the merit; taken on
+    probation, the next full step more than recovers: fewer iterations and
+    callbacks than plain backtracking, the same estimate."""
+    import qfit.fit.gauss_newton as gn
+
+    problem, s_init = kinetics_problem()
+    watched = run_kinetics(problem, s_init)
+    watched_calls = problem.calls
+    monkeypatch.setattr(gn, "_WATCHDOG", False)
+    problem, s_init = kinetics_problem()
+    plain = run_kinetics(problem, s_init)
+    assert watched.converged and plain.converged
+    assert (watched.relaxed_steps, watched.watchdog_returns) == (1, 0)
+    assert (plain.relaxed_steps, plain.watchdog_returns) == (0, 0)
+    assert (watched.iterations, watched_calls) == (7, 8)
+    assert (plain.iterations, problem.calls) == (9, 14)
+    np.testing.assert_allclose(watched.q, plain.q, rtol=1e-5)
+    assert abs(watched.objective - plain.objective) < 1e-6 * plain.objective
+
+
+def test_watchdog_returns_to_the_watched_point_when_probation_fails():
+    """Single shooting of the oscillator from half its frequency: the relaxed
+    step does not pay off, the iteration backtracks from the watched point
+    and still converges to the same minimum."""
+    problem, s_init = oscillator_problem(1)
+    result = solve(problem.evaluate, problem.linearize, s_init, np.array([1.0, 0.0]),
+                   np.array([True, True]), lower=np.array([-10, -10, 0.1, -5.0]),
+                   upper=np.array([10, 10, 10, 5.0]), scale_s=np.ones(2), scale_q=np.ones(2),
+                   max_iter=60)
+    assert result.converged
+    assert (result.relaxed_steps, result.watchdog_returns) == (1, 1)
+    assert abs(result.q[0] - 1.1293) < 1e-3        # the minimum plain backtracking finds

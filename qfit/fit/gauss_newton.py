@@ -65,7 +65,23 @@ accepted if :math:`\varphi` did not grow by more than :math:`10^{-12}|\varphi|`
 and the step contracts: the KKT measure at the trial point is at most 0.9
 times the current one (natural monotonicity, Bock).  Without that test the
 iteration either stalls on rounding or, where the Gauss–Newton contraction
-rate exceeds 1 (large residuals), drifts on accepted noise.  Rejected
+rate exceeds 1 (large residuals), drifts on accepted noise.  Watchdog (Nocedal & Wright, Sec. 15.6): the first time in a solve that the
+full step fails this test (and its point could be integrated), it is
+accepted anyway, on probation: from the new point only the full step is
+tried, and it must decrease the merit of the *watched* point (the one before
+the relaxed step) by the Armijo amount of that point's step, at the current
+penalty weight.  If it does, the iteration goes on from there; if not, the
+iteration returns to the watched point and backtracks along its step.  From
+a coarse start the first Gauss–Newton steps typically raise the matching
+defects a lot and are then cut to a tenth by the merit test, although the
+next full step would have gone most of the way; the small peer benchmark
+(A → B → C kinetics) takes 6 iterations with the watchdog and 9 without.
+On 25 deliberately hard starts (an oscillator fitted from a frequency off
+by up to a factor 2, with 1 to 10 shooting intervals) the iteration count is
+the same in 11, one more in 9, 3 more in one and 30 more in one (the limit
+of 60 instead of 30); it is 2 fewer in one, and 23 and 44 fewer in two
+where plain backtracking ran into a poor region or the limit.  One relaxed
+step is allowed per solve: with no limit, those starts cost more iterations.  Rejected
 :math:`\alpha` shrink by safeguarded quadratic interpolation into
 :math:`[0.1\alpha, 0.5\alpha]`; a trial point where ``evaluate``/``linearize``
 raises :class:`~qfit.errors.IntegrationError` is a failed trial and shrinks
@@ -129,6 +145,43 @@ _PENALTY_RHO = 0.5
 _ALPHA_MIN = 1e-10
 _ROUNDING_SLACK = 1e-12
 _CONTRACTION = 0.9
+#: the watchdog of the line search (module doc); off: plain backtracking
+_WATCHDOG = True
+#: relaxed full steps per solve: one gets the fast start, more cost
+#: iterations on hard problems (stress tests in the module doc)
+_MAX_RELAXED = 1
+
+
+def _next_alpha(excess, derivative, alpha):
+    """Safeguarded minimizer of the quadratic through φ(0), φ'(0) and φ(α)
+    (``excess`` = φ(α) − φ(0) − α φ'(0)), kept in [0.1 α, 0.5 α]."""
+    if np.isfinite(excess) and excess > 0.0 and derivative < 0.0:
+        alpha_quad = -derivative * alpha * alpha / (2.0 * excess)
+    else:
+        alpha_quad = 0.1 * alpha
+    return float(np.clip(alpha_quad, 0.1 * alpha, 0.5 * alpha))
+
+
+@dataclass(eq=False, repr=False)
+class _Watch:
+    """The point before a relaxed full step (watchdog, module doc) and what
+    the merit test against it needs at any later penalty weight."""
+
+    s: np.ndarray
+    q: np.ndarray
+    lin: object
+    sub: object
+    objective: float
+    c1: float
+    slope: float
+    full_objective: float
+    full_c1: float
+
+    def merit(self, mu: float) -> float:
+        return self.objective + mu * self.c1
+
+    def derivative(self, mu: float) -> float:
+        return min(self.slope - mu * self.c1, 0.0)
 
 
 @dataclass
@@ -176,6 +229,8 @@ class SolveResult:
     kkt_history: np.ndarray
     integration_failures: int = 0
     s0_free: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    relaxed_steps: int = 0          # full steps accepted on probation (watchdog)
+    watchdog_returns: int = 0       # of those, undone by returning to the watched point
 
     @property
     def y(self) -> np.ndarray:
@@ -356,6 +411,77 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
     kkt_history: list[float] = []
     status = FitStatus.MAX_ITER
     iteration = 0
+    watch = None      # _Watch: the point before a relaxed full step, while on probation
+    relaxed_steps = watchdog_returns = 0
+
+    def direction(lin_here, sub_here):
+        """The step of a subproblem, its slope and infeasibility; raises the
+        penalty weight as needed (module doc)."""
+        nonlocal mu
+        ds_here, dq_here = sub_here.condensed.expand(sub_here.dy)
+        jd = linearized_residual_change(lin_here, ds_here, dq_here)
+        slope_here = float(lin_here.residual_vector() @ jd)
+        c1_here = _scaled_l1(lin_here.defect, scale_s)
+        if c1_here > 0.0:
+            mu_required = (slope_here + 0.5 * float(jd @ jd)) / ((1.0 - _PENALTY_RHO) * c1_here)
+            if mu < mu_required:
+                mu = 1.5 * mu_required
+        return ds_here, slope_here, c1_here
+
+    def search(ds, dy, side, merit0, derivative, kkt, alpha, relax=False, probation=None):
+        """Backtracking from ``alpha`` along (ds, dy) from the current point.
+        Returns (accepted, alpha, failures, trials, full_trial): accepted is
+        (s, q, linearization, next subproblem or None, relaxed) or None;
+        full_trial is (objective, scaled infeasibility) of a finite α = 1 trial.
+        ``relax``: a full step that fails the test is accepted on probation;
+        ``probation``: the α = 1 trial must also decrease the merit enough
+        against the watched point (only it is tried)."""
+        failures = trials = 0
+        full_trial = None
+        while alpha >= _ALPHA_MIN:
+            trials += 1
+            s_try, q_try = point(alpha, ds, dy, side)
+            try:
+                # linearize at once where acceptance is likely: the full step
+                # after a full step, and the interpolated step after a
+                # rejected full one (accepted at once on the peer problems)
+                optimistic = (alpha == 1.0 and alpha_prev in (0.0, 1.0)) or trials == 2
+                trial = (linearize if optimistic else evaluate)(s_try, q_try)
+                c1_try = _scaled_l1(trial.defect, scale_s)
+                merit = trial.objective() + mu * c1_try
+                finite = bool(np.isfinite(merit))
+                if finite and alpha == 1.0:
+                    full_trial = (trial.objective(), c1_try)
+                # Strict decrease too: steps whose gain is lost in rounding
+                # would otherwise be accepted forever without progress.
+                ok = finite and merit < merit0 and (
+                    merit <= merit0 + _ARMIJO * alpha * derivative)
+                if ok and probation is not None:
+                    ok = merit <= probation.merit(mu) + _ARMIJO * probation.derivative(mu)
+                next_sub = None
+                if finite and not ok and alpha == 1.0 and (
+                        merit <= merit0 + _ROUNDING_SLACK * abs(merit0)):
+                    # The decrease is lost in rounding: accept the full step
+                    # only if it contracts (natural monotonicity).
+                    if not isinstance(trial, ShootingLinearization):
+                        trial = linearize(s_try, q_try)
+                    next_sub = subproblem(trial, np.concatenate(
+                        [s_try[0, free_index], q_try]))
+                    ok = next_sub.kkt <= _CONTRACTION * kkt
+                relaxed = not ok and relax and finite and alpha == 1.0
+                if (ok or relaxed) and not isinstance(trial, ShootingLinearization):
+                    trial = linearize(s_try, q_try)
+            except IntegrationError:
+                failures += 1
+                alpha *= 0.3
+                continue
+            if ok or relaxed:
+                return (s_try, q_try, trial, next_sub, relaxed), alpha, failures, trials, full_trial
+            if probation is not None:
+                return None, alpha, failures, trials, full_trial
+            alpha = _next_alpha(merit - merit0 - derivative * alpha if finite else np.inf,
+                                derivative, alpha)
+        return None, alpha, failures, trials, full_trial
 
     while True:
         cond, dy, side, kkt = sub.condensed, sub.dy, sub.side, sub.kkt
@@ -374,70 +500,42 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
             status = FitStatus.MAX_ITER
             break
 
-        ds, dq = cond.expand(dy)
-        r = lin.residual_vector()
-        jd = linearized_residual_change(lin, ds, dq)
-        slope = float(r @ jd)
-        curvature = float(jd @ jd)
-        c1 = _scaled_l1(lin.defect, scale_s)
-        if c1 > 0.0:
-            mu_required = (slope + 0.5 * curvature) / ((1.0 - _PENALTY_RHO) * c1)
-            if mu < mu_required:
-                mu = 1.5 * mu_required
+        ds, slope, c1 = direction(lin, sub)
         derivative = min(slope - mu * c1, 0.0)
         merit0 = objective + mu * c1
-
-        alpha = 1.0
-        failures = 0
-        trials = 0
-        accepted = None
-        while alpha >= _ALPHA_MIN:
-            trials += 1
-            s_try, q_try = point(alpha, ds, dy, side)
-            try:
-                # linearize at once where acceptance is likely: the full step
-                # after a full step, and the interpolated step after a
-                # rejected full one (accepted at once on the peer problems)
-                optimistic = (alpha == 1.0 and alpha_prev in (0.0, 1.0)) or trials == 2
-                trial = (linearize if optimistic else evaluate)(s_try, q_try)
-                merit = trial.objective() + mu * _scaled_l1(trial.defect, scale_s)
-                finite = bool(np.isfinite(merit))
-                # Strict decrease too: steps whose gain is lost in rounding
-                # would otherwise be accepted forever without progress.
-                ok = finite and merit < merit0 and (
-                    merit <= merit0 + _ARMIJO * alpha * derivative)
-                next_sub = None
-                if finite and not ok and alpha == 1.0 and (
-                        merit <= merit0 + _ROUNDING_SLACK * abs(merit0)):
-                    # The decrease is lost in rounding: accept the full step
-                    # only if it contracts (natural monotonicity).
-                    if not isinstance(trial, ShootingLinearization):
-                        trial = linearize(s_try, q_try)
-                    next_sub = subproblem(trial, np.concatenate(
-                        [s_try[0, free_index], q_try]))
-                    ok = next_sub.kkt <= _CONTRACTION * kkt
-                if ok and not isinstance(trial, ShootingLinearization):
-                    trial = linearize(s_try, q_try)
-            except IntegrationError:
-                failures += 1
-                alpha *= 0.3
-                continue
-            if ok:
-                accepted = (s_try, q_try, trial, next_sub)
-                break
-            # Safeguarded minimizer of the quadratic through φ(0), φ'(0), φ(α).
-            excess = merit - merit0 - derivative * alpha if finite else np.inf
-            if np.isfinite(excess) and excess > 0.0 and derivative < 0.0:
-                alpha_quad = -derivative * alpha * alpha / (2.0 * excess)
-            else:
-                alpha_quad = 0.1 * alpha
-            alpha = float(np.clip(alpha_quad, 0.1 * alpha, 0.5 * alpha))
+        probation, watch = watch, None
+        accepted, alpha, failures, trials, full_trial = search(
+            ds, dy, side, merit0, derivative, kkt, 1.0,
+            relax=_WATCHDOG and probation is None and relaxed_steps < _MAX_RELAXED,
+            probation=probation)
+        if accepted is None and probation is not None:
+            # the relaxed step did not pay off: back to the watched point and
+            # the line search from there, after its known full step
+            watchdog_returns += 1
+            s, q, lin, sub = probation.s, probation.q, probation.lin, probation.sub
+            y = np.concatenate([s[0, free_index], q])
+            cond, dy, side, kkt = sub.condensed, sub.dy, sub.side, sub.kkt
+            ds, slope, c1 = direction(lin, sub)
+            derivative = min(slope - mu * c1, 0.0)
+            merit0 = lin.objective() + mu * c1
+            full_merit = probation.full_objective + mu * probation.full_c1
+            alpha = _next_alpha(full_merit - merit0 - derivative, derivative, 1.0)
+            failures_before, trials_before = failures, trials
+            accepted, alpha, failures, trials, _ = search(ds, dy, side, merit0, derivative,
+                                                         kkt, alpha)
+            failures += failures_before
+            trials += trials_before
         integration_failures += failures
         if accepted is None:
             status = (FitStatus.INTEGRATION_FAILED if failures == trials
                       else FitStatus.LINE_SEARCH_FAILED)
             break
-        s, q, lin, next_sub = accepted
+        s_new, q_new, lin_new, next_sub, relaxed = accepted
+        if relaxed:
+            relaxed_steps += 1
+            watch = _Watch(s, q, lin, sub, objective=lin.objective(), c1=c1, slope=slope,
+                           full_objective=full_trial[0], full_c1=full_trial[1])
+        s, q, lin = s_new, q_new, lin_new
         y = np.concatenate([s[0, free_index], q])
         sub = next_sub if next_sub is not None else subproblem(lin, y)
         alpha_prev = alpha
@@ -450,4 +548,5 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         infeasibility=lin.infeasibility(), linearization=lin, condensed=cond,
         active_bounds=side != 0, active_side=side,
         kkt_history=np.asarray(kkt_history),
-        integration_failures=integration_failures, s0_free=s0_free.copy())
+        integration_failures=integration_failures, s0_free=s0_free.copy(),
+        relaxed_steps=relaxed_steps, watchdog_returns=watchdog_returns)
