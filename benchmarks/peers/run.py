@@ -14,7 +14,8 @@ starting point by
 
 Every run is timed as a whole process (interpreter start, imports, reading
 the data, fitting, writing results) with time.perf_counter around
-subprocess.run; the table shows the median of ``--repeat`` runs (and the
+subprocess.run; the tools take turns (one run of each, then the next
+round), and the table shows the median of ``--repeat`` runs (and the
 range).  A run that exceeds ``--timeout`` is killed and reported; a tool
 whose first run takes longer than ``--single-above`` seconds is not
 repeated (said in the table).  Data are made first (deterministic seeds) with
@@ -170,6 +171,7 @@ def bench_problem(problem, tools, repeat, timeout, single_above):
     work = Path(tempfile.mkdtemp(prefix=f"qfit-peers-{problem}-"))
     spec_path = write_spec(build_spec(project, cfg["model"], TOL), work / "spec.json")
     rows = {}
+    active = []
     for tool in tools:
         if tool not in cfg["tools"]:
             why = ("CasADi's integrators cannot integrate across implicit switches (and "
@@ -178,20 +180,24 @@ def bench_problem(problem, tools, repeat, timeout, single_above):
             rows[tool] = dict(skipped=why)
             print(f"[{problem}] {tool}: skipped ({why})")
             continue
-        walls, result = [], None
-        for i in range(repeat):
+        rows[tool] = dict(walls=[], result=None)
+        active.append(tool)
+    # Round robin (qfit, scipy, casadi, qfit, ...): a drift in the load of
+    # this shared machine then hits every tool alike.
+    for i in range(repeat):
+        for tool in list(active):
             wall, res = fit_once(tool, problem, spec_path, work, timeout)
-            walls.append(wall)
+            rows[tool]["walls"].append(wall)
             if res is None:
                 print(f"[{problem}] {tool} run {i + 1}: killed after {wall:.1f} s (timeout)")
-                break
-            result = res
+                active.remove(tool)
+                continue
+            rows[tool]["result"] = res
             print(f"[{problem}] {tool} run {i + 1}: {wall:.2f} s, {res['iterations']} it, "
                   f"objective {res['objective']:.10g}", flush=True)
             if i == 0 and wall > single_above and repeat > 1:
                 print(f"[{problem}] {tool}: first run over {single_above:g} s, not repeated")
-                break
-        rows[tool] = dict(walls=walls, result=result)
+                active.remove(tool)
     shutil.rmtree(work, ignore_errors=True)
     return rows
 
