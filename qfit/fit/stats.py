@@ -78,6 +78,10 @@ Goodness of fit (5.16)
     :math:`Q = P(\chi^2_\nu \ge \|r\|^2)`, the chi-square survival function
     with :math:`\nu` degrees of freedom; meaningful only when the sigmas are
     known (a large Q with guessed sigmas may mean overestimated sigmas).
+
+The t, F, normal and chi-square quantiles and Q come from
+:mod:`qfit.fit.distributions` (pure Python, real degrees of freedom), so a
+fit never imports scipy.
 """
 
 from __future__ import annotations
