@@ -456,8 +456,9 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
                 # would otherwise be accepted forever without progress.
                 ok = finite and merit < merit0 and (
                     merit <= merit0 + _ARMIJO * alpha * derivative)
-                if ok and probation is not None:
-                    ok = merit <= probation.merit(mu) + _ARMIJO * probation.derivative(mu)
+                # on probation every acceptance also needs the watched point's decrease
+                beats_watch = probation is None or (
+                    finite and merit <= probation.merit(mu) + _ARMIJO * probation.derivative(mu))
                 next_sub = None
                 if finite and not ok and alpha == 1.0 and (
                         merit <= merit0 + _ROUNDING_SLACK * abs(merit0)):
@@ -468,6 +469,7 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
                     next_sub = subproblem(trial, np.concatenate(
                         [s_try[0, free_index], q_try]))
                     ok = next_sub.kkt <= _CONTRACTION * kkt
+                ok = ok and beats_watch
                 relaxed = not ok and relax and finite and alpha == 1.0
                 if (ok or relaxed) and not isinstance(trial, ShootingLinearization):
                     trial = linearize(s_try, q_try)
