@@ -13,7 +13,11 @@ for each direction (D, e) -- columns of G_x (e = 0, D(t0) = I) and of G_p
 integrated by the *same* RK step as the nominal solution, with stage
 directions D_i = D + h sum_j B_ij KD_j, so this equals internal numerical
 differentiation (seed 4.4.2, eq. 4.38) of the RK scheme while storing the
-directions themselves (no cancellation in x_perturbed - x_nominal).  Step
+directions themselves (no cancellation in x_perturbed - x_nominal).  The
+stage states are formed in the perturbed form x_i + eps D_i = (x + eps D) +
+h sum_j B_ij (k_j + eps KD_j), together with the nominal ones (see
+:func:`_rk_step_with_directions`); the directions at the step end come from
+the difference quotients KD_j, D5 = D + h sum_j c_j KD_j.  Step
 sizes and switching decisions come from the nominal trajectory only.
 ``eps`` is chosen per step and column, from the directions at the start of
 the step, so the perturbation is about sqrt(machine eps) relative to each
@@ -78,6 +82,7 @@ class BatchRHS:
         self.n_calls = 0
         self._cols = None
         self._sel = None
+        self._p_block = None
         self._repeat_n = -1
         self._repeat = None
         self._no_controls = {}
