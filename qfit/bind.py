@@ -21,7 +21,7 @@ from qfit.project.types import Project
 END_TOLERANCE_SAMPLES = 1.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BoundProject:
     project: Project
     model: object

@@ -129,6 +129,16 @@ def col(*values):
 
 # -- tableau -----------------------------------------------------------------
 
+def test_stepper_floats_are_the_exact_tableau_rounded():
+    """The stepper's coefficients, made without fractions at import, are the
+    doubles nearest to the exact tableau's."""
+    from qfit.integrate.tableau import HORN_FLOAT, RKF45_FLOAT
+
+    for made, exact in zip(RKF45_FLOAT, RKF45.as_float()):
+        np.testing.assert_array_equal(made, exact)
+    np.testing.assert_array_equal(HORN_FLOAT, [float(w) for w in HORN_THREE_FIFTHS])
+
+
 def test_tableau_rows_sum_to_nodes_and_orders_hold():
     RKF45.check()
     for row, alpha in zip(RKF45.B, RKF45.alpha):

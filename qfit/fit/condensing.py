@@ -69,7 +69,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass
+@dataclass(eq=False)
 class ShootingEvaluation:
     """Residuals and matching conditions at one iterate (no derivatives).
 
@@ -98,7 +98,7 @@ class ShootingEvaluation:
         return float(np.max(np.abs(d))) if d.size else 0.0
 
 
-@dataclass
+@dataclass(eq=False)
 class ShootingLinearization(ShootingEvaluation):
     """Evaluation plus the derivatives the condensing needs.
 
@@ -118,7 +118,7 @@ class ShootingLinearization(ShootingEvaluation):
     noise_scale: list | None = None
 
 
-@dataclass
+@dataclass(eq=False)
 class CondensedProblem:
     """The condensed subproblem in scaled y: ‖b + AΔỹ‖² = ‖z + RΔỹ‖² + rho2.
 

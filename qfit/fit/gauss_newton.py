@@ -205,7 +205,7 @@ class IterationInfo:
     failed_trials: int
 
 
-@dataclass
+@dataclass(eq=False)
 class SolveResult:
     """Outcome of :func:`solve`.
 
@@ -305,7 +305,7 @@ def bounded_least_squares(R: np.ndarray, z: np.ndarray, lo: np.ndarray,
     return np.clip(x, lo, hi), side
 
 
-@dataclass
+@dataclass(eq=False, repr=False)
 class _Subproblem:
     condensed: CondensedProblem
     dy: np.ndarray          # scaled step of y (with the Levenberg term)

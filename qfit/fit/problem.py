@@ -73,7 +73,7 @@ from qfit.bind import BoundProject
 CURVATURE_SIGMA = 5.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ResidualSet:
     """Residual rows of one fitted output."""
 
@@ -99,7 +99,7 @@ class Unknown:
     sigma: float             # prior sigma (inf: no prior)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Problem:
     bound: BoundProject
     nodes: np.ndarray                # (m+1,)

@@ -58,7 +58,7 @@ class OutputNorms:
         return value / (np.sqrt(n) if l2 else n)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Trajectory:
     """The .plot content: Tab. A.10 columns."""
 
@@ -82,7 +82,9 @@ class IterationRecord:
     n_active: int
 
 
-@dataclass(frozen=True)
+# eq=False here and on the other containers of arrays: == of arrays is no
+# bool, and each generated method costs import time
+@dataclass(frozen=True, eq=False)
 class FitResult:
     project: str                 # project file name (no directories: outputs stay portable)
     model: str

@@ -93,7 +93,7 @@ import numpy as np
 from qfit.fit.distributions import chi2_isf, chi2_sf, f_quantile, normal_quantile, t_quantile
 
 
-@dataclass
+@dataclass(eq=False)
 class FitStatistics:
     names: list
     values: np.ndarray

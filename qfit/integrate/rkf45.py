@@ -40,13 +40,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from qfit.integrate.tableau import HORN_THREE_FIFTHS, RKF45
+from qfit.integrate.tableau import HORN_FLOAT, RKF45_FLOAT
 
 FD_STEP = 1.4901161193847656e-08  # sqrt(machine epsilon)
 
-ALPHA, B, C4, C5 = RKF45.as_float()
+ALPHA, B, C4, C5 = RKF45_FLOAT
 C_ERR = C5 - C4
-W35 = np.array([float(w) for w in HORN_THREE_FIFTHS])
+W35 = HORN_FLOAT
 
 
 def direction_eps(x, D, p_term):

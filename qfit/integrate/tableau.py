@@ -31,7 +31,6 @@ use it to verify the tableau typed in below.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction as Fr
 from functools import lru_cache
 
 import numpy as np
@@ -82,30 +81,62 @@ class ButcherTableau:
                 raise ValueError(f"{self.name}: order {order} conditions fail for trees {failed}")
 
 
-def _F(s: str) -> Fr:
-    return Fr(s)
-
-
-RKF45 = ButcherTableau(
-    name="RKF4(5)",
-    alpha=tuple(map(_F, ["0", "1/4", "3/8", "12/13", "1", "1/2"])),
-    B=(
-        tuple(map(_F, ["0", "0", "0", "0", "0", "0"])),
-        tuple(map(_F, ["1/4", "0", "0", "0", "0", "0"])),
-        tuple(map(_F, ["3/32", "9/32", "0", "0", "0", "0"])),
-        tuple(map(_F, ["1932/2197", "-7200/2197", "7296/2197", "0", "0", "0"])),
-        tuple(map(_F, ["439/216", "-8", "3680/513", "-845/4104", "0", "0"])),
-        tuple(map(_F, ["-8/27", "2", "-3544/2565", "1859/4104", "-11/40", "0"])),
-    ),
-    c_low=tuple(map(_F, ["25/216", "0", "1408/2565", "2197/4104", "-1/5", "0"])),
-    c_high=tuple(map(_F, ["16/135", "0", "6656/12825", "28561/56430", "-9/50", "2/55"])),
-    order_low=4,
-    order_high=5,
+# The coefficients as exact fractions in text: the float arrays the stepper
+# uses are made from them at import without the fractions module (int / int
+# is correctly rounded, the same double as float(Fraction)); the exact
+# tableau (RKF45, HORN_THREE_FIFTHS), which the order-condition tests check,
+# is built on first use (module __getattr__), which keeps fractions and
+# decimal out of a fit's start-up.
+_RKF45_TEXT = dict(
+    alpha=["0", "1/4", "3/8", "12/13", "1", "1/2"],
+    B=[["0", "0", "0", "0", "0", "0"],
+       ["1/4", "0", "0", "0", "0", "0"],
+       ["3/32", "9/32", "0", "0", "0", "0"],
+       ["1932/2197", "-7200/2197", "7296/2197", "0", "0", "0"],
+       ["439/216", "-8", "3680/513", "-845/4104", "0", "0"],
+       ["-8/27", "2", "-3544/2565", "1859/4104", "-11/40", "0"]],
+    c_low=["25/216", "0", "1408/2565", "2197/4104", "-1/5", "0"],
+    c_high=["16/135", "0", "6656/12825", "28561/56430", "-9/50", "2/55"],
 )
-
 #: weights of Horn's eta_3/5 (seed eq. 4.55), an O(h^5)-accurate value at 3/5 h
-HORN_THREE_FIFTHS = tuple(map(_F, ["1559/12500", "0", "153856/296875", "68107/2612500",
-                                   "-243/31250", "-2106/34375"]))
+_HORN_TEXT = ["1559/12500", "0", "153856/296875", "68107/2612500", "-243/31250", "-2106/34375"]
+
+
+def _ratio(text: str) -> float:
+    numerator, _, denominator = text.partition("/")
+    return int(numerator) / int(denominator or "1")
+
+
+#: (alpha, B, c_low, c_high) of RKF4(5) and Horn's weights, as float arrays
+RKF45_FLOAT = (np.array([_ratio(a) for a in _RKF45_TEXT["alpha"]]),
+               np.array([[_ratio(b) for b in row] for row in _RKF45_TEXT["B"]]),
+               np.array([_ratio(c) for c in _RKF45_TEXT["c_low"]]),
+               np.array([_ratio(c) for c in _RKF45_TEXT["c_high"]]))
+HORN_FLOAT = np.array([_ratio(w) for w in _HORN_TEXT])
+
+
+@lru_cache(maxsize=None)
+def _exact(name: str):
+    from fractions import Fraction
+
+    if name == "HORN_THREE_FIFTHS":
+        return tuple(map(Fraction, _HORN_TEXT))
+    text = _RKF45_TEXT
+    return ButcherTableau(
+        name="RKF4(5)",
+        alpha=tuple(map(Fraction, text["alpha"])),
+        B=tuple(tuple(map(Fraction, row)) for row in text["B"]),
+        c_low=tuple(map(Fraction, text["c_low"])),
+        c_high=tuple(map(Fraction, text["c_high"])),
+        order_low=4,
+        order_high=5,
+    )
+
+
+def __getattr__(name: str):
+    if name in ("RKF45", "HORN_THREE_FIFTHS"):
+        return _exact(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- order conditions over rooted trees ---------------------------------------
@@ -150,8 +181,10 @@ def _density(tree) -> int:
 
 def _stage_weights(B, tree):
     """g(tree)_i = prod over children u of (B g(u))_i  (exact fractions)."""
+    from fractions import Fraction
+
     s = len(B)
-    g = [Fr(1)] * s
+    g = [Fraction(1)] * s
     for child in tree:
         gc = _stage_weights(B, child)
         bg = [sum(B[i][j] * gc[j] for j in range(s)) for i in range(s)]
@@ -159,15 +192,17 @@ def _stage_weights(B, tree):
     return g
 
 
-def order_conditions(B, weights, order: int, scale=Fr(1)):
+def order_conditions(B, weights, order: int, scale=1):
     """[(tree, satisfied)] for all trees up to ``order``:
     sum_i w_i g(tree)_i == scale**|tree| / gamma(tree).  ``scale`` checks a
     solution at t + scale*h (e.g. Horn's eta_3/5 with scale 3/5)."""
+    from fractions import Fraction
+
     result = []
     for n in range(1, order + 1):
         for tree in rooted_trees(n):
             phi = sum(w * g for w, g in zip(weights, _stage_weights(B, tree)))
-            result.append((tree, phi == Fr(scale) ** n / _density(tree)))
+            result.append((tree, phi == Fraction(scale) ** n / _density(tree)))
     return result
 
 
