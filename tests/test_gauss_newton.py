@@ -608,3 +608,15 @@ def test_watchdog_returns_to_the_watched_point_when_probation_fails():
     assert result.converged
     assert (result.relaxed_steps, result.watchdog_returns) == (1, 1)
     assert abs(result.q[0] - 1.1293) < 1e-3        # the minimum plain backtracking finds
+
+
+def test_no_relaxed_step_in_the_last_iteration():
+    """At the iteration limit the returned point passed the merit test: the
+    watchdog does not relax the last step (it could not be checked)."""
+    problem, s_init = kinetics_problem()
+    result = solve(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
+                   np.array([True, False, False]), lower=np.array([0.1, 1e-3, 1e-3]),
+                   upper=np.array([5, 20, 20.0]), scale_s=np.ones(3), scale_q=np.ones(2),
+                   max_iter=2)
+    assert result.status == FitStatus.MAX_ITER and result.relaxed_steps == 0
+    assert result.objective < 1000.0        # the relaxed point had 18857

@@ -491,3 +491,53 @@ def test_second_run_on_an_unchanged_project_does_not_import_lark(tmp_path):
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            env=env, check=True).stdout.strip() for _ in range(2)]
     assert runs == ["True", "False"]
+
+
+def test_cache_entries_someone_else_could_write_are_ignored(tmp_path, monkeypatch):
+    import os
+
+    from qfit.project import parse as parse_module
+
+    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
+    path = tmp_path / "p.qfp"
+    path.write_text(MINIMAL)
+    first = parse_project(path.read_text(), path, check_files=False)
+    (entry,) = (tmp_path / "cache" / "projects").glob("p.qfp-*.json")
+    calls = []
+    real = parse_module._parse_with_lark
+    monkeypatch.setattr(parse_module, "_parse_with_lark",
+                        lambda text, where: calls.append(1) or real(text, where))
+    os.chmod(entry, 0o666)                       # world-writable: not trusted
+    assert parse_project(path.read_text(), path, check_files=False) == first
+    assert calls == [1] and not entry.stat().st_mode & 0o022   # rebuilt as ours
+    if os.getuid() == 0:                         # root can hand it to another user
+        os.chown(entry, os.getuid() + 4242, -1)
+        assert parse_project(path.read_text(), path, check_files=False) == first
+        assert calls == [1, 1] and entry.stat().st_uid == 0
+    assert parse_project(path.read_text(), path, check_files=False) == first
+    assert len(calls) == (2 if os.getuid() == 0 else 1)     # our own entry is used
+
+
+def test_unusable_cache_folder_setting_still_parses(monkeypatch, tmp_path):
+    from qfit.project import parse as parse_module
+
+    monkeypatch.setenv("QFIT_CACHE_DIR", "~no-such-user-qfit/cache")
+    parse_module._parser.cache_clear()
+    try:
+        path = tmp_path / "p.qfp"
+        path.write_text(MINIMAL)
+        assert parse_project(path.read_text(), path, check_files=False).params[0].name == "k"
+    finally:
+        parse_module._parser.cache_clear()
+
+
+def test_parser_tables_someone_else_could_write_are_rebuilt(tmp_path, monkeypatch):
+    import os
+
+    expected = parse(MINIMAL)
+    _fresh_parse(monkeypatch, tmp_path)
+    (entry,) = tmp_path.glob("qfp-parser-*.lark")
+    os.chmod(entry, 0o666)
+    before = entry.stat().st_ino
+    assert _fresh_parse(monkeypatch, tmp_path) == expected
+    assert entry.stat().st_ino != before and not entry.stat().st_mode & 0o022

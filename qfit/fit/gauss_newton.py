@@ -212,7 +212,7 @@ class SolveResult:
     ``active_bounds`` is a mask over y = (s_0[s0_free], q); ``active_side`` is
     -1 (at lower), +1 (at upper) or 0.  ``linearization`` and ``condensed``
     belong to the returned point; ``kkt_history[j]`` is the KKT measure at
-    iterate j.
+    iterate j (after a watchdog return that includes the abandoned iterate).
     """
 
     s: np.ndarray
@@ -508,7 +508,9 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         probation, watch = watch, None
         accepted, alpha, failures, trials, full_trial = search(
             ds, dy, side, merit0, derivative, kkt, 1.0,
-            relax=_WATCHDOG and probation is None and relaxed_steps < _MAX_RELAXED,
+            # not in the last iteration: the relaxed point would be returned untested
+            relax=(_WATCHDOG and probation is None and relaxed_steps < _MAX_RELAXED
+                   and iteration + 1 < max_iter),
             probation=probation)
         if accepted is None and probation is not None:
             # the relaxed step did not pay off: back to the watched point and

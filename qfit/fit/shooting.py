@@ -35,11 +35,11 @@ from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem
 
 
-#: tolerance of the forward simulation that makes the starting nodes: they
+#: relative tolerance of the forward simulation that makes the starting nodes: they
 #: are a guess, which the first iteration's integration at the fit's
 #: tolerance replaces; a defect of ~1e-6 at the start is far below the error
 #: of the initial parameters (the demo's start simulation: 6.5 s at 1e-8,
-#: 3.4 s at 1e-6, the same 7 iterations)
+#: 5 s at rtol 1e-6 with atol 1e-8, the same 7 iterations)
 INITIAL_TOL = 1e-6
 
 
@@ -176,18 +176,21 @@ class Shooting:
         trajectory over the whole horizon, read at the node times; if that
         fails, interval by interval, where an interval that cannot be
         integrated restarts the next node from the previous node's values.
-        Tolerance :data:`INITIAL_TOL` (or the fit's, if looser)."""
+        Relative tolerance :data:`INITIAL_TOL` (or the fit's, if looser),
+        absolute tolerance the fit's."""
         from qfit.integrate import integrate
 
         problem = self.problem
         nodes = problem.nodes
         p = problem.params(q)[:, None]
-        tol = max(self.rtol, INITIAL_TOL)
+        # only the relative tolerance is loosened: the absolute one keeps
+        # small states (a user's -t for states of size 1e-6) accurate
+        rtol, atol = max(self.rtol, INITIAL_TOL), self.atol
         s = np.empty((len(nodes), problem.model.n_states))
         s[0] = problem.s0_init
         try:
             sol = integrate(problem.model, nodes[:1], nodes[-1:], s[0][:, None], p,
-                            control=problem.control, rtol=tol, atol=tol,
+                            control=problem.control, rtol=rtol, atol=atol,
                             max_steps=100_000 * self.n_intervals)
             s[1:-1] = sol.states(nodes[1:-1], np.zeros(len(nodes) - 2, dtype=np.int64)).T
             s[-1] = sol.x_end[:, 0]
@@ -199,7 +202,7 @@ class Shooting:
         for k in range(self.n_intervals):
             try:
                 sol = integrate(problem.model, nodes[k:k + 1], nodes[k + 1:k + 2], s[k][:, None],
-                                p, control=problem.control, sign0=sign, rtol=tol, atol=tol,
+                                p, control=problem.control, sign0=sign, rtol=rtol, atol=atol,
                                 dense=False)
                 s[k + 1] = sol.x_end[:, 0]
                 sign = sol.sign_end if problem.model.n_switches else None

@@ -20,12 +20,18 @@ source and lark's version.  A run on an unchanged project reads that entry
 and never imports lark; any change to the text (or to qfit's parser or to
 lark) misses and parses again, so the entry can only repeat what lark said.
 Files that do not parse are never cached: their errors always come from lark.
+
+Both entries are loaded only if they belong to the user and nobody else can
+write them (a parser entry is a pickle, a line entry names the model file to
+import); anything else, and a cache folder that cannot be named, means
+parsing without the cache.
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -60,10 +66,35 @@ class RowLine:
 
 
 def grammar_text() -> str:
-    # the package's folder, not importlib.resources: that import alone costs 10 ms
+    # the package's folder first, not importlib.resources: that import alone
+    # costs 10 ms; resources for installs where the folder is not a folder (zip)
     import qfit.grammar
 
-    return (Path(qfit.grammar.__file__).parent / "qfp.lark").read_text(encoding="utf-8")
+    try:
+        return (Path(qfit.grammar.__file__).parent / "qfp.lark").read_text(encoding="utf-8")
+    except OSError:
+        from importlib import resources
+
+        return resources.files("qfit.grammar").joinpath("qfp.lark").read_text(encoding="utf-8")
+
+
+def _cache_dir() -> Path | None:
+    from qfit.paths import user_cache_dir
+
+    try:
+        return user_cache_dir()
+    except (RuntimeError, OSError, ValueError):  # e.g. '~nosuchuser/...'
+        return None
+
+
+def _trusted(path: Path) -> bool:
+    """Only our own entries are loaded: a parser entry is a pickle and a line
+    entry names the model to import, so a file someone else could have
+    written (another owner, or group/world writable) is ignored and rebuilt."""
+    st = os.stat(path)
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return False
+    return not st.st_mode & 0o022
 
 
 PARSER_OPTIONS = {"parser": "lalr", "lexer": "contextual"}
@@ -73,15 +104,17 @@ PARSER_OPTIONS = {"parser": "lalr", "lexer": "contextual"}
 def _parser():
     import lark
 
-    from qfit.paths import user_cache_dir
-
     grammar = grammar_text()
     key = hashlib.sha256(repr((grammar, sorted(PARSER_OPTIONS.items()), lark.__version__))
                          .encode("utf-8")).hexdigest()[:16]
-    cached = user_cache_dir() / f"qfp-parser-{key}.lark"
+    folder = _cache_dir()
+    if folder is None:
+        return lark.Lark(grammar, **PARSER_OPTIONS)
+    cached = folder / f"qfp-parser-{key}.lark"
     try:
-        with open(cached, "rb") as handle:
-            return lark.Lark.load(handle)
+        if _trusted(cached):
+            with open(cached, "rb") as handle:
+                return lark.Lark.load(handle)
     except Exception:  # missing, or written by another lark: rebuild
         pass
     parser = lark.Lark(grammar, **PARSER_OPTIONS)
@@ -109,27 +142,27 @@ def _lines_key(text: str) -> str:
     import importlib.util
 
     lark_init = importlib.util.find_spec("lark").origin  # its version line, without importing it
-    parts = [text, grammar_text(), Path(__file__).read_text(encoding="utf-8"),
-             Path(lark_init).read_text(encoding="utf-8")]
+    parts = [text.encode("utf-8", "surrogatepass"), grammar_text().encode("utf-8"),
+             Path(__file__).read_bytes(), Path(lark_init).read_bytes()]
     digest = hashlib.sha256()
-    for part in parts:
-        data = part.encode("utf-8", "surrogatepass")
+    for data in parts:
         digest.update(len(data).to_bytes(8, "little"))
         digest.update(data)
     return digest.hexdigest()
 
 
 def _lines_entry(path) -> Path | None:
-    from qfit.paths import user_cache_dir
-
     try:
         source = Path(path).resolve()
         if not source.is_file():
             return None
     except (OSError, ValueError, TypeError):
         return None
+    folder = _cache_dir()
+    if folder is None:
+        return None
     tag = hashlib.sha256(str(source).encode("utf-8", "surrogatepass")).hexdigest()[:16]
-    return user_cache_dir() / "projects" / f"{source.name}-{tag}.json"
+    return folder / "projects" / f"{source.name}-{tag}.json"
 
 
 def _encode(item) -> list:
@@ -161,6 +194,8 @@ def _cached_lines(entry: Path, key: str):
     import json
 
     try:
+        if not _trusted(entry):
+            return None
         data = json.loads(entry.read_text(encoding="utf-8"))
         if data.get("format") != LINES_FORMAT or data.get("key") != key:
             return None
@@ -188,7 +223,10 @@ def parse_lines(text: str, path) -> list:
     entry = _lines_entry(path)
     if entry is None:
         return _parse_with_lark(text, path)
-    key = _lines_key(text)
+    try:
+        key = _lines_key(text)
+    except Exception:  # an install without sources (key material unreadable)
+        return _parse_with_lark(text, path)
     items = _cached_lines(entry, key)
     if items is None:
         items = _parse_with_lark(text, path)
