@@ -130,3 +130,18 @@ def test_usage(capsys, tmp_path, base):
     with pytest.raises(SystemExit) as info:
         main(["check"])
     assert info.value.code == 2
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".m"])
+def test_a_value_that_is_no_number_makes_the_file_unreadable(tmp_path, capsys, base, suffix):
+    """Not 'differs' (exit 1): a damaged value is an unreadable file (exit 2),
+    named with the quantity."""
+    good = _write(tmp_path, "good" + suffix, base)
+    bad = _write(tmp_path, "bad" + suffix, base)
+    text = bad.read_text()
+    objective = f"{base.objective!r}"
+    assert objective in text
+    bad.write_text(text.replace(objective, "'oops'" if suffix == ".m" else "oops", 1))
+    status, out, err = _diff(capsys, good, bad)
+    assert (status, out) == (2, "")
+    assert err == f"qfit: error: {bad}: objective is not a number: 'oops'\n"

@@ -36,15 +36,17 @@ def add_arguments(parser) -> None:
                         help=f"absolute tolerance (default {DEFAULT_ATOL:g})")
 
 
-def _number(value):
+def _number(value, where: str, label: str):
+    """The value as a float (None stays None: undefined); anything that is
+    not a number makes the file unreadable (exit status 2), it does not
+    "differ"."""
     if value is None:
         return None
-    if isinstance(value, bool):
+    if isinstance(value, (bool, int, float)):
         return float(value)
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
+    from qfit.io.summary import SummaryError
+
+    raise SummaryError(f"{where}: {label} is not a number: {value!r}")
 
 
 def agree(a, b, rtol: float, atol: float) -> bool:
@@ -61,21 +63,25 @@ def agree(a, b, rtol: float, atol: float) -> bool:
     return abs(a - b) <= atol + rtol * max(abs(a), abs(b))
 
 
-def quantities(data: dict) -> dict[str, object]:
+def quantities(data: dict, where: str = "the result file") -> dict[str, object]:
     """Label -> value of everything diff compares, in file order."""
     out: dict[str, object] = {"status": data.get("status")}
+
+    def put(label, value):
+        out[label] = _number(value, where, label)
+
     for key in ("objective", "chi2"):
-        out[key] = _number(data.get(key))
+        put(key, data.get(key))
     for group in GROUPS:
         for name, e in (data.get(group) or {}).items():
             label = f"{group[:-1]} {name}"
             out[f"{label} fixed"] = "fixed" if e.get("fixed") else "free"
-            out[f"{label} value"] = _number(e.get("value"))
+            put(f"{label} value", e.get("value"))
             if not e.get("fixed"):
-                out[f"{label} std"] = _number(e.get("std"))
+                put(f"{label} std", e.get("std"))
     for name, o in (data.get("outputs") or {}).items():
         for key in NORMS:
-            out[f"output {name} {key.replace('_', ' ')}"] = _number(o.get(key))
+            put(f"output {name} {key.replace('_', ' ')}", o.get(key))
     return out
 
 
@@ -87,9 +93,9 @@ def _show(value) -> str:
     return f"{value:.10g}"
 
 
-def compare(a: dict, b: dict, rtol: float, atol: float):
+def compare(a: dict, b: dict, rtol: float, atol: float, name_a: str = "A", name_b: str = "B"):
     """Rows (label, a, b, abs diff, rel diff, agrees) over the union of labels."""
-    qa, qb = quantities(a), quantities(b)
+    qa, qb = quantities(a, name_a), quantities(b, name_b)
     labels = list(qa) + [k for k in qb if k not in qa]
     rows = []
     for label in labels:
@@ -132,7 +138,7 @@ def run(args, progress_factory):
         if not value >= 0:
             raise OptionError(f"{option} must be >= 0, got {value:g}")
     a, b = read_summary(args.a), read_summary(args.b)
-    rows = compare(a, b, args.rtol, args.atol)
+    rows = compare(a, b, args.rtol, args.atol, args.a, args.b)
     n_differ = sum(1 for r in rows if not r[5])
     table = format_table(rows, args.a, args.b, args.verbose)
     tol = f"rtol {args.rtol:g}, atol {args.atol:g}"
