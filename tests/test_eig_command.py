@@ -162,6 +162,20 @@ def test_from_fit_uses_the_restart_parameters(project):
     assert f"{2 * F_E:.4g}" in text
 
 
+@pytest.mark.parametrize("content, message", [
+    ("{not json", "the restart file is damaged"),
+    ('{"format": "qfit-restart-1", "nodes": [[1, 2]], "q": [1]}', "does not match this project"),
+])
+def test_from_fit_with_a_damaged_restart_file_advises_refitting(project, content, message):
+    """The advice is eig's (refit), not the warm-started fit's (-c/-w)."""
+    (project.parent / "lin.restart.json").write_text(content)
+    with pytest.raises(QfitError) as info:
+        run_eig(project, "--from-fit")
+    text = str(info.value)
+    assert message in text and "-c/-w" not in text
+    assert text.endswith(f"run 'qfit {project}' again to rewrite it, or drop --from-fit")
+
+
 def test_from_fit_without_results(project):
     with pytest.raises(QfitError, match="no fit results to analyse"):
         run_eig(project, "--from-fit")

@@ -208,7 +208,8 @@ def run(args, progress_factory) -> tuple[int, str]:
         if found is None:
             raise QfitError(f"{candidates[0]}: no fit results to analyse; run "
                             f"'qfit {project_path}' first, or drop --from-fit")
-        restart = read_restart(found)
+        restart = read_restart(found, advice=f"run 'qfit {project_path}' again to rewrite it, "
+                                             f"or drop --from-fit")
         source = f"fitted ({found.name})"
     horizon = project.horizon
     times = (np.linspace(0.0, horizon, args.times) if args.times > 1 else np.zeros(1))

@@ -206,26 +206,28 @@ def _check_restart(problem: Problem, restart: dict):
     Fixed initial states come from the project, not the file: a changed fixed
     value must take effect on a warm start."""
     where = restart.get("path", "the restart file")
+    once = restart.get("advice") or "run without -c/-w once"
+    anew = restart.get("advice") or "run without -c/-w"
     project = problem.project
     for key, expected in (("project", project.path.name), ("model", project.model)):
         if key in restart and restart[key] != expected:
             raise QfitError(f"{where} belongs to {key} {restart[key]!r}, not {expected!r}; "
-                            f"run without -c/-w once")
+                            f"{once}")
     try:
         nodes = np.asarray(restart.get("nodes"), dtype=float)
         q = np.asarray(restart.get("q"), dtype=float)
     except (TypeError, ValueError):
-        raise QfitError(f"{where} is damaged (nodes or unknowns are not numbers); run "
-                        f"without -c/-w") from None
+        raise QfitError(f"{where} is damaged (nodes or unknowns are not numbers); "
+                        f"{anew}") from None
     labels = unknown_labels(problem)
     expected_shape = (len(problem.nodes), problem.model.n_states)
     if (list(restart.get("unknowns", [])) != labels or nodes.shape != expected_shape
             or q.shape != (problem.nq,)
             or list(restart.get("node_times", [])) != [float(x) for x in problem.nodes]):
         raise QfitError(f"the restart file {where} does not match this "
-                        f"project's unknowns or shooting grid; run without -c/-w once")
+                        f"project's unknowns or shooting grid; {once}")
     if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(q))):
-        raise QfitError(f"{where} is damaged (values that are not finite); run without -c/-w")
+        raise QfitError(f"{where} is damaged (values that are not finite); {anew}")
     nodes = nodes.copy()
     fixed = ~problem.s0_free
     nodes[0, fixed] = problem.s0_init[fixed]

@@ -25,16 +25,22 @@ def write_restart(result: FitResult, unknowns, path):
     return write_text_atomic(path, format_restart(result, unknowns))
 
 
-def read_restart(path) -> dict:
+def read_restart(path, advice: str | None = None) -> dict:
+    """The restart file as a dict; ``advice`` ends the message of an error
+    (default: the warm-started fit's, "run without -c/-w"; ``qfit eig
+    --from-fit`` recommends something else)."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise QfitError(f"{path}: no restart file to continue from; run the fit once "
-                        f"without -c/-w") from None
+        raise QfitError(f"{path}: no restart file to continue from; "
+                        f"{advice or 'run the fit once without -c/-w'}") from None
     except (ValueError, UnicodeDecodeError) as exc:
-        raise QfitError(f"{path}: the restart file is damaged ({exc}); run without -c/-w") from None
+        raise QfitError(f"{path}: the restart file is damaged ({exc}); "
+                        f"{advice or 'run without -c/-w'}") from None
     if not isinstance(data, dict) or data.get("format") != "qfit-restart-1":
-        raise QfitError(f"{path}: not a qfit restart file; run without -c/-w")
+        raise QfitError(f"{path}: not a qfit restart file; {advice or 'run without -c/-w'}")
     data["path"] = str(path)
+    if advice:
+        data["advice"] = advice  # for the layout checks that follow (driver._check_restart)
     return data
