@@ -541,3 +541,12 @@ def test_parser_tables_someone_else_could_write_are_rebuilt(tmp_path, monkeypatc
     before = entry.stat().st_ino
     assert _fresh_parse(monkeypatch, tmp_path) == expected
     assert entry.stat().st_ino != before and not entry.stat().st_mode & 0o022
+
+
+def test_cr_only_line_ends_are_named():
+    err = error_of(MINIMAL.replace("\n", "\r"))
+    assert (err.line, err.col) == (1, len("model = Decay") + 1)
+    assert "lone CR (carriage return)" in str(err) and "LF or CR LF" in str(err)
+    # CR LF files still parse (tested above); a stray CR inside a line of an
+    # LF file is whitespace, as before
+    assert parse(MINIMAL.replace("model = Decay", "model = Decay\r ")).model == "Decay"

@@ -261,6 +261,12 @@ def _parse_with_lark(text: str, path) -> list:
         source = lines[line - 1] if 0 < line <= len(lines) else None
         return ProjectError(path, line, col, message, source, width)
 
+    if "\r" in text and "\n" not in text[:-1]:
+        # old Mac line ends: to lark the whole file is one line
+        col = text.index("\r") + 1
+        raise ProjectError(path, 1, col, "the lines end in a lone CR (carriage return); qfit "
+                           "reads LF or CR LF line ends: convert the file (e.g. 'mac2unix')",
+                           text[:col - 1], 1)
     try:
         tree = _parser().parse(text)
     except UnexpectedToken as exc:
