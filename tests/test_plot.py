@@ -192,6 +192,25 @@ def test_qfit_plot_reads_the_last_fit_without_refitting(fitted, tmp_path):
         assert (folder / f"osc.{kind}.svg").read_text().lstrip().startswith("<?xml")
 
 
+def test_eigenvalues_older_than_the_fit_are_not_plotted(fitted, capsys):
+    import os
+
+    folder = fitted.parent
+    eig = folder / "osc.eig.yaml"
+    eig.write_text(yaml.safe_dump({
+        "times": [0.0], "eigenvalues_real": [[-0.15, -0.15]],
+        "eigenvalues_imag": [[2.0, -2.0]], "clusters": []}))
+    results = folder / "osc.yaml"
+    stamp = results.stat().st_mtime_ns
+    os.utime(eig, ns=(stamp - 10**9, stamp - 10**9))       # written before the fit
+    (folder / "osc.eig.pdf").unlink(missing_ok=True)
+    assert main(["plot", str(fitted), "--format", "pdf"]) == 0
+    assert not (folder / "osc.eig.pdf").exists()
+    assert (folder / "osc.outputs.pdf").exists()
+    err = capsys.readouterr().err
+    assert f"qfit: warning: {eig} is older than the fit results osc.yaml" in err
+
+
 def test_plot_residuals_match_the_fit_norms(fitted):
     """The residual figure shows the residuals the fit's norms were computed from."""
     from qfit.data import load_series

@@ -2,7 +2,8 @@
 
 Reads the fit's results beside the project (or in ``-o DIR``): the
 trajectory ``PROJECT.plot`` and the summary ``PROJECT.yaml`` (or, if there is
-none, ``PROJECT.m``), plus ``PROJECT.eig.yaml`` when ``qfit eig`` has run.
+none, ``PROJECT.m``), plus ``PROJECT.eig.yaml`` when ``qfit eig`` has run
+since the fit (an older one describes an earlier fit: a warning, no figure).
 The project file gives names, units, sigma and curvature factors; the
 measurement files (through the data cache) give the weighted residuals at
 the samples.  Writes ``PROJECT.outputs.png``, ``PROJECT.residuals.png``,
@@ -103,11 +104,19 @@ def _series(project, force: bool):
     return out
 
 
-def _eig(folder: Path, stem: str):
+def _eig(folder: Path, stem: str, results: Path):
+    """The eigenvalues of ``qfit eig`` if they are not older than the fit
+    ``results`` (an older file describes an earlier fit or start)."""
     from qfit.plot import read_eigenvalues
 
     path = folder / f"{stem}.eig.yaml"
-    return read_eigenvalues(path) if path.is_file() else None
+    if not path.is_file():
+        return None
+    if path.stat().st_mtime_ns < results.stat().st_mtime_ns:
+        log.warning(f"{path} is older than the fit results {results.name}; eigenvalues not "
+                    f"plotted (run 'qfit eig --from-fit' again)")
+        return None
+    return read_eigenvalues(path)
 
 
 def _check_windows(windows, trajectory) -> None:
@@ -133,7 +142,7 @@ def plot_after_fit(args, result, project, bound, paths) -> list[Path]:
             log.warning(f"{exc}; not plotted")
     return write_figures(result, folder, stem, project=project, series=list(bound.outputs),
                          windows=windows, fmt=args.plot_format or "png",
-                         eig=_eig(folder, stem))
+                         eig=_eig(folder, stem, paths["m"]))
 
 
 def run(args, progress_factory):
@@ -158,5 +167,6 @@ def run(args, progress_factory):
     _check_windows(args.window, trajectory)
     written = write_figures(result, folder, stem, project=project,
                             series=_series(project, args.force), windows=args.window,
-                            fmt=args.plot_format or "png", eig=_eig(folder, stem), dpi=args.dpi)
+                            fmt=args.plot_format or "png", eig=_eig(folder, stem, summary_path),
+                            dpi=args.dpi)
     return 0, "wrote " + ", ".join(str(p) for p in written)
