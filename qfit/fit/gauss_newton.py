@@ -78,9 +78,9 @@ next full step would have gone most of the way; the small peer benchmark
 (A → B → C kinetics) takes 6 iterations with the watchdog and 9 without.
 On 25 deliberately hard starts (an oscillator fitted from a frequency off
 by up to a factor 2, with 1 to 10 shooting intervals) the iteration count is
-the same in 11, one more in 9, 3 more in one and 30 more in one (the limit
-of 60 instead of 30); it is 2 fewer in one, and 23 and 44 fewer in two
-where plain backtracking ran into a poor region or the limit.  One relaxed
+the same in 11, one more in 10 and 30 more in one (the limit of 60 instead
+of 30); it is 2 fewer in one, and 23 and 44 fewer in two where plain
+backtracking ran into a poor region or the limit.  One relaxed
 step is allowed per solve: with no limit, those starts cost more iterations.  Rejected
 :math:`\alpha` shrink by safeguarded quadratic interpolation into
 :math:`[0.1\alpha, 0.5\alpha]`; a trial point where ``evaluate``/``linearize``
