@@ -227,9 +227,9 @@ _PLAN = _acc_plan(_ACC_W)
 _OUT_WD = np.stack([C5, W35])
 
 
-def _accumulate(A, T, j, kj):
-    """Add the terms of k_j to the accumulator rows (see _PLAN)."""
-    for lo, hi, first, wts in _PLAN[j]:
+def _accumulate(plan, A, T, j, kj):
+    """Add the terms of k_j to the accumulator rows of ``plan`` (see _PLAN)."""
+    for lo, hi, first, wts in plan[j]:
         if first:
             np.multiply(wts, kj, out=A[lo:hi])
         else:
@@ -251,13 +251,13 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     nx, n = x.shape
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
-    _accumulate(A, T, 0, k1)
+    _accumulate(_PLAN, A, T, 0, k1)
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
         xi += x
         ki, _ = rhs(cols, t + ALPHA[i] * h, xi, None, sign)
-        _accumulate(A, T, i, ki)
+        _accumulate(_PLAN, A, T, i, ki)
     out = A[5:8]
     out *= h
     out[:2] += x
@@ -266,16 +266,6 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
 
 _PLAN_STAGES = _acc_plan(_ACC_W[:5])
 _PLAN_OUTPUTS = _acc_plan(_ACC_W[5:])
-
-
-def _accumulate_plan(plan, A, T, j, kj):
-    for lo, hi, first, wts in plan[j]:
-        if first:
-            np.multiply(wts, kj, out=A[lo:hi])
-        else:
-            t = T[:hi - lo]
-            np.multiply(wts, kj, out=t)
-            A[lo:hi] += t
 
 
 def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation):
@@ -314,8 +304,8 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
     TS = np.empty((5, nx, wide))
     A = np.empty((3, nx, n))             # x5, eta_3/5 and error increments, nominal
     TA = np.empty((3, nx, n))
-    _accumulate_plan(_PLAN_STAGES, S, TS, 0, K[0])
-    _accumulate_plan(_PLAN_OUTPUTS, A, TA, 0, k1)
+    _accumulate(_PLAN_STAGES, S, TS, 0, K[0])
+    _accumulate(_PLAN_OUTPUTS, A, TA, 0, k1)
     model = rhs.model
     for i in range(1, 6):
         Xi = S[i - 1]
@@ -326,8 +316,8 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
         Ki = model.eval_rhs(ti[rep], Xi, pp, rhs.controls(ti)[:, rep], sign_wide)
         K[i] = Ki
         if i < 5:
-            _accumulate_plan(_PLAN_STAGES, S, TS, i, K[i])
-        _accumulate_plan(_PLAN_OUTPUTS, A, TA, i, K[i, :, :n])
+            _accumulate(_PLAN_STAGES, S, TS, i, K[i])
+        _accumulate(_PLAN_OUTPUTS, A, TA, i, K[i, :, :n])
     A *= h
     A[:2] += x
     KD = np.empty((6, nx, nd, n))
