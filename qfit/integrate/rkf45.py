@@ -64,6 +64,18 @@ def direction_eps(x, D, p_term):
     return FD_STEP / np.where(size > 0, size, 1.0)
 
 
+def perturbed_columns(v, V, eps, out):
+    """The wide layout of a model call into ``out`` (nx, (nd+1) n): the
+    nominal columns v (nx, n), then v + eps V direction by direction
+    (V (nx, nd, n), eps (nd, n))."""
+    nx, n = v.shape
+    out[:, :n] = v
+    directions = out[:, n:].reshape(nx, V.shape[1], n)
+    np.multiply(eps[None], V, out=directions)
+    directions += v[:, None, :]
+    return out
+
+
 class BatchRHS:
     """f and its directional derivatives for a batch, one model call.
 
@@ -155,11 +167,7 @@ class BatchRHS:
             return t, x, self.select(cols)[0], u, None
         eps, pp = self.perturbation(cols, x, D) if perturbation is None else perturbation
         nx, nd = x.shape[0], self.nd
-        xx = np.empty((nx, (nd + 1) * n))
-        xx[:, :n] = x
-        xd = xx[:, n:].reshape(nx, nd, n)
-        np.multiply(eps[None], D, out=xd)
-        xd += x[:, None, :]
+        xx = perturbed_columns(x, D, eps, np.empty((nx, (nd + 1) * n)))
         rep = self.repeat_index(n)
         return t[rep], xx, pp, u[:, rep], eps
 
@@ -288,16 +296,9 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
     eps, pp = rhs.perturbation(cols, x, D) if perturbation is None else perturbation
     rep = rhs.repeat_index(n)
     wide = (nd + 1) * n
-    X = np.empty((nx, wide))
-    X[:, :n] = x
-    Xd = X[:, n:].reshape(nx, nd, n)
-    np.multiply(eps[None], D, out=Xd)
-    Xd += x[:, None, :]
+    X = perturbed_columns(x, D, eps, np.empty((nx, wide)))
     K = np.empty((6, nx, wide))          # f at the stages, all columns
-    K[0, :, :n] = k1
-    Kd = K[0, :, n:].reshape(nx, nd, n)
-    np.multiply(eps[None], KD1, out=Kd)
-    Kd += k1[:, None, :]
+    perturbed_columns(k1, KD1, eps, K[0])
     h_wide = h[rep]
     sign_wide = None if sign is None else sign[:, rep]
     S = np.empty((5, nx, wide))          # stage increments, all columns

@@ -29,7 +29,7 @@ import numpy as np
 
 from qfit.errors import ModelError
 from qfit.integrate.control import StepSizeController, initial_step, scaled_error_norm
-from qfit.integrate.rkf45 import FD_STEP, BatchRHS, direction_eps, rk_step
+from qfit.integrate.rkf45 import BatchRHS, direction_eps, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import TIME_FD, SwitchContext, brent_roots, fire_switches
 from qfit.integrate.tableau import interpolant_weights
@@ -613,7 +613,7 @@ class Solution:
 
     # -- dense output ----------------------------------------------------------
     def _build_dense(self, store, N):
-        nx, nsw = self.model.n_states, self.model.n_switches
+        nsw = self.model.n_switches
         self._store = store
         self._V = self._VD = None
         if store.traj:
