@@ -16,7 +16,7 @@ This script times exactly that pattern for two models:
 * SwitchedChain (6 states, 4 parameters -> 10 directions, dead zone), no
   control, 45 intervals of 0.1 s.
 
-Node values come from one forward simulation (as Shooting.initial_nodes).
+Node values come from one forward simulation (as qfit.fit.start.initial_nodes).
 Each case prints the time of integrate (states only, as ``evaluate``), of
 integrate with sensitivities, of outputs at the residual times, and the sum
 (one ``linearize``), best of ``repeats``.

@@ -6,7 +6,8 @@ Axes-level functions draw into a given ``ax`` (or a new figure's) and return it:
   measurement shifted by the estimated delay and offset, xi(t - d) + o) and
   simulated (the model output z(t)) over the horizon or a window ``(t0, t1)``;
 * :func:`plot_residuals` -- the weighted residuals w (z - xi - o) / sigma of
-  one output at its measurement samples (see :func:`weighted_residuals`);
+  one output at its measurement samples, as the fit computed them
+  (``FitResult.residuals``, or the ``.residuals`` file for ``qfit plot``);
 * :func:`plot_correlation` -- the correlation matrix of the estimated unknowns
   as a heat map with their names;
 * :func:`plot_eigenvalues` -- eigenvalues along the trajectory in the complex
@@ -25,7 +26,6 @@ switch): figures are rendered by the Agg canvas whatever the environment.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,17 +33,6 @@ import numpy as np
 #: colours: model output, measurement, residuals
 SIMULATED, OBSERVED, RESIDUAL = "#d62728", "#1f77b4", "#2a2a2a"
 FORMATS = ("png", "pdf", "svg")
-
-
-@dataclass(frozen=True)
-class Residuals:
-    """Weighted residuals of one output: ``time`` is the model time tau_j + d."""
-
-    name: str
-    used: bool
-    time: np.ndarray
-    values: np.ndarray
-    at_samples: bool         # False: from the .plot trajectory (no data, no curvature weights)
 
 
 def _label(name: str, unit: str) -> str:
@@ -105,81 +94,22 @@ def plot_output(result, output=0, ax=None, window=None):
 plot_fit = plot_output
 
 
-def weighted_residuals(result, project=None, series=None) -> list[Residuals]:
-    """Weighted residuals r_j = w_j (z(tau_j + d) - xi_j - o) / sigma of every
-    output, as the fit defines them (:mod:`qfit.fit.problem`), at the
-    measurement samples the fit uses (all with data, also unused outputs, as
-    in the residual norms).  z is read from the
-    trajectory (1000 samples per shooting interval, linearly interpolated).
-
-    ``project`` gives sigma, the curvature factor and the sample selection
-    (nstop, the horizon rule for the delay range); ``series`` the loaded
-    measurements (a list per output, ``None`` entries allowed).  Without a
-    series an output's residuals come from the trajectory's shifted
-    observation, (z - xi(t - d) - o) / sigma without curvature weights;
-    without a project sigma is taken as 1."""
-    traj = result.trajectory
-    rows = {row.name: row for row in project.outputs} if project is not None else {}
-    out = []
-    for i, name in enumerate(traj.output_names):
-        row = rows.get(name)
-        sigma = row.sigma if row is not None else 1.0
-        data = series[i] if series is not None and i < len(series) else None
-        if data is None:
-            t = traj.time
-            r = (traj.outputs[i] - traj.observed[i]) / sigma
-            keep = np.isfinite(r)
-            out.append(Residuals(name, _used(result, name), t[keep], r[keep], False))
-            continue
-        from qfit.fit.problem import curvature_weights
-
-        delay = _estimate_value(result, f"delay({name})")
-        offset = _estimate_value(result, f"offset({name})")
-        values = np.asarray(data.values, dtype=float)
-        t = np.arange(len(values)) * data.sample_time + delay
-        w = curvature_weights(values, row.curvature if row is not None else 0.0)
-        keep = (t >= traj.time[0]) & (t <= traj.time[-1]) & np.isfinite(values)
-        if project is not None and row is not None:
-            keep &= _fit_samples(project, i, data, len(values))
-        z = np.interp(t[keep], traj.time, traj.outputs[i])
-        r = w[keep] * (z - values[keep] - offset) / sigma
-        out.append(Residuals(name, _used(result, name), t[keep], r, True))
-    return out
-
-
-def _fit_samples(project, i: int, data, n: int) -> np.ndarray:
-    """Mask of the samples the fit gives residuals (its nstop and horizon rules)."""
-    from qfit.fit.problem import residual_samples
-
-    index = residual_samples(project, i, data)
-    mask = np.zeros(n, dtype=bool)
-    mask[np.asarray(index, dtype=np.int64)] = True
-    return mask
-
-
-def _estimate_value(result, label: str) -> float:
-    try:
-        return float(result.estimate(label).value)
-    except KeyError:
-        return 0.0
-
-
-def plot_residuals(residuals: Residuals, ax=None, horizon=None):
-    """The weighted residuals of one output; one line (and a zero line)."""
+def plot_residuals(residuals, ax=None, horizon=None):
+    """The weighted residuals of one output (a
+    :class:`qfit.fit.result.OutputResiduals`); one line (and a zero line)."""
     ax = _axes(ax)
     ax.axhline(0.0, color="0.6", lw=0.8)
-    ax.plot(residuals.time, residuals.values, color=RESIDUAL, lw=0.6,
+    values = residuals.weighted
+    ax.plot(residuals.time, values, color=RESIDUAL, lw=0.6,
             marker="." if len(residuals.time) <= 300 else None, ms=3)
     if horizon is not None:
         ax.set_xlim(*horizon)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("weighted residual")
     title = residuals.name if residuals.used else f"{residuals.name} (not fitted)"
-    if len(residuals.values):
-        rms = float(np.sqrt(np.mean(residuals.values ** 2)))
-        title += f"   RMS {rms:.3g}, n = {len(residuals.values)}"
-    if not residuals.at_samples:
-        title += "   (from the trajectory, no curvature weights)"
+    if len(values):
+        rms = float(np.sqrt(np.mean(values ** 2)))
+        title += f"   RMS {rms:.3g}, n = {len(values)}"
     ax.set_title(title, fontsize="medium")
     ax.grid(True, lw=0.4, alpha=0.5)
     return ax
@@ -287,7 +217,8 @@ def figure_outputs(result, windows=()):
     return fig
 
 
-def figure_residuals(result, residuals):
+def figure_residuals(result):
+    residuals = result.residuals
     n = len(residuals)
     fig = _figure(7.5, 2.2 * max(n, 1) + 0.4)
     axes = fig.subplots(max(n, 1), 1, squeeze=False, sharex=True)
@@ -340,14 +271,13 @@ def figure_paths(folder, stem: str, fmt: str = "png") -> dict[str, Path]:
             for kind in ("outputs", "residuals", "correlation", "eig")}
 
 
-def write_figures(result, folder, stem: str, *, project=None, series=None, windows=(),
-                  fmt: str = "png", eig: dict | None = None, dpi: int = 120) -> list[Path]:
+def write_figures(result, folder, stem: str, *, windows=(), fmt: str = "png",
+                  eig: dict | None = None, dpi: int = 120) -> list[Path]:
     """Write the figures of a fit (module doc); returns the paths written."""
     paths = figure_paths(folder, stem, fmt)
     written = []
     figures = [("outputs", lambda: figure_outputs(result, windows)),
-               ("residuals", lambda: figure_residuals(
-                   result, weighted_residuals(result, project, series))),
+               ("residuals", lambda: figure_residuals(result)),
                ("correlation", lambda: figure_correlation(result))]
     if eig is not None:
         figures.append(("eig", lambda: figure_eigenvalues(eig, result.project)))

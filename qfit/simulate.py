@@ -26,13 +26,11 @@ from qfit.bind import BoundProject
 
 def _solve(bound: BoundProject, rtol: float):
     from qfit.fit.problem import build_problem
-    from qfit.integrate import integrate
+    from qfit.fit.simulation import simulate_horizon
 
     problem = build_problem(bound, require_outputs=False)
-    sol = integrate(problem.model, np.array([0.0]), np.array([problem.nodes[-1]]),
-                    problem.s0_init[:, None], problem.p_init[:, None], control=problem.control,
-                    rtol=rtol, atol=rtol)
-    return problem, sol
+    return problem, simulate_horizon(problem, problem.s0_init, problem.p_init, rtol=rtol,
+                                     atol=rtol)
 
 
 def simulate(bound: BoundProject, rtol: float = 1e-8, per_interval: int = 1000):

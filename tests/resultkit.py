@@ -57,20 +57,22 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
     """A FitResult of plausible shape without running a fit: 2 states, 2
     outputs (one unused), 4 estimated unknowns, names needing MATLAB field
     name cleaning, a fixed parameter, undefined statistics where allowed."""
-    from qfit.fit.result import Estimate, FitResult, OutputNorms, Trajectory
+    from qfit.fit.result import FitResult, OutputNorms, OutputResiduals, Trajectory, Unknown
 
     est = [
-        Estimate("param", "k", "1/s^2", 3.99, 4.3, 0.1, 100.0, False, std=0.0013,
-                 rel_std_percent=0.0325, ci_lower=3.987, ci_upper=3.993),
-        Estimate("param", "c", "1/s", 0.3002, 0.27, 0.0, 10.0, False, at_bound=False,
-                 std=1.2e-4, rel_std_percent=0.04, ci_lower=0.29996, ci_upper=0.30044),
-        Estimate("param", "d-zone", "m", 0.1, 0.1, 0.0, 1.0, True, ci_lower=0.1, ci_upper=0.1),
-        Estimate("state", "x", "m", 1.0, 1.0, -5.0, float("inf"), False, std=2.4e-4,
-                 rel_std_percent=0.024, ci_lower=0.9995, ci_upper=1.0005),
-        Estimate("state", "v", "m/s", 0.0, 0.0, -5.0, 5.0, True),
-        Estimate("delay", "position", "s", 0.1, 0.02, -0.1, 0.1, False, at_bound=True),
-        Estimate("offset", "position", "m", 0.05, 0.05, -1.0, 1.0, False, std=6e-5,
-                 rel_std_percent=0.12, ci_lower=0.04988, ci_upper=0.05012),
+        Unknown("param", "k", "1/s^2", 4.3, 0.1, 100.0, fixed=False, value=3.99, std=0.0013,
+                rel_std_percent=0.0325, ci_lower=3.987, ci_upper=3.993),
+        Unknown("param", "c", "1/s", 0.27, 0.0, 10.0, fixed=False, value=0.3002, at_bound=False,
+                std=1.2e-4, rel_std_percent=0.04, ci_lower=0.29996, ci_upper=0.30044),
+        Unknown("param", "d-zone", "m", 0.1, 0.0, 1.0, fixed=True, value=0.1, ci_lower=0.1, ci_upper=0.1),
+        Unknown("state", "x", "m", 1.0, -5.0, float("inf"), fixed=False, value=1.0, std=2.4e-4,
+                rel_std_percent=0.024, ci_lower=0.9995, ci_upper=1.0005),
+        Unknown("state", "v", "m/s", 0.0, -5.0, 5.0, fixed=True, value=0.0, ci_lower=0.0,
+                ci_upper=0.0),
+        Unknown("delay", "position", "s", 0.02, -0.1, 0.1, fixed=False, value=0.1, at_bound=True,
+                ci_lower=0.0, ci_upper=0.0),
+        Unknown("offset", "position", "m", 0.05, -1.0, 1.0, fixed=False, value=0.05, std=6e-5,
+                rel_std_percent=0.12, ci_lower=0.04988, ci_upper=0.05012),
     ]
     names = ("x", "k", "c", "offset(position)")
     corr = np.array([[1.0, -0.39, 0.75, -0.01], [-0.39, 1.0, -0.15, 0.19],
@@ -79,6 +81,10 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
     cov = corr * np.outer(std, std)
     outputs = (OutputNorms("position", "m", True, 381, 100.0, 66.5, 3.5, 0.665, 0.035),
                OutputNorms("spring_force", "N", False, 401, 100.0, 210.0, 13.0, 2.1, 0.13))
+    tau = np.arange(381) * 0.01 + 0.2
+    raw = 0.001 * np.sin(37 * tau)
+    residuals = (OutputResiduals("position", "m", True, 100.0, tau, raw, raw / 0.01),
+                 OutputResiduals("spring_force", "N", False, 100.0, tau, 10 * raw, 10 * raw))
     traj = None
     if with_trajectory:
         t = np.linspace(0.0, 4.0, n_samples)
@@ -95,8 +101,9 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
         message="converged: it's the 'KKT' measure", converged=True, iterations=5,
         objective=15.1, chi2=30.2, n_residuals=381, n_estimated=4, dof=377,
         variance_factor=None, variance_factor_applied=False, goodness_of_fit=None,
-        confidence_level=0.95, estimates=tuple(est), covariance_names=names, covariance=cov,
+        confidence_level=0.95, unknowns=tuple(est), covariance_names=names, covariance=cov,
         correlation=corr, null_directions=(("k", "c"),), outputs=outputs, trajectory=traj,
+        residuals=residuals,
         history=(), options={"kkt_tol": 1e-6, "max_iter": 100, "levenberg": 0.0,
                              "integrator_tol": 1e-8})
 
@@ -104,8 +111,8 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
 def with_estimate(result, label: str, **changes):
     """``result`` with one estimate changed."""
     estimates = tuple(replace(e, **changes) if e.label == label else e
-                      for e in result.estimates)
-    return replace(result, estimates=estimates)
+                      for e in result.unknowns)
+    return replace(result, unknowns=estimates)
 
 
 def with_norm(result, name: str, **changes):

@@ -139,7 +139,7 @@ def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
     result = fit_problem(problem, FitOptions())
     assert result.converged, result.message
     est = {e.name if e.kind == "param" else f"{e.kind}({e.name})": e
-           for e in result.estimates if not e.fixed}
+           for e in result.unknowns if not e.fixed}
     assert set(est) == {"p_d_ss", "p_J_wh", "p_m_car", "delay(z_v_wh)"}
     for name in guesses:
         assert est[name].value == pytest.approx(drive.TRUE_PARAMS[name], rel=1e-4), name

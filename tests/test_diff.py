@@ -45,7 +45,7 @@ def test_equal_results_in_both_formats(tmp_path, capsys, base):
 
 
 def test_slightly_different_within_and_beyond_tolerance(tmp_path, capsys, base):
-    changed = with_estimate(base, "k", value=base.estimate("k").value * (1 + 1e-9))
+    changed = with_estimate(base, "k", value=base.unknown("k").value * (1 + 1e-9))
     a, b = _write(tmp_path, "a.yaml", base), _write(tmp_path, "b.m", changed)
     status, out, _ = _diff(capsys, a, b)
     assert (status, out.strip()) == (0, "all 30 quantities agree (rtol 1e-06, atol 1e-12)")
@@ -89,7 +89,7 @@ def test_very_different_results_list_every_difference(tmp_path, capsys, base):
 def test_missing_estimate_and_changed_status(tmp_path, capsys, base):
     from dataclasses import replace
 
-    fewer = replace(base, estimates=base.estimates[1:], status="max_iterations",
+    fewer = replace(base, unknowns=base.unknowns[1:], status="max_iterations",
                     converged=False)
     a, b = _write(tmp_path, "a.yaml", base), _write(tmp_path, "b.yaml", fewer)
     status, out, _ = _diff(capsys, a, b)

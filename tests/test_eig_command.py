@@ -137,7 +137,6 @@ def test_yaml_is_deterministic_and_goes_to_output_dir(project, tmp_path):
 def test_from_fit_uses_the_restart_parameters(project):
     # a restart file as the fit writes it, with w0 doubled: the frequency doubles
     from qfit.bind import bind
-    from qfit.fit.driver import unknown_labels
     from qfit.fit.problem import build_problem
     from qfit.project import load_project
 
@@ -153,7 +152,7 @@ def test_from_fit_uses_the_restart_parameters(project):
     v = -0.1 * np.exp(-a * t) * (w ** 2 / wd) * np.sin(wd * t)
     y = np.exp(-K * t)
     restart = {"format": "qfit-restart-1", "project": project.name,
-               "unknowns": unknown_labels(problem), "node_times": [float(n) for n in nodes],
+               "unknowns": problem.labels, "node_times": [float(n) for n in nodes],
                "nodes": np.hstack([x, v, y]).tolist(), "q": [w, ZETA, K]}
     (project.parent / "lin.restart.json").write_text(json.dumps(restart))
     status, text = run_eig(project, "--times", 3, "--from-fit")

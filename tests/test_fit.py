@@ -21,11 +21,34 @@ def test_exact_data_recovers_truth_with_delay_and_offset(tmp_path):
     truth = {"k": 4, "c": 0.3, "d": 0.1, "x": 1.0, "delay(position)": 0.02,
              "offset(position)": 0.05}
     for label, value in truth.items():
-        est = result.estimate(label)
+        est = result.unknown(label)
         assert not est.fixed
         assert abs(est.value - value) <= 1e-6 * abs(value), (label, est.value)
-    assert result.estimate("v").fixed and result.estimate("v").value == 0.0
-    assert result.estimate("delay(spring_force)").fixed
+    assert result.unknown("v").fixed and result.unknown("v").value == 0.0
+    assert result.unknown("delay(spring_force)").fixed
+
+
+def test_the_result_holds_the_fitted_residuals(tmp_path):
+    """The residuals in the result are the objective's: the used output's weighted
+    residuals sum to chi2, the unused output (spring_force) is reported at its
+    samples too, and the norms are theirs."""
+    make_data(tmp_path, oscillator_text(), noise=0.01, seed=1)
+    (tmp_path / "fit.qfp").write_text(oscillator_text(k=3.5, c=0.4))
+    result = fit_project(tmp_path / "fit.qfp")
+    position, force = result.residuals
+    assert (position.name, position.used, force.name, force.used) == \
+        ("position", True, "spring_force", False)
+    assert position.weighted @ position.weighted == pytest.approx(result.chi2, rel=1e-12)
+    assert 2 * result.objective == pytest.approx(result.chi2, rel=1e-12)  # no priors
+    np.testing.assert_allclose(position.weighted, position.raw / 0.01, rtol=1e-15)  # f = 0
+    delay = result.unknown("delay(position)").value
+    tau = position.time - delay
+    np.testing.assert_allclose(tau / 0.01, np.rint(tau / 0.01), atol=1e-6)  # at the samples
+    assert len(force.time) == 1001 and result.n_residuals == len(position.time)
+    for res, norms in zip(result.residuals, result.outputs):
+        assert norms.n == len(res.weighted)
+        assert norms.weighted_l2 == math.sqrt(res.weighted @ res.weighted)
+        assert norms.unweighted_l1 == np.abs(res.raw).sum()
 
 
 def _decay_project(n_samples=21, noise_sigma=0.02, offset_free=True):
@@ -61,8 +84,7 @@ def test_confidence_intervals_are_honest(tmp_path):
     clean = problem.residual_sets[0]
     truth = {"c": 1.0, "k": 1.5, "offset(z_c)": 0.1}
     start = {"c": 1.2, "k": 1.0, "offset(z_c)": 0.0}
-    unknowns = tuple(dataclasses.replace(u, init=start[u.name if u.kind != "offset"
-                                                        else "offset(z_c)"])
+    unknowns = tuple(dataclasses.replace(u, init=start[u.label]) if u.label in start else u
                      for u in problem.unknowns)
     rng = np.random.Generator(np.random.PCG64(20261213))
     hits = {label: 0 for label in truth}
@@ -74,7 +96,7 @@ def test_confidence_intervals_are_honest(tmp_path):
         result = fit_problem(trial, FitOptions(plot_samples=2))
         assert result.converged
         for label, value in truth.items():
-            est = result.estimate(label)
+            est = result.unknown(label)
             hits[label] += est.ci_lower <= value <= est.ci_upper
     coverage = {label: count / runs for label, count in hits.items()}
     assert all(0.92 <= c <= 0.98 for c in coverage.values()), coverage
@@ -106,9 +128,9 @@ def test_weighted_intervals_use_the_sandwich_covariance(tmp_path):
         result = fit_problem(dataclasses.replace(problem, residual_sets=(noisy,)),
                              FitOptions(plot_samples=2))
         for label, value in (("c", 1.0), ("k", 1.5)):
-            est = result.estimate(label)
+            est = result.unknown(label)
             hits[label] += est.ci_lower <= value <= est.ci_upper
-        k = result.estimate("k")
+        k = result.unknown("k")
         z_scores.append((k.value - 1.5) / k.std)
     coverage = {label: count / runs for label, count in hits.items()}
     # Measured over seeds 7-9: coverage 0.96-0.985, std of the z-scores
@@ -159,7 +181,7 @@ def test_delay_of_a_50hz_signal(tmp_path):
     (tmp_path / "fit.qfp").write_text(start)
     result = fit_project(tmp_path / "fit.qfp")
     assert result.converged
-    delay = result.estimate("delay(position)")
+    delay = result.unknown("delay(position)")
     assert delay.std < 0.005
     assert abs(delay.value + 0.031) < 3 * delay.std
 
@@ -169,11 +191,11 @@ def test_unknown_pinned_at_bound_is_reported(tmp_path):
     (tmp_path / "fit.qfp").write_text(oscillator_text(c=0.15, c_max=0.2, k=3.8))
     result = fit_project(tmp_path / "fit.qfp")
     assert result.converged
-    c = result.estimate("c")
+    c = result.unknown("c")
     assert c.at_bound and c.value == 0.2 and c.std == 0.0
     assert "c" not in result.covariance_names
     for label in ("k", "d", "x", "delay(position)", "offset(position)"):
-        est = result.estimate(label)
+        est = result.unknown(label)
         assert not est.at_bound and 0 < est.std < math.inf, label
     assert np.all(np.isfinite(result.covariance))
 
@@ -190,13 +212,12 @@ def test_multiple_shooting_succeeds_where_single_shooting_fails(tmp_path):
         results[n] = fit_project(path, max_iter=60)
     single, multiple = results[1], results[40]
     assert multiple.converged
-    assert abs(multiple.estimate("k").value - 4) < 0.01
-    assert abs(single.estimate("k").value - 4) > 1
+    assert abs(multiple.unknown("k").value - 4) < 0.01
+    assert abs(single.unknown("k").value - 4) > 1
     assert single.objective > 1000 * multiple.objective
 
 
 def test_warm_start_converges_in_one_iteration(tmp_path):
-    from qfit.fit.driver import unknown_labels
     from qfit.io.restart import format_restart
 
     make_data(tmp_path, oscillator_text(), noise=0.001, seed=11)
@@ -210,10 +231,10 @@ def test_warm_start_converges_in_one_iteration(tmp_path):
     from qfit.project import load_project
 
     problem = build_problem(bind(load_project(tmp_path / "fit.qfp")))
-    restart = json.loads(format_restart(first, unknown_labels(problem)))
+    restart = json.loads(format_restart(first, problem.labels))
     second = fit_project(tmp_path / "fit.qfp", restart=restart)
     assert second.converged and second.iterations <= 1
-    assert abs(second.estimate("k").value - first.estimate("k").value) < 1e-6
+    assert abs(second.unknown("k").value - first.unknown("k").value) < 1e-6
 
 
 def test_objective_is_smooth_in_the_delay(tmp_path):
@@ -222,13 +243,14 @@ def test_objective_is_smooth_in_the_delay(tmp_path):
     from qfit.bind import bind
     from qfit.fit.problem import build_problem
     from qfit.fit.shooting import Shooting
+    from qfit.fit.start import initial_nodes
     from qfit.project import load_project
 
     make_data(tmp_path, oscillator_text(), noise=0.02, seed=2)
     problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
     shooting = Shooting(problem, rtol=1e-10)
     q0 = problem.q_init
-    s = shooting.initial_nodes(q0)
+    s = initial_nodes(problem, q0, shooting.rtol, shooting.atol)
     column = problem.delay_column[0]
     delays = 0.02 + np.linspace(-0.03, 0.03, 241)
     values = []
@@ -250,6 +272,7 @@ def test_initial_nodes_follow_the_forward_simulation(tmp_path, monkeypatch):
     from qfit.bind import bind
     from qfit.errors import IntegrationError
     from qfit.fit import shooting as shooting_module
+    from qfit.fit.start import initial_nodes
     from qfit.fit.problem import build_problem
     from qfit.project import load_project
 
@@ -257,7 +280,7 @@ def test_initial_nodes_follow_the_forward_simulation(tmp_path, monkeypatch):
     problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
     shooting = shooting_module.Shooting(problem, rtol=1e-8)
     q0 = problem.q_init
-    nodes = shooting.initial_nodes(q0)
+    nodes = initial_nodes(problem, q0, shooting.rtol, shooting.atol)
     exact = np.empty_like(nodes)
     exact[0] = problem.s0_init
     for k in range(len(problem.nodes) - 1):   # sequential at 1e-12
@@ -278,7 +301,7 @@ def test_initial_nodes_follow_the_forward_simulation(tmp_path, monkeypatch):
         return real(model, t0, t1, x0, p, **options)
 
     monkeypatch.setattr(qfit.integrate, "integrate", failing)
-    fallback = shooting.initial_nodes(q0)
+    fallback = initial_nodes(problem, q0, shooting.rtol, shooting.atol)
     assert calls[0] == (0.0, 10.0) and len(calls) == 11
     np.testing.assert_array_equal(fallback[4], fallback[3])   # [3, 4] failed: restart
     assert np.max(np.abs(fallback[:4] - exact[:4])) < 1e-4
@@ -292,13 +315,14 @@ def test_result_trajectory_reuses_the_last_linearization(tmp_path):
     from qfit.fit.driver import plot_times
     from qfit.fit.problem import build_problem
     from qfit.fit.shooting import Shooting
+    from qfit.fit.start import initial_nodes
     from qfit.project import load_project
 
     make_data(tmp_path, oscillator_text(), noise=0.0, seed=0)
     problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
     shooting = Shooting(problem)
     q = problem.q_init
-    s = shooting.initial_nodes(q)
+    s = initial_nodes(problem, q, shooting.rtol, shooting.atol)
     shooting.linearize(s, q)
     reused = shooting.solution_at(s, q)
     assert reused is shooting.last_solution
@@ -318,9 +342,9 @@ def test_priors_pull_towards_the_initial_value(tmp_path):
     strong = oscillator_text(k=3.0).replace("0.1 3.0 100 inf 1 n", "0.1 3.0 100 1e-6 1 n")
     (tmp_path / "fit.qfp").write_text(strong)
     result = fit_project(tmp_path / "fit.qfp")
-    assert abs(result.estimate("k").value - 3.0) < 1e-4
+    assert abs(result.unknown("k").value - 3.0) < 1e-4
     (tmp_path / "fit.qfp").write_text(oscillator_text(k=3.0))
-    assert abs(fit_project(tmp_path / "fit.qfp").estimate("k").value - 4.0) < 0.01
+    assert abs(fit_project(tmp_path / "fit.qfp").unknown("k").value - 4.0) < 0.01
 
 
 def test_controls_drive_the_model(tmp_path):
@@ -348,5 +372,5 @@ outputs: 1
     (tmp_path / "fit.qfp").write_text(text.format(k=1.0, b=1.0))
     result = fit_project(tmp_path / "fit.qfp", kkt_tol=1e-10, rtol=1e-11)
     assert result.converged
-    assert abs(result.estimate("k").value - 2.0) < 1e-6
-    assert abs(result.estimate("b").value - 1.5) < 1e-6
+    assert abs(result.unknown("k").value - 2.0) < 1e-6
+    assert abs(result.unknown("b").value - 1.5) < 1e-6

@@ -34,10 +34,10 @@ def test_deps_lists_project_data_and_model_files(tmp_path, capsys, monkeypatch):
     Path("sub/p.qfp").write_text(text)
     status, out = _deps(capsys, "sub/p.qfp")
     assert status == 0
-    assert out == ("sub/p.m sub/p.plot sub/p.yaml: sub/p.qfp sub/data/u.txt sub/data/x.txt \\\n"
-                   " sub/data/f.txt sub/models/my_osc.py\n")
+    assert out == ("sub/p.m sub/p.plot sub/p.yaml sub/p.residuals: sub/p.qfp sub/data/u.txt \\\n"
+                   " sub/data/x.txt sub/data/f.txt sub/models/my_osc.py\n")
     status, out = _deps(capsys, "sub/p.qfp", "-o", "res", "-P")
-    assert out.splitlines()[0].startswith("res/p.m res/p.plot res/p.yaml: sub/p.qfp ")
+    assert out.splitlines()[0].startswith("res/p.m res/p.plot res/p.yaml res/p.residuals: sub/p.qfp")
     assert re.findall(r"^(\S.*):$", out, re.M) == ["sub/data/u.txt", "sub/data/x.txt",
                                                    "sub/data/f.txt", "sub/models/my_osc.py"]
     status, out = _deps(capsys, tmp_path / "sub/p.qfp")  # absolute in, absolute out
@@ -58,7 +58,7 @@ def test_deps_file_is_a_target_and_written_atomically(tmp_path, capsys):
     assert status == 0 and out == ""
     rule = depfile.read_text()
     assert rule.split(":")[0].split() == [str(tmp_path / "out" / n)
-                                          for n in ("p.m", "p.plot", "p.yaml", "p.d")]
+                                          for n in ("p.m", "p.plot", "p.yaml", "p.residuals", "p.d")]
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["p.d"]  # no temp file left
 
 
@@ -113,9 +113,10 @@ def test_makefile_batch_fits_and_refits_only_what_changed(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     assert _fits(done) == ["alpha", "beta"]
     for stem in ("alpha", "beta"):
-        for suffix in (".m", ".plot", ".yaml", ".d"):
+        for suffix in (".m", ".plot", ".yaml", ".residuals", ".d"):
             assert (results / f"{stem}{suffix}").is_file()
-    assert "results/alpha.m results/alpha.plot results/alpha.yaml results/alpha.d:" in \
+    assert ("results/alpha.m results/alpha.plot results/alpha.yaml results/alpha.residuals "
+            "results/alpha.d:") in \
         (results / "alpha.d").read_text()
 
     done = _make(tmp_path)
@@ -129,7 +130,8 @@ def test_makefile_batch_fits_and_refits_only_what_changed(tmp_path):
     assert _fits(done) == ["alpha"]
     after = {p.name: p.stat().st_mtime_ns for p in results.iterdir()}
     changed = sorted(name for name in before if after[name] != before[name])
-    assert changed == ["alpha.d", "alpha.m", "alpha.plot", "alpha.restart.json", "alpha.yaml"]
+    assert changed == ["alpha.d", "alpha.m", "alpha.plot", "alpha.residuals", "alpha.restart.json",
+                       "alpha.yaml"]
 
     # a fit that does not converge (exit 3): make deletes all of its results, so they
     # are not taken as up to date, and the next make fits again (the data file of an

@@ -56,48 +56,36 @@ def test_plot_fit_draws_into_a_given_axes():
     assert plot.plot_fit(result).get_ylabel() == "position [m]"  # a new figure
 
 
-class _Series:
-    def __init__(self, values, sample_time):
-        self.values = np.asarray(values, dtype=float)
-        self.sample_time = sample_time
-        self.n_samples = len(values)
-
-
-def test_weighted_residuals_at_samples_and_from_the_trajectory():
-    from qfit.project import parse_project
-    from resultkit import PROJECT
+def test_residual_file_round_trip(tmp_path):
+    from qfit.io.residuals import read_residuals, write_residuals
 
     result = synthetic_result()
-    project = parse_project(PROJECT.format(k=4, c=0.3, data="data", f=0), "osc.qfp",
-                            check_files=False)
-    t = np.arange(401) * 0.01
-    values = np.cos(2 * t) * np.exp(-0.15 * t) - 0.05 + 0.002  # observations, offset 0.05
-    series = [_Series(values, 0.01), None]
-    pos, force = plot.weighted_residuals(result, project, series)
-    # delay 0.1 (at its upper bound): samples with tau + d inside [0, 4] for every delay in
-    # [-0.1, 0.1] are used, tau in [0.1, 3.9]
-    assert pos.at_samples and not force.at_samples
-    assert pos.time[0] == pytest.approx(0.2) and pos.time[-1] == pytest.approx(4.0)
-    z = np.interp(pos.time, result.trajectory.time, result.trajectory.outputs[0])
-    tau = pos.time - 0.1
-    xi = np.interp(tau, t, values)
-    np.testing.assert_allclose(pos.values, (z - xi - 0.05) / 0.01, atol=1e-9)
-    obs = result.trajectory.observed[1]
-    np.testing.assert_allclose(force.values,
-                               ((result.trajectory.outputs[1] - obs) / 0.01)[np.isfinite(obs)])
+    write_residuals(result, tmp_path / "osc.residuals")
+    again = read_residuals(tmp_path / "osc.residuals")
+    assert [(r.name, r.unit, r.used, r.sample_rate) for r in again] == \
+        [("position", "m", True, 100.0), ("spring_force", "N", False, 100.0)]
+    for before, after in zip(result.residuals, again):
+        for field in ("time", "raw", "weighted"):
+            np.testing.assert_allclose(getattr(after, field), getattr(before, field), rtol=1e-11)
+    (tmp_path / "bad.residuals").write_text("# outputs: 0:a[m](used,100.0Hz)\n0 1 2\n")
+    from qfit.io.residuals import ResidualFileError
+
+    with pytest.raises(ResidualFileError, match="expected 4 columns, found 3"):
+        read_residuals(tmp_path / "bad.residuals")
 
 
 def test_residual_figure_one_axes_per_output():
     result = synthetic_result()
-    residuals = plot.weighted_residuals(result)
-    fig = plot.figure_residuals(result, residuals)
+    fig = plot.figure_residuals(result)
     axes = fig.get_axes()
     assert len(axes) == 2
-    for ax, res in zip(axes, residuals):
+    for ax, res in zip(axes, result.residuals):
         (line,) = _data_lines(ax)
-        np.testing.assert_array_equal(line.get_ydata(), res.values)
+        np.testing.assert_array_equal(line.get_xdata(), res.time)
+        np.testing.assert_array_equal(line.get_ydata(), res.weighted)
         assert ax.get_ylabel() == "weighted residual"
     assert axes[0].get_title().startswith("position   RMS")
+    assert axes[1].get_title().startswith("spring_force (not fitted)   RMS")
     assert axes[1].get_xlabel() == "time [s]"
 
 
@@ -212,32 +200,37 @@ def test_eigenvalues_older_than_the_fit_are_not_plotted(fitted, capsys):
 
 
 def test_plot_residuals_match_the_fit_norms(fitted):
-    """The residual figure shows the residuals the fit's norms were computed from."""
-    from qfit.data import load_series
-    from qfit.io.summary import read_summary, result_from_summary
-    from qfit.project import load_project
+    """The residual file holds the residuals the fit's norms were computed from."""
+    from qfit.io.residuals import read_residuals
+    from qfit.io.summary import read_summary
 
     folder = fitted.parent
-    project = load_project(fitted)
-    result = result_from_summary(read_summary(folder / "osc.yaml"),
-                                 plot.read_trajectory(folder / "osc.plot"))
-    series = [load_series(project.resolve(o.file), o.sample_time, o.smooth)
-              for o in project.outputs]
-    for res, norms in zip(plot.weighted_residuals(result, project, series), result.outputs):
-        assert len(res.values) == norms.n
-        assert np.sqrt(res.values @ res.values) == pytest.approx(norms.weighted_l2, rel=1e-3)
+    norms = read_summary(folder / "osc.yaml")["outputs"]
+    residuals = read_residuals(folder / "osc.residuals")
+    assert [r.name for r in residuals] == list(norms)
+    for res in residuals:
+        expected = norms[res.name]
+        assert len(res.weighted) == expected["n"]
+        assert np.sqrt(res.weighted @ res.weighted) == pytest.approx(expected["weighted_l2"],
+                                                                     rel=1e-10)
+        assert np.abs(res.raw).sum() == pytest.approx(expected["unweighted_l1"], rel=1e-10)
 
 
 def test_plot_from_the_m_file_and_errors(fitted, tmp_path, capsys):
     import shutil
 
-    for name in ("osc.qfp", "osc.m", "osc.plot"):
+    for name in ("osc.qfp", "osc.m", "osc.plot", "osc.residuals"):
         shutil.copy(fitted.parent / name, tmp_path / name)
     shutil.copytree(fitted.parent / "data", tmp_path / "data")
     assert main(["plot", "-q", str(tmp_path / "osc.qfp")]) == 0  # no .yaml: reads the .m
     assert (tmp_path / "osc.correlation.png").exists()
     assert main(["plot", "-q", str(tmp_path / "osc.qfp"), "--window", "5:6"]) == 2
     assert "outside the horizon" in capsys.readouterr().err
+    (tmp_path / "osc.residuals").write_text("# qfit residuals\n")
+    assert main(["plot", str(tmp_path / "osc.qfp")]) == 2
+    assert capsys.readouterr().err == (f"qfit: error: {tmp_path / 'osc.residuals'}: not a qfit "
+                                       f"residual file (no '# outputs:' header); run 'qfit "
+                                       f"{tmp_path / 'osc.qfp'}' again\n")
     (tmp_path / "osc.plot").unlink()
     assert main(["plot", str(tmp_path / "osc.qfp")]) == 2
     assert "run 'qfit" in capsys.readouterr().err

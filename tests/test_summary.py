@@ -154,8 +154,8 @@ def test_synthetic_round_trips_through_both_formats():
     assert from_m["null_directions"] == [["k", "c"]]
     # and back to a FitResult (what qfit plot uses)
     again = result_from_summary(expected)
-    assert again.estimate("k").value == result.estimate("k").value
-    assert again.estimate("delay(position)").at_bound is True
+    assert again.unknown("k").value == result.unknown("k").value
+    assert again.unknown("delay(position)").at_bound is True
     assert again.covariance_names == result.covariance_names
     assert (again.correlation == result.correlation).all()
     assert format_summary(again) == format_summary(result)
@@ -277,7 +277,7 @@ def test_writer_matches_pyyaml_on_fit_results(fitted, tmp_path):
                   message="it's \"odd\": 100% (ok)\n#2 - x\ttab ünïcødé",
                   objective=math.nan, chi2=math.inf, confidence_level=1e16,
                   estimates=tuple(replace(e, unit=u) for e, u in
-                                  zip(result.estimates, ["1/min", "mol/l", "N m", "", "~",
+                                  zip(result.unknowns, ["1/min", "mol/l", "N m", "", "~",
                                                          "null", "- m"])))
     for r in (result, empty, one, odd):
         text = format_summary(r)

@@ -67,9 +67,9 @@ def classify(stack):
             return "integration"
         if sub.startswith("models/"):
             return "integration (model rhs/output)"
+        if sub in ("fit/start.py", "fit/simulation.py"):
+            return "integration"
         if sub == "fit/shooting.py":
-            if func == "initial_nodes":
-                return "integration"
             return "residual assembly"
         if sub == "fit/condensing.py":
             return "condensing"

@@ -31,7 +31,6 @@ import numpy as np
 
 def build_spec(project_path: Path, model_key: str, tol: float) -> dict:
     from qfit.bind import bind
-    from qfit.fit.driver import unknown_labels
     from qfit.fit.problem import build_problem
     from qfit.project import load_project
 
@@ -71,13 +70,13 @@ def build_spec(project_path: Path, model_key: str, tol: float) -> dict:
             offset=dict(init=geo.offset_init, lower=geo.offset_min, upper=geo.offset_max,
                         scale=scale_of.get(("offset", row.name), 1.0),
                         free=not geo.offset_fix)))
-    priors = [u.name for u in problem.unknowns if math.isfinite(u.sigma)]
+    priors = [u.name for u in problem.estimated if math.isfinite(u.sigma)]
     if priors:
         raise SystemExit(f"{project_path.name}: priors ({', '.join(priors)}) are not "
                          "implemented in the peer scripts")
     return dict(problem=project_path.stem, model=model_key, tol=tol,
                 nodes=problem.nodes.tolist(), states=states, params=params,
-                controls=controls, outputs=outputs, unknowns=unknown_labels(problem))
+                controls=controls, outputs=outputs, unknowns=problem.labels)
 
 
 def write_spec(spec: dict, path: Path) -> Path:

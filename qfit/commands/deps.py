@@ -75,8 +75,7 @@ def targets(project_path: Path, output_dir: str | None) -> list[Path]:
     from qfit.commands.fit import result_paths
 
     paths = result_paths(project_path, output_dir)
-    folder = paths["m"].parent
-    return [paths["m"], paths["plot"], folder / f"{project_path.stem}.yaml"]
+    return [paths["m"], paths["plot"], paths["yaml"], paths["residuals"]]
 
 
 def _wrap(head: str, words: list[str]) -> str:

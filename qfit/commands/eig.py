@@ -69,31 +69,22 @@ def _check_options(args) -> None:
 
 
 def _states_along(problem, times, rtol, restart=None):
+    """(x (nx, N), p (np,)) along the simulated or fitted trajectory."""
     import numpy as np
 
-    """(x (nx, N), p (np,)) along the simulated or fitted trajectory."""
-    from qfit.integrate import integrate
+    from qfit.fit.simulation import integrate_intervals, interval_of, simulate_horizon
+    from qfit.fit.start import restart_point
 
-    nodes = problem.nodes
     if restart is None:
         p = problem.p_init
-        sol = integrate(problem.model, nodes[:1], nodes[-1:], problem.s0_init[:, None],
-                        p[:, None], control=problem.control, rtol=rtol, atol=rtol)
+        sol = simulate_horizon(problem, problem.s0_init, p, rtol=rtol, atol=rtol)
         k = np.zeros(times.size, dtype=np.int64)
     else:
-        from qfit.fit.driver import _check_restart
-
-        s, q = _check_restart(problem, restart)
+        s, q = restart_point(problem, restart)
         p = problem.params(q)
-        m = len(nodes) - 1
-        sol = integrate(problem.model, nodes[:-1], nodes[1:], np.ascontiguousarray(s[:-1].T),
-                        np.repeat(p[:, None], m, axis=1), control=problem.control,
-                        rtol=rtol, atol=rtol)
-        k = np.clip(np.searchsorted(nodes, times, side="right") - 1, 0, m - 1)
-    x = sol.states(times, k)
-    if isinstance(x, tuple):
-        x = x[0]
-    return np.asarray(x, dtype=float), p
+        sol = integrate_intervals(problem, s, p, rtol=rtol, atol=rtol)
+        k = interval_of(problem.nodes, times)
+    return np.asarray(sol.states(times, k), dtype=float), p
 
 
 def analyse(bound, times, rtol=1e-8, restart=None, gap=1.3):

@@ -41,7 +41,8 @@ def result_paths(project_path: Path, output_dir: str | None) -> dict[str, Path]:
     folder = Path(output_dir) if output_dir else project_path.parent
     stem = project_path.stem
     return {"m": folder / f"{stem}.m", "plot": folder / f"{stem}.plot",
-            "yaml": folder / f"{stem}.yaml", "restart": folder / f"{stem}.restart.json"}
+            "yaml": folder / f"{stem}.yaml", "residuals": folder / f"{stem}.residuals",
+            "restart": folder / f"{stem}.restart.json"}
 
 
 def check_options(args) -> None:
@@ -78,7 +79,7 @@ VERBOSE_HEADER = "         kkt  merit wt.  failed"
 
 
 def format_estimates(result) -> str:
-    rows = [e for e in result.estimates if not e.fixed]
+    rows = [e for e in result.unknowns if not e.fixed]
     if not rows:
         return "no free unknowns"
     width = max(len(e.label) for e in rows)
@@ -116,10 +117,11 @@ def format_norms(result) -> str:
 
 
 def run(args, progress_factory) -> int:
-    from qfit.fit.driver import FitOptions, fit_problem, unknown_labels
+    from qfit.fit.driver import FitOptions, fit_problem
     from qfit.fit.problem import build_problem
     from qfit.io.matlab import write_matlab
     from qfit.io.plotfile import write_plot
+    from qfit.io.residuals import write_residuals
     from qfit.io.restart import read_restart, write_restart
     from qfit.io.summary import write_summary
     from qfit.commands.plot import plot_after_fit, wants_plot
@@ -148,10 +150,11 @@ def run(args, progress_factory) -> int:
     write_matlab(result, paths["m"])
     write_summary(result, paths["yaml"])
     write_plot(result, paths["plot"])
-    write_restart(result, unknown_labels(problem), paths["restart"])
+    write_residuals(result, paths["residuals"])
+    write_restart(result, problem.labels, paths["restart"])
     figures = []
     if wants_plot(args):
-        figures = plot_after_fit(args, result, project, bound, paths)
+        figures = plot_after_fit(args, result, paths)
     if not args.quiet:
         out.write(f"\n{result.message}\n")
         vf = ("undefined" if result.variance_factor is None
@@ -167,7 +170,7 @@ def run(args, progress_factory) -> int:
     if args.residuals:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:
-        written = [paths["m"], paths["yaml"], paths["plot"], *figures]
+        written = [paths["m"], paths["yaml"], paths["plot"], paths["residuals"], *figures]
         out.write(f"\nwrote {', '.join(str(p) for p in written)}\n")
     if not result.converged:
         sys.stderr.write(f"qfit: {result.message}\n")

@@ -1,12 +1,11 @@
 """``qfit plot project.qfp``: figures of the last fit, without refitting.
 
 Reads the fit's results beside the project (or in ``-o DIR``): the
-trajectory ``PROJECT.plot`` and the summary ``PROJECT.yaml`` (or, if there is
-none, ``PROJECT.m``), plus ``PROJECT.eig.yaml`` when ``qfit eig`` has run
-since the fit (an older one describes an earlier fit: a warning, no figure).
-The project file gives names, units, sigma and curvature factors; the
-measurement files (through the data cache) give the weighted residuals at
-the samples.  Writes ``PROJECT.outputs.png``, ``PROJECT.residuals.png``,
+trajectory ``PROJECT.plot``, the residuals ``PROJECT.residuals`` and the
+summary ``PROJECT.yaml`` (or, if there is none, ``PROJECT.m``), plus
+``PROJECT.eig.yaml`` when ``qfit eig`` has run since the fit (an older one
+describes an earlier fit: a warning, no figure).  Nothing is recomputed: the
+residual figure shows the residuals the fit computed.  Writes ``PROJECT.outputs.png``, ``PROJECT.residuals.png``,
 ``PROJECT.correlation.png`` and ``PROJECT.eig.png`` (see :mod:`qfit.plot`).
 
 The fit's ``--plot`` option uses the same code (:func:`plot_after_fit`).
@@ -87,23 +86,6 @@ def wants_plot(args) -> bool:
                 or getattr(args, "plot_format", None))
 
 
-def _series(project, force: bool):
-    """Measurements per output (None where a file cannot be read: the residual
-    plot then falls back to the trajectory)."""
-    from qfit.data import load_series
-    from qfit.errors import QfitError
-
-    out = []
-    for row in project.outputs:
-        try:
-            out.append(load_series(project.resolve(row.file), row.sample_time, row.smooth,
-                                   force=force))
-        except (OSError, QfitError) as exc:
-            log.warning(f"output '{row.name}': residuals from the trajectory ({exc})")
-            out.append(None)
-    return out
-
-
 def _eig(folder: Path, stem: str, results: Path):
     """The eigenvalues of ``qfit eig`` if they are not older than the fit
     ``results`` (an older file describes an earlier fit or start)."""
@@ -127,7 +109,7 @@ def _check_windows(windows, trajectory) -> None:
                               f"{t0:g} .. {t1:g} s")
 
 
-def plot_after_fit(args, result, project, bound, paths) -> list[Path]:
+def plot_after_fit(args, result, paths) -> list[Path]:
     """Figures of a fit that has just run (``qfit fit --plot``)."""
     from qfit.plot import write_figures
 
@@ -140,33 +122,36 @@ def plot_after_fit(args, result, project, bound, paths) -> list[Path]:
             windows.append(w)
         except OptionError as exc:
             log.warning(f"{exc}; not plotted")
-    return write_figures(result, folder, stem, project=project, series=list(bound.outputs),
-                         windows=windows, fmt=args.plot_format or "png",
+    return write_figures(result, folder, stem, windows=windows, fmt=args.plot_format or "png",
                          eig=_eig(folder, stem, paths["m"]))
 
 
 def run(args, progress_factory):
+    from dataclasses import replace
+
     from qfit.commands.fit import result_paths
+    from qfit.io.residuals import ResidualFileError, read_residuals
     from qfit.io.summary import read_summary, result_from_summary
-    from qfit.project import load_project
 
     project_path = Path(args.project)
-    project = load_project(project_path, check_files=False)
     paths = result_paths(project_path, args.output_dir)
     folder, stem = paths["m"].parent, paths["m"].stem
-    summary_path = folder / f"{stem}.yaml"
-    if not summary_path.is_file():
-        summary_path = paths["m"]
-    if not summary_path.is_file() or not paths["plot"].is_file():
-        raise OptionError(f"no results of a fit in {folder} ({stem}.yaml or {stem}.m, and "
-                          f"{stem}.plot); run 'qfit {project_path}' first")
+    summary_path = paths["yaml"] if paths["yaml"].is_file() else paths["m"]
+    needed = (summary_path, paths["plot"], paths["residuals"])
+    if not all(p.is_file() for p in needed):
+        raise OptionError(f"no results of a fit in {folder} ({stem}.yaml or {stem}.m, "
+                          f"{stem}.plot and {stem}.residuals); run 'qfit {project_path}' first")
+    from qfit.errors import QfitError
     from qfit.plot import read_trajectory, write_figures
 
     trajectory = read_trajectory(paths["plot"])
     result = result_from_summary(read_summary(summary_path), trajectory, summary_path)
+    try:
+        result = replace(result, residuals=read_residuals(paths["residuals"]))
+    except ResidualFileError as exc:
+        raise QfitError(f"{exc}; run 'qfit {project_path}' again") from None
     _check_windows(args.window, trajectory)
-    written = write_figures(result, folder, stem, project=project,
-                            series=_series(project, args.force), windows=args.window,
+    written = write_figures(result, folder, stem, windows=args.window,
                             fmt=args.plot_format or "png", eig=_eig(folder, stem, summary_path),
                             dpi=args.dpi)
     return 0, "wrote " + ", ".join(str(p) for p in written)

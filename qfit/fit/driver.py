@@ -1,9 +1,10 @@
 """Run a fit end to end: Problem -> Gauss–Newton -> statistics -> FitResult.
 
-Start: nodes from a forward simulation with the initial guesses
-(:meth:`Shooting.initial_nodes`), or, for a warm start, the nodes and global
-unknowns of a previous solution (the restart file written beside the
-results; its layout must match the project's unknowns).
+The start (:mod:`qfit.fit.start`) is a forward simulation with the initial
+guesses or, for a warm start, a previous solution.  At the solution the
+unknown records get their estimates and statistics, and the residuals of
+every output with data are evaluated once, as the objective defines them;
+the norms and the result files read those.
 """
 
 from __future__ import annotations
@@ -13,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from qfit import __version__
-from qfit.errors import QfitError
 from qfit.fit.problem import Problem
-from qfit.fit.result import (Estimate, FitResult, IterationRecord, OutputNorms, Trajectory)
+from qfit.fit.result import FitResult, IterationRecord, Trajectory
 from qfit.fit.shooting import Shooting
+from qfit.fit.unknowns import Unknown
 
 #: samples per shooting interval in the .plot trajectory (seed A.4.2)
 PLOT_SAMPLES_PER_INTERVAL = 1000
@@ -35,22 +36,18 @@ class FitOptions:
                 "levenberg": self.levenberg, "integrator_tol": self.rtol}
 
 
-def unknown_labels(problem: Problem) -> list[str]:
-    return [u.name if u.kind in ("state", "param") else f"{u.kind}({u.name})"
-            for u in problem.unknowns]
-
-
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
                 on_iteration=None) -> FitResult:
     from qfit.fit.gauss_newton import solve
+    from qfit.fit.start import initial_nodes, restart_point
     from qfit.fit.stats import statistics_of
 
     shooting = Shooting(problem, rtol=options.rtol)
     if restart is not None:
-        s_init, q_init = _check_restart(problem, restart)
+        s_init, q_init = restart_point(problem, restart)
     else:
         q_init = problem.q_init
-        s_init = shooting.initial_nodes(q_init)
+        s_init = initial_nodes(problem, q_init, shooting.rtol, shooting.atol)
     history = []
 
     def record(info):
@@ -63,11 +60,10 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
                    problem.y_lower, problem.y_upper, problem.s_scale, problem.q_scale,
                    kkt_tol=options.kkt_tol, max_iter=options.max_iter,
                    levenberg=options.levenberg, on_iteration=record)
-    labels = unknown_labels(problem)
+    labels = problem.labels
     stats = statistics_of(result, labels)
-    estimates = _estimates(problem, result, stats)
     keep = np.flatnonzero(stats.identifiable)
-    norms = _output_norms(problem, shooting, result)
+    residuals = shooting.output_residuals(result.s, result.q)
     trajectory = _trajectory(problem, shooting, result.s, result.q, options.plot_samples)
     return FitResult(
         project=problem.project.path.name, model=problem.project.model, version=__version__,
@@ -77,82 +73,31 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         dof=stats.dof, variance_factor=stats.variance_factor,
         variance_factor_applied=stats.variance_factor_applied,
         goodness_of_fit=stats.goodness_of_fit, confidence_level=stats.confidence_level,
-        estimates=estimates, covariance_names=tuple(labels[i] for i in keep),
+        unknowns=_fitted_unknowns(problem, result.y, stats), covariance_names=tuple(labels[i] for i in keep),
         covariance=stats.covariance[np.ix_(keep, keep)],
         correlation=stats.correlation[np.ix_(keep, keep)],
-        null_directions=tuple(tuple(n) for n in stats.null_names()), outputs=norms,
+        null_directions=tuple(tuple(n) for n in stats.null_names()),
+        outputs=tuple(r.norms() for r in residuals), residuals=residuals,
         trajectory=trajectory, history=tuple(history),
         options={**options.as_dict(), "warm_start": restart is not None},
         nodes=result.s, node_times=problem.nodes, q=result.q)
 
 
-def _estimates(problem: Problem, result, stats) -> tuple[Estimate, ...]:
-    """Every parameter, initial state, delay and offset; fixed ones flagged."""
-    project = problem.project
-    y = result.y
-    free = {}
-    for i, u in enumerate(problem.unknowns):
-        free[(u.kind, u.name)] = i
+def _fitted_unknowns(problem: Problem, y, stats) -> tuple[Unknown, ...]:
+    """The problem's unknown records with the estimates and statistics of the free ones."""
+    column = {position: i for i, position in enumerate(problem.y_order)}
     out = []
-
-    def make(kind, name, unit, value, init, lo, hi):
-        i = free.get((kind, name))
+    for position, u in enumerate(problem.unknowns):
+        i = column.get(position)
         if i is None:
-            return Estimate(kind, name, unit, float(value), float(init), float(lo), float(hi),
-                            fixed=True, std=0.0, rel_std_percent=0.0, ci_lower=float(value),
-                            ci_upper=float(value))
-        return Estimate(kind, name, unit, float(y[i]), float(init), float(lo), float(hi),
-                        fixed=False, at_bound=bool(stats.at_bound[i]),
-                        identifiable=bool(stats.identifiable[i]), std=float(stats.std_dev[i]),
-                        rel_std_percent=float(stats.rel_std_dev_percent[i]),
-                        ci_lower=float(stats.confidence_lower[i]),
-                        ci_upper=float(stats.confidence_upper[i]))
-
-    p = problem.params(result.q)
-    model_params = list(problem.model.params)
-    for row in project.params:
-        out.append(make("param", row.name, row.unit, p[model_params.index(row.name)], row.init,
-                        row.min, row.max))
-    model_states = list(problem.model.states)
-    for row in project.states:
-        out.append(make("state", row.name, row.unit,
-                        result.s[0, model_states.index(row.name)], row.init, row.min, row.max))
-    delays, offsets = problem.delay_values(result.q), problem.offset_values(result.q)
-    for i, (row, geo) in enumerate(zip(project.outputs, project.geometry)):
-        out.append(make("delay", row.name, "s", delays[i], geo.delay_init, geo.delay_min,
-                        geo.delay_max))
-    for i, (row, geo) in enumerate(zip(project.outputs, project.geometry)):
-        out.append(make("offset", row.name, row.unit, offsets[i], geo.offset_init,
-                        geo.offset_min, geo.offset_max))
+            u = u.kept()
+        else:
+            u = u.estimated(y[i], at_bound=stats.at_bound[i],
+                            identifiable=stats.identifiable[i], std=stats.std_dev[i],
+                            rel_std_percent=stats.rel_std_dev_percent[i],
+                            ci_lower=stats.confidence_lower[i], ci_upper=stats.confidence_upper[i])
+        out.append(u)
     return tuple(out)
-
-
-def _output_norms(problem: Problem, shooting: Shooting, result) -> tuple[OutputNorms, ...]:
-    """Residual norms per output at the solution, for every output with data
-    (unused outputs too: users compare them, as the seed's Tab. 5.5 does)."""
-    from qfit.fit.problem import curvature_weights, residual_samples
-
-    project, bound = problem.project, problem.bound
-    sol = shooting.solution_at(result.s, result.q)
-    delays = problem.delay_values(result.q)
-    offsets = problem.offset_values(result.q)
-    nodes = problem.nodes
-    model_outputs = list(problem.model.outputs)
-    norms = []
-    for i, (row, series) in enumerate(zip(project.outputs, bound.outputs)):
-        index = residual_samples(project, i, series)
-        values = np.asarray(series.values, dtype=float)
-        t = np.clip(index * series.sample_time + delays[i], nodes[0], nodes[-1])
-        k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(nodes) - 2)
-        z = sol.outputs(t, k)[model_outputs.index(row.name)] if len(t) else np.zeros(0)
-        raw = z - values[index] - offsets[i]
-        weighted = raw * curvature_weights(values, row.curvature)[index] / row.sigma
-        norms.append(OutputNorms(
-            name=row.name, unit=row.unit, used=row.use, n=len(index),
-            sample_rate=1.0 / row.sample_time,
-            weighted_l1=float(np.abs(weighted).sum()), weighted_l2=float(np.sqrt(weighted @ weighted)),
-            unweighted_l1=float(np.abs(raw).sum()), unweighted_l2=float(np.sqrt(raw @ raw))))
-    return tuple(norms)
 
 
 def plot_times(nodes: np.ndarray, per_interval: int):
@@ -198,37 +143,3 @@ def _trajectory(problem: Problem, shooting: Shooting, s, q, per_interval: int) -
     t, k = plot_times(problem.nodes, per_interval)
     return trajectory_at(problem.bound, sol, t, k, problem.delay_values(q),
                          problem.offset_values(q))
-
-
-def _check_restart(problem: Problem, restart: dict):
-    """Nodes and q of a restart file that belongs to this project's layout.
-
-    Fixed initial states come from the project, not the file: a changed fixed
-    value must take effect on a warm start."""
-    where = restart.get("path", "the restart file")
-    once = restart.get("advice") or "run without -c/-w once"
-    anew = restart.get("advice") or "run without -c/-w"
-    project = problem.project
-    for key, expected in (("project", project.path.name), ("model", project.model)):
-        if key in restart and restart[key] != expected:
-            raise QfitError(f"{where} belongs to {key} {restart[key]!r}, not {expected!r}; "
-                            f"{once}")
-    try:
-        nodes = np.asarray(restart.get("nodes"), dtype=float)
-        q = np.asarray(restart.get("q"), dtype=float)
-    except (TypeError, ValueError):
-        raise QfitError(f"{where} is damaged (nodes or unknowns are not numbers); "
-                        f"{anew}") from None
-    labels = unknown_labels(problem)
-    expected_shape = (len(problem.nodes), problem.model.n_states)
-    if (list(restart.get("unknowns", [])) != labels or nodes.shape != expected_shape
-            or q.shape != (problem.nq,)
-            or list(restart.get("node_times", [])) != [float(x) for x in problem.nodes]):
-        raise QfitError(f"the restart file {where} does not match this "
-                        f"project's unknowns or shooting grid; {once}")
-    if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(q))):
-        raise QfitError(f"{where} is damaged (values that are not finite); {anew}")
-    nodes = nodes.copy()
-    fixed = ~problem.s0_free
-    nodes[0, fixed] = problem.s0_init[fixed]
-    return nodes, q

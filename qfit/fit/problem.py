@@ -69,34 +69,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qfit.bind import BoundProject
+from qfit.fit.unknowns import Unknown
 
 CURVATURE_SIGMA = 5.0
 
 
 @dataclass(frozen=True, eq=False)
 class ResidualSet:
-    """Residual rows of one fitted output."""
+    """Residual rows of one output with data."""
 
     output: int              # project output index
     model_output: int        # index into the model's outputs
+    used: bool               # in the objective (use = y); unused outputs are only reported
     tau: np.ndarray          # measurement times of the residuals
     observed: np.ndarray     # xi at tau
     factor: np.ndarray       # w / sigma per residual
     weight: np.ndarray       # the curvature weight w alone (noise scale of the residual)
-
-
-@dataclass(frozen=True)
-class Unknown:
-    """One component of y = (free s_0, q) for reports."""
-
-    kind: str                # "state", "param", "delay", "offset"
-    name: str                # state/param name, or output name for delay/offset
-    unit: str
-    init: float
-    lower: float
-    upper: float
-    scale: float
-    sigma: float             # prior sigma (inf: no prior)
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,13 +100,19 @@ class Problem:
     offset_outputs: np.ndarray       # project output indices with free offset
     delays: np.ndarray               # (n_outputs,) initial/fixed delays
     offsets: np.ndarray              # (n_outputs,)
-    unknowns: tuple[Unknown, ...]    # y = (free s_0, q)
+    unknowns: tuple[Unknown, ...]    # all, fixed too, in the order of the results
+    y_order: tuple[int, ...]         # y = (free s_0, q) as indices into unknowns
     residual_sets: tuple[ResidualSet, ...]
     control: object = field(repr=False)
 
     @property
     def model(self):
         return self.bound.model
+
+    @property
+    def estimated(self) -> tuple[Unknown, ...]:
+        """The free unknowns in the order of y."""
+        return tuple(self.unknowns[i] for i in self.y_order)
 
     @property
     def project(self):
@@ -134,19 +128,19 @@ class Problem:
 
     @property
     def q_init(self) -> np.ndarray:
-        return np.array([u.init for u in self.unknowns[self.n_s0_free:]])
+        return np.array([u.init for u in self.estimated[self.n_s0_free:]])
 
     @property
     def y_lower(self) -> np.ndarray:
-        return np.array([u.lower for u in self.unknowns])
+        return np.array([u.lower for u in self.estimated])
 
     @property
     def y_upper(self) -> np.ndarray:
-        return np.array([u.upper for u in self.unknowns])
+        return np.array([u.upper for u in self.estimated])
 
     @property
     def q_scale(self) -> np.ndarray:
-        return np.array([u.scale for u in self.unknowns[self.n_s0_free:]])
+        return np.array([u.scale for u in self.estimated[self.n_s0_free:]])
 
     # -- views of q -----------------------------------------------------------
     def params(self, q) -> np.ndarray:
@@ -179,11 +173,17 @@ class Problem:
 
     @property
     def n_residuals(self) -> int:
-        return sum(len(r.tau) for r in self.residual_sets)
+        return sum(len(r.tau) for r in self.fitted_sets)
 
     @property
-    def n_priors(self) -> int:
-        return sum(1 for u in self.unknowns if math.isfinite(u.sigma))
+    def fitted_sets(self) -> tuple[ResidualSet, ...]:
+        """The residual sets of the outputs in the objective."""
+        return tuple(r for r in self.residual_sets if r.used)
+
+    @property
+    def labels(self) -> list[str]:
+        """Labels of the components of y."""
+        return [u.label for u in self.estimated]
 
 
 def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:
@@ -256,6 +256,45 @@ def residual_samples(project, output: int, series) -> np.ndarray:
                              geo.delay_init)
 
 
+def _delay_scale(geo) -> float:
+    """Delays are scaled by their range (10 ms when the range is empty or infinite)."""
+    width = geo.delay_max - geo.delay_min
+    return width if math.isfinite(width) and width > 0 else 0.01
+
+
+def project_unknowns(project) -> tuple[Unknown, ...]:
+    """Every parameter, initial state, delay and offset of a project, fixed
+    ones too, in the order of the results: parameters and states in the
+    project's order, then the delays and the offsets of the outputs."""
+    unknowns = [Unknown("param", row.name, row.unit, row.init, row.min, row.max, row.scale,
+                        fixed=row.fix, sigma=row.sigma) for row in project.params]
+    unknowns += [Unknown("state", row.name, row.unit, row.init, row.min, row.max, row.scale,
+                         fixed=row.fix, sigma=row.sigma) for row in project.states]
+    pairs = list(zip(project.outputs, project.geometry))
+    unknowns += [Unknown("delay", out.name, "s", geo.delay_init, geo.delay_min, geo.delay_max,
+                         _delay_scale(geo), fixed=geo.delay_fix) for out, geo in pairs]
+    unknowns += [Unknown("offset", out.name, out.unit, geo.offset_init, geo.offset_min,
+                         geo.offset_max, out.sigma, fixed=geo.offset_fix) for out, geo in pairs]
+    return tuple(unknowns)
+
+
+def _residual_sets(bound: BoundProject, require_outputs: bool) -> tuple[ResidualSet, ...]:
+    """The residual rows of every output with data; only the used ones enter the fit."""
+    project, model_outputs = bound.project, list(bound.model.outputs)
+    sets = []
+    for i, (out, series) in enumerate(zip(project.outputs, bound.outputs)):
+        if series is None and (not require_outputs or not out.use):
+            continue
+        values = np.asarray(series.values, dtype=float)
+        weights = curvature_weights(values, out.curvature)
+        index = residual_samples(project, i, series)
+        sets.append(ResidualSet(
+            output=i, model_output=model_outputs.index(out.name), used=out.use,
+            tau=index * series.sample_time, observed=values[index],
+            factor=weights[index] / out.sigma, weight=weights[index]))
+    return tuple(sets)
+
+
 def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
     """Lay out the unknowns and residuals of a bound project.  Without
     ``require_outputs`` (simulation), outputs whose data is missing carry no
@@ -265,40 +304,14 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
     project, model = bound.project, bound.model
     states = [project.states[i] for i in bound.state_order]
     params = [project.params[i] for i in bound.param_order]
-    s0_free = np.array([not s.fix for s in states], dtype=bool)
-    unknowns = [Unknown("state", s.name, s.unit, s.init, s.min, s.max, s.scale, s.sigma)
-                for s in states if not s.fix]
-    free_params = np.array([i for i, p in enumerate(params) if not p.fix], dtype=np.int64)
-    unknowns += [Unknown("param", params[i].name, params[i].unit, params[i].init,
-                         params[i].min, params[i].max, params[i].scale, params[i].sigma)
-                 for i in free_params]
-    outputs, geometry = project.outputs, project.geometry
-    delay_outputs = np.array([i for i, g in enumerate(geometry) if not g.delay_fix], dtype=np.int64)
-    offset_outputs = np.array([i for i, g in enumerate(geometry) if not g.offset_fix],
-                              dtype=np.int64)
-    for i in delay_outputs:
-        g = geometry[i]
-        width = g.delay_max - g.delay_min
-        scale = width if math.isfinite(width) and width > 0 else 0.01
-        unknowns.append(Unknown("delay", outputs[i].name, "s", g.delay_init, g.delay_min,
-                                g.delay_max, scale, math.inf))
-    for i in offset_outputs:
-        g = geometry[i]
-        unknowns.append(Unknown("offset", outputs[i].name, outputs[i].unit, g.offset_init,
-                                g.offset_min, g.offset_max, outputs[i].sigma, math.inf))
-
-    nodes = project.shooting_grid()
-    model_outputs = list(model.outputs)
-    residual_sets = []
-    for i, (out, series) in enumerate(zip(outputs, bound.outputs)):
-        if not out.use or (series is None and not require_outputs):
-            continue
-        weights = curvature_weights(np.asarray(series.values, dtype=float), out.curvature)
-        index = residual_samples(project, i, series)
-        residual_sets.append(ResidualSet(
-            output=i, model_output=model_outputs.index(out.name), tau=index * series.sample_time,
-            observed=np.asarray(series.values, dtype=float)[index],
-            factor=weights[index] / out.sigma, weight=weights[index]))
+    geometry = project.geometry
+    unknowns = project_unknowns(project)
+    index = {(u.kind, u.name): i for i, u in enumerate(unknowns)}
+    # y = (free s_0 in model order, free p in model order, free delays, free offsets)
+    y_order = ([index["state", s.name] for s in states if not s.fix]
+               + [index["param", p.name] for p in params if not p.fix]
+               + [i for i, u in enumerate(unknowns) if u.kind == "delay" and not u.fixed]
+               + [i for i, u in enumerate(unknowns) if u.kind == "offset" and not u.fixed])
 
     control = None
     if model.n_controls:
@@ -306,9 +319,15 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
         control = SampledControl([(np.asarray(bound.controls[j].values, dtype=float),
                                    project.controls[j].sample_time) for j in order])
     return Problem(
-        bound=bound, nodes=nodes, s0_init=np.array([s.init for s in states]), s0_free=s0_free,
+        bound=bound, nodes=project.shooting_grid(), s0_init=np.array([s.init for s in states]),
+        s0_free=np.array([not s.fix for s in states], dtype=bool),
         s_scale=np.array([s.scale for s in states]), p_init=np.array([p.init for p in params]),
-        free_params=free_params, delay_outputs=delay_outputs, offset_outputs=offset_outputs,
+        free_params=np.array([i for i, p in enumerate(params) if not p.fix], dtype=np.int64),
+        delay_outputs=np.array([i for i, g in enumerate(geometry) if not g.delay_fix],
+                               dtype=np.int64),
+        offset_outputs=np.array([i for i, g in enumerate(geometry) if not g.offset_fix],
+                                dtype=np.int64),
         delays=np.array([g.delay_init for g in geometry]),
-        offsets=np.array([g.offset_init for g in geometry]), unknowns=tuple(unknowns),
-        residual_sets=tuple(residual_sets), control=control)
+        offsets=np.array([g.offset_init for g in geometry]), unknowns=unknowns,
+        y_order=tuple(y_order), residual_sets=_residual_sets(bound, require_outputs),
+        control=control)

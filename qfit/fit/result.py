@@ -10,29 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Estimate:
-    """One parameter, initial state, delay or offset, fixed or estimated."""
-
-    kind: str            # "state", "param", "delay", "offset"
-    name: str            # state/param name; for delay/offset the output's name
-    unit: str
-    value: float
-    init: float
-    lower: float
-    upper: float
-    fixed: bool
-    at_bound: bool = False
-    identifiable: bool = True
-    std: float = 0.0
-    rel_std_percent: float = 0.0
-    ci_lower: float = 0.0
-    ci_upper: float = 0.0
-
-    @property
-    def label(self) -> str:
-        return self.name if self.kind in ("state", "param") else f"{self.kind}({self.name})"
+from qfit.fit.unknowns import Unknown
 
 
 @dataclass(frozen=True)
@@ -56,6 +34,29 @@ class OutputNorms:
         if n == 0:
             return float("nan")
         return value / (np.sqrt(n) if l2 else n)
+
+
+@dataclass(frozen=True, eq=False)
+class OutputResiduals:
+    """The residuals of one output at the solution, as the fit defines them
+    (:mod:`qfit.fit.problem`): at model times ``time`` = tau_j + d, the raw
+    residuals z - xi - o and the weighted ones w (z - xi - o) / sigma (the
+    fit's r for an output in the objective)."""
+
+    name: str
+    unit: str
+    used: bool
+    sample_rate: float
+    time: np.ndarray
+    raw: np.ndarray
+    weighted: np.ndarray
+
+    def norms(self) -> OutputNorms:
+        w, e = self.weighted, self.raw
+        return OutputNorms(name=self.name, unit=self.unit, used=self.used, n=len(w),
+                           sample_rate=self.sample_rate, weighted_l1=float(np.abs(w).sum()),
+                           weighted_l2=float(np.sqrt(w @ w)), unweighted_l1=float(np.abs(e).sum()),
+                           unweighted_l2=float(np.sqrt(e @ e)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +103,7 @@ class FitResult:
     variance_factor_applied: bool
     goodness_of_fit: float | None
     confidence_level: float
-    estimates: tuple[Estimate, ...]
+    unknowns: tuple[Unknown, ...]
     covariance_names: tuple[str, ...]
     covariance: np.ndarray
     correlation: np.ndarray
@@ -114,11 +115,12 @@ class FitResult:
     nodes: np.ndarray | None = None          # (m+1, nx) final multiple-shooting nodes
     node_times: np.ndarray | None = None     # (m+1,)
     q: np.ndarray | None = None              # final global unknowns
+    residuals: tuple[OutputResiduals, ...] = ()   # per output with data, at the solution
 
-    def estimate(self, label: str) -> Estimate:
-        for e in self.estimates:
-            if e.label == label:
-                return e
+    def unknown(self, label: str) -> Unknown:
+        for u in self.unknowns:
+            if u.label == label:
+                return u
         raise KeyError(label)
 
     @property

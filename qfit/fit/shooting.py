@@ -26,21 +26,13 @@ output of that interval gives :math:`z`, :math:`\partial z/\partial s_k`,
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from qfit.errors import IntegrationError
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem
-
-
-#: relative tolerance of the forward simulation that makes the starting nodes: they
-#: are a guess, which the first iteration's integration at the fit's
-#: tolerance replaces; a defect of ~1e-6 at the start is far below the error
-#: of the initial parameters (the demo's start simulation: 6.5 s at 1e-8,
-#: 5 s at rtol 1e-6 with atol 1e-8, the same 7 iterations)
-INITIAL_TOL = 1e-6
+from qfit.fit.result import OutputResiduals
+from qfit.fit.simulation import integrate_intervals, interval_of
 
 
 class Shooting:
@@ -50,9 +42,8 @@ class Shooting:
         self.problem = problem
         self.rtol = rtol
         self.atol = rtol if atol is None else atol
-        model = problem.model
         self.n_intervals = len(problem.nodes) - 1
-        sets = problem.residual_sets
+        sets = problem.fitted_sets
         self.res_output = np.concatenate([np.full(len(r.tau), r.output, dtype=np.int64)
                                           for r in sets]) if sets else np.zeros(0, np.int64)
         self.res_model_output = np.concatenate([np.full(len(r.tau), r.model_output, np.int64)
@@ -62,26 +53,17 @@ class Shooting:
         self.res_factor = np.concatenate([r.factor for r in sets]) if sets else np.zeros(0)
         self.res_weight = np.concatenate([r.weight for r in sets]) if sets else np.zeros(0)
         self.weighted = bool(np.any(self.res_weight != 1.0))
-        self.n_outputs_model = model.n_outputs
-        prior_rows = [i for i, u in enumerate(problem.unknowns) if math.isfinite(u.sigma)]
+        prior_rows = [i for i, u in enumerate(problem.estimated) if u.has_prior]
         self.prior_index = np.array(prior_rows, dtype=np.int64)
-        self.prior_init = np.array([problem.unknowns[i].init for i in prior_rows])
-        self.prior_sigma = np.array([problem.unknowns[i].sigma for i in prior_rows])
+        self.prior_init = np.array([problem.estimated[i].init for i in prior_rows])
+        self.prior_sigma = np.array([problem.estimated[i].sigma for i in prior_rows])
         self.last_solution = None
         self._last_point = None
 
     # -- integration ----------------------------------------------------------
     def _integrate(self, s, q, sensitivities: bool):
-        from qfit.integrate import integrate
-
-        problem = self.problem
-        nodes = problem.nodes
-        p = problem.params(q)
-        m = self.n_intervals
-        return integrate(problem.model, nodes[:-1], nodes[1:], np.ascontiguousarray(s[:-1].T),
-                         np.repeat(p[:, None], m, axis=1), control=problem.control,
-                         rtol=self.rtol, atol=self.atol, sensitivities=sensitivities,
-                         sens_params=problem.free_params if sensitivities else None)
+        return integrate_intervals(self.problem, s, self.problem.params(q), rtol=self.rtol,
+                                   atol=self.atol, sensitivities=sensitivities)
 
     def solution_at(self, s, q):
         """The integration at (s, q): the last linearization's if it was made
@@ -98,8 +80,7 @@ class Shooting:
         t = self.res_tau + delays[self.res_output]
         nodes = self.problem.nodes
         t = np.clip(t, nodes[0], nodes[-1])
-        k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, self.n_intervals - 1)
-        return t, k
+        return t, interval_of(nodes, t)
 
     def _prior(self, s, q):
         y = np.concatenate([s[0, self.problem.s0_free], q])
@@ -170,43 +151,22 @@ class Shooting:
             prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:],
             noise_scale=self._split(self.res_weight[order], k) if self.weighted else None)
 
-    # -- starting nodes -----------------------------------------------------------
-    def initial_nodes(self, q) -> np.ndarray:
-        """Nodes from a forward simulation with the initial guesses: one
-        trajectory over the whole horizon, read at the node times; if that
-        fails, interval by interval, where an interval that cannot be
-        integrated restarts the next node from the previous node's values.
-        Relative tolerance :data:`INITIAL_TOL` (or the fit's, if looser),
-        absolute tolerance the fit's."""
-        from qfit.integrate import integrate
-
+    # -- the residuals at the solution ------------------------------------------------
+    def output_residuals(self, s, q) -> tuple[OutputResiduals, ...]:
+        """The residuals of every output with data at (s, q), computed as in
+        the objective (the used outputs' weighted residuals are the fit's r)."""
         problem = self.problem
+        sol = self.solution_at(s, q)
+        delays, offsets = problem.delay_values(q), problem.offset_values(q)
         nodes = problem.nodes
-        p = problem.params(q)[:, None]
-        # only the relative tolerance is loosened: the absolute one keeps
-        # small states (a user's -t for states of size 1e-6) accurate
-        rtol, atol = max(self.rtol, INITIAL_TOL), self.atol
-        s = np.empty((len(nodes), problem.model.n_states))
-        s[0] = problem.s0_init
-        try:
-            sol = integrate(problem.model, nodes[:1], nodes[-1:], s[0][:, None], p,
-                            control=problem.control, rtol=rtol, atol=atol,
-                            max_steps=100_000 * self.n_intervals)
-            s[1:-1] = sol.states(nodes[1:-1], np.zeros(len(nodes) - 2, dtype=np.int64)).T
-            s[-1] = sol.x_end[:, 0]
-            if np.isfinite(s).all():
-                return s
-        except IntegrationError:
-            pass
-        sign = None
-        for k in range(self.n_intervals):
-            try:
-                sol = integrate(problem.model, nodes[k:k + 1], nodes[k + 1:k + 2], s[k][:, None],
-                                p, control=problem.control, sign0=sign, rtol=rtol, atol=atol,
-                                dense=False)
-                s[k + 1] = sol.x_end[:, 0]
-                sign = sol.sign_end if problem.model.n_switches else None
-            except IntegrationError:
-                s[k + 1] = s[k]
-                sign = None
-        return s
+        rows = problem.project.outputs
+        out = []
+        for rs in problem.residual_sets:
+            t = np.clip(rs.tau + delays[rs.output], nodes[0], nodes[-1])
+            z = sol.outputs(t, interval_of(nodes, t))[rs.model_output] if len(t) else t
+            raw = z - rs.observed - offsets[rs.output]
+            row = rows[rs.output]
+            out.append(OutputResiduals(name=row.name, unit=row.unit, used=rs.used,
+                                       sample_rate=1.0 / row.sample_time, time=t, raw=raw,
+                                       weighted=rs.factor * raw))
+        return tuple(out)

@@ -88,7 +88,7 @@ def format_matlab(result: FitResult) -> str:
 
     groups = {"param": "params", "state": "states", "delay": "delays", "offset": "offsets"}
     for kind in ("param", "state", "delay", "offset"):
-        items = [e for e in result.estimates if e.kind == kind]
+        items = [e for e in result.unknowns if e.kind == kind]
         if not items:
             put(groups[kind], "struct()")
         for e, field in zip(items, unique_field_names(e.name for e in items)):

@@ -86,7 +86,7 @@ def summary_dict(result) -> dict:
     data["options"] = options
     for kind, group in GROUPS:
         items = {}
-        for e in result.estimates:
+        for e in result.unknowns:
             if e.kind != kind:
                 continue
             items[e.name] = {
@@ -892,7 +892,7 @@ def result_from_summary(data: dict, trajectory=None, path=""):
 def _result_from_summary(data: dict, trajectory=None):
     import numpy as np
 
-    from qfit.fit.result import Estimate, FitResult, OutputNorms
+    from qfit.fit.result import FitResult, OutputNorms, Unknown
 
     def num(value, default=math.nan):
         return default if value is None else float(value)
@@ -902,7 +902,7 @@ def _result_from_summary(data: dict, trajectory=None):
         for name, e in (data.get(group) or {}).items():
             bounds = e.get("bounds") or [math.nan, math.nan]
             ci = e.get("ci") or [math.nan, math.nan]
-            estimates.append(Estimate(
+            estimates.append(Unknown(
                 kind=kind, name=name, unit=str(e.get("unit", "-")), value=num(e.get("value")),
                 init=num(e.get("init")), lower=num(bounds[0]), upper=num(bounds[1]),
                 fixed=bool(e.get("fixed", True)), at_bound=bool(e.get("at_bound", False)),
@@ -933,7 +933,7 @@ def _result_from_summary(data: dict, trajectory=None):
         variance_factor=data.get("variance_factor"),
         variance_factor_applied=bool(data.get("variance_factor_applied", False)),
         goodness_of_fit=data.get("goodness_of_fit"),
-        confidence_level=num(data.get("confidence_level")), estimates=tuple(estimates),
+        confidence_level=num(data.get("confidence_level")), unknowns=tuple(estimates),
         covariance_names=names, covariance=matrix("covariance"),
         correlation=matrix("correlation"),
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),

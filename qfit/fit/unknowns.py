@@ -1,0 +1,78 @@
+"""The unknown record: one object per parameter, initial state, delay and
+offset, from the project to the result (after lmfit's ``Parameter``).
+
+:func:`qfit.fit.problem.build_problem` makes one :class:`Unknown` for every
+row of the project's ``params`` and ``states`` blocks and for the delay and
+offset of every output, fixed ones included.  The fit returns the same
+records with their value and statistics filled in
+(:meth:`Unknown.estimated`), and every writer, the console table, the
+restart file and the figures read them.  Labels are made here and nowhere
+else: a parameter or state is labelled by its name, a delay or offset by
+``delay(<output>)`` / ``offset(<output>)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+#: the kinds of unknowns, in the order the results list them
+KINDS = ("param", "state", "delay", "offset")
+
+
+def label_of(kind: str, name: str) -> str:
+    """The label of an unknown: its name, or ``kind(output)`` for a delay or offset."""
+    return name if kind in ("param", "state") else f"{kind}({name})"
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """One parameter, initial state, delay or offset, fixed or estimated.
+
+    Before the fit ``value`` and the interval are None; after it
+    (:meth:`estimated`, :meth:`kept`) they hold the estimate and the
+    statistics of :mod:`qfit.fit.stats`.  A fixed unknown keeps its start
+    value, std 0 and the interval [value, value]."""
+
+    kind: str                 # one of KINDS
+    name: str                 # parameter or state name; the output's name for a delay or offset
+    unit: str
+    init: float
+    lower: float
+    upper: float
+    scale: float = 1.0        # the solver's scale of this unknown
+    fixed: bool = False
+    sigma: float = math.inf   # prior standard deviation (inf: no prior)
+    value: float | None = None        # None until the fit
+    at_bound: bool = False
+    identifiable: bool = True
+    std: float = 0.0
+    rel_std_percent: float = 0.0
+    ci_lower: float | None = None
+    ci_upper: float | None = None
+
+    @property
+    def label(self) -> str:
+        return label_of(self.kind, self.name)
+
+    @property
+    def output(self) -> str | None:
+        """The output a delay or offset belongs to (None for parameters and states)."""
+        return self.name if self.kind in ("delay", "offset") else None
+
+    @property
+    def has_prior(self) -> bool:
+        return math.isfinite(self.sigma)
+
+    def kept(self) -> Unknown:
+        """This fixed unknown as a result: its start value, std 0."""
+        value = float(self.init)
+        return replace(self, value=value, ci_lower=value, ci_upper=value)
+
+    def estimated(self, value: float, *, at_bound: bool, identifiable: bool, std: float,
+                  rel_std_percent: float, ci_lower: float, ci_upper: float) -> Unknown:
+        """This unknown with its estimate and statistics."""
+        return replace(self, value=float(value), at_bound=bool(at_bound),
+                       identifiable=bool(identifiable), std=float(std),
+                       rel_std_percent=float(rel_std_percent), ci_lower=float(ci_lower),
+                       ci_upper=float(ci_upper))
