@@ -182,10 +182,8 @@ def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
              rtol: float = 1e-10) -> dict[str, np.ndarray]:
     """Write control, truth project and measurements into ``out``; return
     {output name: values written}."""
-    from qfit.bind import bind
+    from qfit import api
     from qfit.atomic import write_text_atomic
-    from qfit.project import load_project
-    from qfit.simulate import simulate, synthetic_measurements
 
     out = Path(out)
     torque = engine_torque(duration, ripple=True)
@@ -193,10 +191,9 @@ def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
     # the initial state sees the control file's value (7 digits) at t = 0
     states = initial_state(float(f"{torque[0]:.7g}"))
     write_text_atomic(out / TRUTH_PROJECT, truth_project_text(duration, states))
-    project = load_project(out / TRUTH_PROJECT, check_files=False)
-    bound = bind(project, outputs_required=False)
-    _, sol = simulate(bound, rtol=rtol, per_interval=1)
-    clean = synthetic_measurements(bound, sol, noise=0.0)
+    project = api.load_project(out / TRUTH_PROJECT, check_files=False)
+    problem = api.load_problem(project, simulation=True)
+    clean = api.simulate(problem, rtol=rtol, per_interval=1).measurements(problem, noise=0.0)
     rng = np.random.Generator(np.random.PCG64(SEED))
     written = {}
     for i, row in enumerate(project.outputs):

@@ -1,8 +1,11 @@
 """Forward simulation of a project and synthetic measurements.
 
-``simulate(bound)`` integrates the model from the project's initial values
-with its parameters and controls over the whole horizon (one trajectory) and
-returns the .plot :class:`Trajectory` (1000 samples per shooting interval).
+``simulate(problem)`` integrates the model from the project's initial
+values with its parameters and controls over the whole horizon (one
+trajectory, :func:`qfit.fit.simulation.simulate_horizon`) and returns the
+.plot :class:`Trajectory` (1000 samples per shooting interval).
+``states_along(problem, times, ...)`` gives the states along that trajectory
+or, from a restart file, along the fitted multiple-shooting trajectory.
 
 ``synthetic_measurements(...)`` samples every output at its own sample time
 as the estimation would see it: with the project's delay d and offset o
@@ -22,28 +25,37 @@ from __future__ import annotations
 import numpy as np
 
 from qfit.bind import BoundProject
+from qfit.fit.problem import Problem
+from qfit.fit.simulation import integrate_intervals, interval_of, simulate_horizon
 
 
-def _solve(bound: BoundProject, rtol: float):
-    from qfit.fit.problem import build_problem
-    from qfit.fit.simulation import simulate_horizon
-
-    problem = build_problem(bound, require_outputs=False)
-    return problem, simulate_horizon(problem, problem.s0_init, problem.p_init, rtol=rtol,
-                                     atol=rtol)
-
-
-def simulate(bound: BoundProject, rtol: float = 1e-8, per_interval: int = 1000):
+def simulate(problem: Problem, rtol: float = 1e-8, per_interval: int = 1000):
     """(Trajectory, solution) of the forward simulation; the observations are
     shifted by the project's initial delays and offsets."""
     from qfit.fit.driver import plot_times, trajectory_at
 
-    problem, sol = _solve(bound, rtol)
+    sol = simulate_horizon(problem, problem.s0_init, problem.p_init, rtol=rtol, atol=rtol)
     t, _ = plot_times(problem.nodes, per_interval)
-    geometry = bound.project.geometry
-    trajectory = trajectory_at(bound, sol, t, np.zeros(t.size, dtype=np.int64),
-                               [g.delay_init for g in geometry], [g.offset_init for g in geometry])
+    trajectory = trajectory_at(problem.bound, sol, t, np.zeros(t.size, dtype=np.int64),
+                               problem.delays, problem.offsets)
     return trajectory, sol
+
+
+def states_along(problem: Problem, times, rtol: float, restart: dict | None = None):
+    """(x (nx, N), p (np,)) at ``times`` along the simulated trajectory or,
+    with ``restart``, along the fitted one (its nodes and parameters)."""
+    from qfit.fit.start import restart_point
+
+    if restart is None:
+        p = problem.p_init
+        sol = simulate_horizon(problem, problem.s0_init, p, rtol=rtol, atol=rtol)
+        k = np.zeros(times.size, dtype=np.int64)
+    else:
+        s, q = restart_point(problem, restart)
+        p = problem.params(q)
+        sol = integrate_intervals(problem, s, p, rtol=rtol, atol=rtol)
+        k = interval_of(problem.nodes, times)
+    return np.asarray(sol.states(times, k), dtype=float), p
 
 
 def synthetic_measurements(bound: BoundProject, sol, noise: float = 0.0, seed: int = 0):

@@ -276,7 +276,7 @@ def test_writer_matches_pyyaml_on_fit_results(fitted, tmp_path):
     odd = replace(result, project="yes", model="models/a b.py:Odd", version="1e3",
                   message="it's \"odd\": 100% (ok)\n#2 - x\ttab ünïcødé",
                   objective=math.nan, chi2=math.inf, confidence_level=1e16,
-                  estimates=tuple(replace(e, unit=u) for e, u in
+                  unknowns=tuple(replace(e, unit=u) for e, u in
                                   zip(result.unknowns, ["1/min", "mol/l", "N m", "", "~",
                                                          "null", "- m"])))
     for r in (result, empty, one, odd):

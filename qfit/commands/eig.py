@@ -32,9 +32,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from qfit.bind import bind
 from qfit.errors import OptionError, QfitError
-from qfit.project import load_project
 
 HELP = ("eigenvalues of the model linearised along the simulated (or fitted) trajectory: "
         "eigenfrequencies, damping factors, decay constants; writes PROJECT.eig.yaml")
@@ -66,37 +64,6 @@ def _check_options(args) -> None:
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
     if not args.gap > 1:
         raise OptionError(f"--gap must be > 1, got {args.gap:g}")
-
-
-def _states_along(problem, times, rtol, restart=None):
-    """(x (nx, N), p (np,)) along the simulated or fitted trajectory."""
-    import numpy as np
-
-    from qfit.fit.simulation import integrate_intervals, interval_of, simulate_horizon
-    from qfit.fit.start import restart_point
-
-    if restart is None:
-        p = problem.p_init
-        sol = simulate_horizon(problem, problem.s0_init, p, rtol=rtol, atol=rtol)
-        k = np.zeros(times.size, dtype=np.int64)
-    else:
-        s, q = restart_point(problem, restart)
-        p = problem.params(q)
-        sol = integrate_intervals(problem, s, p, rtol=rtol, atol=rtol)
-        k = interval_of(problem.nodes, times)
-    return np.asarray(sol.states(times, k), dtype=float), p
-
-
-def analyse(bound, times, rtol=1e-8, restart=None, gap=1.3):
-    """(Linearization, EigSummary) of a bound project at ``times``."""
-    from qfit.analysis.eig import eig_analysis
-    from qfit.fit.problem import build_problem
-
-    problem = build_problem(bound, require_outputs=False)
-    x, p = _states_along(problem, times, rtol, restart)
-    model = problem.model
-    u = problem.control(times) if problem.control is not None else None
-    return eig_analysis(model, times, x, p, u, scale=problem.s_scale, gap=gap)
 
 
 # -- formatting -------------------------------------------------------------
@@ -182,10 +149,12 @@ def run(args, progress_factory) -> tuple[int, str]:
     from qfit.atomic import write_text_atomic
 
     _check_options(args)
+    from qfit import api
+
     project_path = Path(args.project)
-    project = load_project(project_path, check_files=False)
-    bound = bind(project, force=args.force, outputs_required=False,
-                 progress=lambda label: progress_factory(label, not args.quiet))
+    project = api.load_project(project_path, check_files=False)
+    problem = api.load_problem(project, force=args.force, simulation=True,
+                               progress=lambda label: progress_factory(label, not args.quiet))
     folder = Path(args.output_dir) if args.output_dir else project_path.parent
     restart = None
     source = "simulated with the initial values"
@@ -204,7 +173,7 @@ def run(args, progress_factory) -> tuple[int, str]:
         source = f"fitted ({found.name})"
     horizon = project.horizon
     times = (np.linspace(0.0, horizon, args.times) if args.times > 1 else np.zeros(1))
-    lin, summary = analyse(bound, times, rtol=args.tol, restart=restart, gap=args.gap)
+    lin, summary = api.eig(problem, times, rtol=args.tol, restart=restart, gap=args.gap)
     header = (f"qfit eig: project {project_path.name}, model {project.model}, "
               f"{args.times} time{'s' if args.times != 1 else ''} in 0 .. {horizon:g} s, "
               f"trajectory {source}")

@@ -6,9 +6,7 @@ import math
 import sys
 from pathlib import Path
 
-from qfit.bind import bind
 from qfit.errors import OptionError
-from qfit.project import load_project
 
 
 HELP = "fit the project (the default command: 'qfit project.qfp')"
@@ -117,26 +115,20 @@ def format_norms(result) -> str:
 
 
 def run(args, progress_factory) -> int:
-    from qfit.fit.driver import FitOptions, fit_problem
-    from qfit.fit.problem import build_problem
-    from qfit.io.matlab import write_matlab
-    from qfit.io.plotfile import write_plot
-    from qfit.io.residuals import write_residuals
-    from qfit.io.restart import read_restart, write_restart
-    from qfit.io.summary import write_summary
+    from qfit import api
     from qfit.commands.plot import plot_after_fit, wants_plot
+    from qfit.io.restart import read_restart
 
     check_options(args)
     project_path = Path(args.project)
-    project = load_project(project_path)
+    project = api.load_project(project_path)
     paths = result_paths(project_path, args.output_dir)
     check_output_dir(paths["m"].parent)
-    bound = bind(project, force=args.force,
-                 progress=lambda label: progress_factory(label, not args.quiet))
-    problem = build_problem(bound)
+    problem = api.load_problem(project, force=args.force,
+                               progress=lambda label: progress_factory(label, not args.quiet))
     restart = read_restart(paths["restart"]) if args.continue_ else None
-    options = FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
-                         levenberg=args.levenberg, rtol=args.tol)
+    options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
+                             levenberg=args.levenberg, rtol=args.tol)
     out = sys.stdout
 
     def on_iteration(info):
@@ -145,13 +137,9 @@ def run(args, progress_factory) -> int:
         out.write(iteration_line(info, args.verbose) + "\n")
         out.flush()
 
-    result = fit_problem(problem, options, restart=restart,
-                         on_iteration=None if args.quiet else on_iteration)
-    write_matlab(result, paths["m"])
-    write_summary(result, paths["yaml"])
-    write_plot(result, paths["plot"])
-    write_residuals(result, paths["residuals"])
-    write_restart(result, problem.labels, paths["restart"])
+    result = api.fit(problem, options, restart=restart,
+                     on_iteration=None if args.quiet else on_iteration)
+    written = api.write_results(result, problem, paths)
     figures = []
     if wants_plot(args):
         figures = plot_after_fit(args, result, paths)
@@ -170,8 +158,7 @@ def run(args, progress_factory) -> int:
     if args.residuals:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:
-        written = [paths["m"], paths["yaml"], paths["plot"], paths["residuals"], *figures]
-        out.write(f"\nwrote {', '.join(str(p) for p in written)}\n")
+        out.write(f"\nwrote {', '.join(str(p) for p in written + figures)}\n")
     if not result.converged:
         sys.stderr.write(f"qfit: {result.message}\n")
     return result.exit_status

@@ -5,9 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from qfit.bind import bind
 from qfit.errors import OptionError
-from qfit.project import load_project
 
 
 HELP = ("integrate with the initial values, write PROJECT.sim.plot and optionally synthetic "
@@ -29,27 +27,28 @@ def add_arguments(simulate) -> None:
 
 
 def run(args, progress_factory) -> tuple[int, str]:
+    from qfit import api
     from qfit.atomic import write_text_atomic
     from qfit.io.plotfile import format_plot_trajectory
-    from qfit.simulate import format_series, simulate, synthetic_measurements
+    from qfit.simulate import format_series
 
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise OptionError(f"--noise must be a finite number >= 0, got {args.noise:g}")
     if not (0 < args.tol < 1):
         raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
     project_path = Path(args.project)
-    project = load_project(project_path, check_files=False)
-    bound = bind(project, force=args.force, outputs_required=False,
-                 progress=lambda label: progress_factory(label, not args.quiet))
-    trajectory, sol = simulate(bound, rtol=args.tol)
+    project = api.load_project(project_path, check_files=False)
+    problem = api.load_problem(project, force=args.force, simulation=True,
+                               progress=lambda label: progress_factory(label, not args.quiet))
+    simulation = api.simulate(problem, rtol=args.tol)
     folder = Path(args.output_dir) if args.output_dir else project_path.parent
     plot_path = folder / f"{project_path.stem}.sim.plot"
     write_text_atomic(plot_path, format_plot_trajectory(
-        trajectory, f"project {project_path.name}, model {project.model}, simulation"))
+        simulation.trajectory, f"project {project_path.name}, model {project.model}, simulation"))
     lines = [f"wrote {plot_path}"]
     if args.write_measurements:
         target = Path(args.write_measurements)
-        data = synthetic_measurements(bound, sol, noise=args.noise, seed=args.seed)
+        data = simulation.measurements(problem, noise=args.noise, seed=args.seed)
         for i, values in data.items():
             path = target / project.outputs[i].file
             write_text_atomic(path, format_series(values))

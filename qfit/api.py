@@ -1,0 +1,117 @@
+"""qfit's public API: what the commands do, callable from Python.
+
+The data flow is the README's: a project file is parsed and validated
+(:func:`load_project`), bound to its model and measurements and laid out as
+an estimation :class:`~qfit.fit.problem.Problem` (:func:`load_problem`),
+fitted (:func:`fit`) into a :class:`~qfit.fit.result.FitResult`, and written
+(:func:`write_results`).  :func:`simulate` integrates the project's initial
+values over the horizon, :func:`eig` linearises the model along the
+simulated or fitted trajectory (seed 5.5).
+
+    >>> import qfit.api as qfit
+    >>> problem = qfit.load_problem("projects/small_powertrain.qfp")
+    >>> result = qfit.fit(problem)
+    >>> result.unknown("delay(z_v_wh)").value
+
+The commands in :mod:`qfit.commands` parse arguments, call these functions
+and format what they return; they do no numerics of their own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from qfit.fit.driver import FitOptions
+from qfit.fit.problem import Problem
+from qfit.fit.result import FitResult, Trajectory
+
+__all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "load_problem",
+           "fit", "write_results", "simulate", "eig"]
+
+
+def load_project(path, check_files: bool = True):
+    """The parsed and validated project file (:class:`qfit.project.types.Project`)."""
+    from qfit.project import load_project as parse
+
+    return parse(path, check_files=check_files)
+
+
+def load_problem(path_or_project, *, force: bool = False, progress=None,
+                 simulation: bool = False) -> Problem:
+    """The estimation problem of a project: model and data bound, unknowns
+    and residuals laid out.  ``force`` rebuilds the data cache; ``progress``
+    is the callback factory of :func:`qfit.bind.bind`.  With ``simulation``
+    output data files may be missing (they carry no residuals then)."""
+    from qfit.bind import bind
+    from qfit.fit.problem import build_problem
+
+    project = path_or_project
+    if isinstance(project, (str, Path)):
+        project = load_project(project, check_files=not simulation)
+    bound = bind(project, force=force, progress=progress, outputs_required=not simulation)
+    return build_problem(bound, require_outputs=not simulation)
+
+
+def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | None = None,
+        on_iteration=None) -> FitResult:
+    """Fit the problem from its initial guesses, or from ``restart`` (the dict
+    of :func:`qfit.io.restart.read_restart`).  ``on_iteration(info)`` is
+    called after every Gauss–Newton iteration."""
+    from qfit.fit.driver import fit_problem
+
+    return fit_problem(problem, options or FitOptions(), restart=restart,
+                       on_iteration=on_iteration)
+
+
+def write_results(result: FitResult, problem: Problem, paths: dict[str, Path]) -> list[Path]:
+    """Write the result files to ``paths`` (:func:`qfit.io.paths.result_paths`);
+    each is written to a temporary file and renamed."""
+    from qfit.io.matlab import write_matlab
+    from qfit.io.plotfile import write_plot
+    from qfit.io.residuals import write_residuals
+    from qfit.io.restart import write_restart
+    from qfit.io.summary import write_summary
+
+    write_matlab(result, paths["m"])
+    write_summary(result, paths["yaml"])
+    write_plot(result, paths["plot"])
+    write_residuals(result, paths["residuals"])
+    write_restart(result, problem.labels, paths["restart"])
+    return [paths["m"], paths["yaml"], paths["plot"], paths["residuals"]]
+
+
+@dataclass(frozen=True, eq=False)
+class Simulation:
+    """A forward simulation: the .plot trajectory and the integrator's solution."""
+
+    trajectory: Trajectory
+    solution: object
+
+    def measurements(self, problem: Problem, noise: float = 0.0, seed: int = 0) -> dict:
+        """Synthetic measurements {project output index: values}
+        (:func:`qfit.simulate.synthetic_measurements`)."""
+        from qfit.simulate import synthetic_measurements
+
+        return synthetic_measurements(problem.bound, self.solution, noise=noise, seed=seed)
+
+
+def simulate(problem: Problem, rtol: float = 1e-8, per_interval: int = 1000) -> Simulation:
+    """Integrate from the project's initial values with its parameters over the horizon."""
+    from qfit.simulate import simulate as run
+
+    trajectory, solution = run(problem, rtol=rtol, per_interval=per_interval)
+    return Simulation(trajectory, solution)
+
+
+def eig(problem: Problem, times, rtol: float = 1e-8, restart: dict | None = None,
+        gap: float = 1.3):
+    """(Linearization, EigSummary) of the model along the trajectory at ``times``:
+    simulated from the initial values, or with ``restart`` from the fitted
+    nodes and parameters (:mod:`qfit.analysis.eig`)."""
+    from qfit.analysis.eig import eig_analysis
+    from qfit.simulate import states_along
+
+    x, p = states_along(problem, times, rtol, restart)
+    u = problem.control(times) if problem.control is not None else None
+    return eig_analysis(problem.model, times, x, p, u, scale=problem.s_scale, gap=gap)
