@@ -11,7 +11,8 @@ from scipy.optimize import lsq_linear
 from qfit.errors import IntegrationError
 from qfit.fit.condensing import (ShootingEvaluation, ShootingLinearization,
                                  condense)
-from qfit.fit.gauss_newton import bounded_least_squares, solve
+from qfit.fit.descent import bounded_least_squares
+from qfit.fit.gauss_newton import solve
 from qfit.fit.stats import statistics_of
 from qfit.fit.status import FitStatus
 
@@ -579,12 +580,12 @@ def test_watchdog_takes_the_full_step_that_pays_off_next(monkeypatch):
     """From a coarse start the second full step raises the merit; taken on
     probation, the next full step more than recovers: fewer iterations and
     callbacks than plain backtracking, the same estimate."""
-    import qfit.fit.gauss_newton as gn
+    import qfit.fit.linesearch as linesearch
 
     problem, s_init = kinetics_problem()
     watched = run_kinetics(problem, s_init)
     watched_calls = problem.calls
-    monkeypatch.setattr(gn, "_WATCHDOG", False)
+    monkeypatch.setattr(linesearch, "_MAX_RELAXED", 0)
     problem, s_init = kinetics_problem()
     plain = run_kinetics(problem, s_init)
     assert watched.converged and plain.converged
