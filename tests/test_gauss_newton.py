@@ -11,10 +11,11 @@ from scipy.optimize import lsq_linear
 from qfit.errors import IntegrationError
 from qfit.fit.condensing import (ShootingEvaluation, ShootingLinearization,
                                  condense)
-from qfit.fit.descent import bounded_least_squares
+from qfit.fit.descent import GaussNewtonDescent, bounded_least_squares
 from qfit.fit.gauss_newton import solve
 from qfit.fit.stats import statistics_of
 from qfit.fit.status import FitStatus
+from qfit.fit.termination import KKTMeasure
 
 
 class LinearOdeProblem:
@@ -460,6 +461,49 @@ def test_levenberg_term_follows_equation_3_30():
     np.testing.assert_allclose(ds, ds_ref, atol=1e-10)
     np.testing.assert_allclose(dq, dq_ref, atol=1e-10)
 
+
+
+def test_descent_step_carries_slope_and_curvature_of_the_dense_step():
+    """The descent's rᵀJΔ and ‖JΔ‖² are those of the full subproblem's step,
+    with and without the Levenberg term; the KKT measure uses the one
+    without it."""
+    rng = np.random.default_rng(7)
+    lin = random_linearization(rng)
+    s0_free = np.array([True, False, True])
+    scale_s = np.array([0.5, 2.0, 3.0])
+    scale_q = np.array([0.1, 4.0])
+    J, r, *_ = dense_subproblem(lin, s0_free)
+    X_gn, _, _ = dense_kkt_step(lin, s0_free)
+    y_scale = np.concatenate([scale_s[s0_free], scale_q])
+    X_lm, _, _ = dense_kkt_step(lin, s0_free, y_weight=2.5 / y_scale ** 2)
+    box = (np.full(4, -np.inf), np.full(4, np.inf))
+    gn = GaussNewtonDescent(s0_free, *box, scale_s, scale_q).step(lin, np.zeros(4))
+    lm = GaussNewtonDescent(s0_free, *box, scale_s, scale_q, 2.5).step(lin, np.zeros(4))
+    assert gn.slope == pytest.approx(r @ J @ X_gn, rel=1e-10)
+    assert gn.curvature == pytest.approx(np.sum((J @ X_gn) ** 2), rel=1e-10)
+    assert gn.gn_slope == gn.slope
+    assert lm.slope == pytest.approx(r @ J @ X_lm, rel=1e-10)
+    assert lm.curvature == pytest.approx(np.sum((J @ X_lm) ** 2), rel=1e-10)
+    assert lm.gn_slope == pytest.approx(gn.slope, rel=1e-10)
+    kkt = KKTMeasure(scale_s, 1e-6).measure(lin, lm)
+    expected = abs(r @ J @ X_gn) + np.max(np.abs(lin.defect / scale_s))
+    assert kkt == pytest.approx(expected, rel=1e-10)
+
+
+def test_trial_points_stay_in_the_box_and_the_full_step_lands_on_its_bounds():
+    problem = decay_problem()
+    s = decay_start(problem)
+    descent = GaussNewtonDescent(np.array([True]), np.array([-np.inf, 0.0]),
+                                 np.array([np.inf, 0.6]), np.ones(1), np.ones(1))
+    here = descent.iterate(s, np.array([0.5]), problem.linearize(s, np.array([0.5])),
+                           measure=lambda lin, step: 0.0)
+    np.testing.assert_array_equal(here.step.side, [0, 1])
+    s_full, q_full = descent.trial_point(here, 1.0)
+    assert q_full[0] == 0.6
+    assert s_full[0, 0] == here.s[0, 0] + here.step.ds[0, 0]
+    s_half, q_half = descent.trial_point(here, 0.5)
+    assert 0.5 < q_half[0] < 0.6
+    np.testing.assert_array_equal(s_half[1:], s[1:] + 0.5 * here.step.ds[1:])
 
 def test_levenberg_keeps_the_solution():
     problem = decay_problem()

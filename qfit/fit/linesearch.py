@@ -12,9 +12,11 @@ It takes an :class:`~qfit.fit.descent.Iterate` and returns the next one in a
 not depend on the termination measure it compares.
 
 Cost: a trial point is integrated with ``linearize`` at once where acceptance
-is likely (the full step after a full step, and the interpolated step after a
-rejected full one), else with the cheaper ``evaluate``, and ``linearize`` runs
-once the point is accepted.
+is likely, so that an accepted point costs one callback: the full step when
+the previous step was full (the common case near the solution), and the
+interpolated step after a rejected full one.  Other trials, such as the full
+step after a damped one (likely rejected again), use the cheaper
+``evaluate``, and ``linearize`` runs once such a point is accepted.
 """
 
 from __future__ import annotations
