@@ -218,22 +218,22 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
     search = MeritLineSearch(evaluate, linearize, descent, examine, descent.scale_s)
 
     here = examine(s, q, linearize(s, q))
-    iteration, last, history, failures = 0, None, [], 0
+    iteration, outcome, history, integration_failures = 0, None, [], 0
     while True:
         history.append(here.measure)
         if on_iteration is not None:
-            on_iteration(_info(iteration, here, last, search.mu))
+            on_iteration(_info(iteration, here, outcome, search.mu))
         if termination.converged(here.measure):
             status = FitStatus.CONVERGED
             break
         if iteration >= max_iter:
             status = FitStatus.MAX_ITER
             break
-        last = search.step(here, may_relax=iteration + 1 < max_iter)
-        failures += last.failures
-        here = last.point
-        if not last.accepted:
-            status = last.status
+        outcome = search.step(here, last_iteration=iteration + 1 >= max_iter)
+        integration_failures += outcome.failures
+        here = outcome.point
+        if not outcome.accepted:
+            status = outcome.status
             break
         iteration += 1
     return SolveResult(
@@ -242,16 +242,16 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         infeasibility=here.lin.infeasibility(), linearization=here.lin,
         condensed=here.step.condensed, active_bounds=here.step.side != 0,
         active_side=here.step.side, kkt_history=np.asarray(history),
-        integration_failures=failures, s0_free=descent.s0_free.copy(),
+        integration_failures=integration_failures, s0_free=descent.s0_free.copy(),
         relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns)
 
 
-def _info(iteration: int, here: Iterate, last: SearchOutcome | None,
+def _info(iteration: int, here: Iterate, reached_by: SearchOutcome | None,
           mu: float) -> IterationInfo:
-    """What ``on_iteration`` sees at ``here``, reached by the search ``last``."""
+    """What ``on_iteration`` sees at ``here`` (None: the initial point)."""
     return IterationInfo(
         iteration=iteration, objective=here.lin.objective(),
         infeasibility=here.lin.infeasibility(), step_norm=here.step.step_norm,
-        step_length=0.0 if last is None else last.step_length,
+        step_length=0.0 if reached_by is None else reached_by.step_length,
         n_active=here.step.n_active, kkt=here.measure, merit_weight=mu,
-        failed_trials=0 if last is None else last.failures)
+        failed_trials=0 if reached_by is None else reached_by.failures)

@@ -153,12 +153,13 @@ class MeritLineSearch:
         self._watch: _Watch | None = None
         self._last_alpha = 0.0        # step length of the last accepted step
 
-    def step(self, here: Iterate, may_relax: bool = True) -> SearchOutcome:
-        """The next iterate from ``here``.  ``may_relax`` False forbids a
-        relaxed step (in the last iteration it could not be checked)."""
+    def step(self, here: Iterate, last_iteration: bool = False) -> SearchOutcome:
+        """The next iterate from ``here``.  In the last iteration no step is
+        relaxed: the relaxed point would be returned untested."""
         merit = self._merit(here)
         probation, self._watch = self._watch, None
-        relax = probation is None and self.relaxed_steps < _MAX_RELAXED and may_relax
+        relax = (probation is None and self.relaxed_steps < _MAX_RELAXED
+                 and not last_iteration)
         run = self._backtrack(here, 1.0, _Test(merit, here.measure, relax, probation))
         if run.trial is None and probation is not None:
             return self._return_to(probation, run)
@@ -191,6 +192,7 @@ class MeritLineSearch:
                             failed.trials + run.trials)
 
     def _finish(self, start: Iterate, run: _Run, failures: int, trials: int) -> SearchOutcome:
+        """The outcome of ``run`` from ``start``; an accepted point gets its step."""
         if run.trial is None:
             return SearchOutcome(start, False, run.alpha, failures, trials)
         self._last_alpha = run.alpha
@@ -205,6 +207,8 @@ class MeritLineSearch:
         while alpha >= _ALPHA_MIN:
             trials += 1
             s, q = self.descent.trial_point(here, alpha)
+            # likely accepted (module doc): the full step after a full step, and
+            # the second trial, the interpolated step after a rejected full one
             optimistic = (alpha == 1.0 and self._last_alpha in (0.0, 1.0)) or trials == 2
             try:
                 trial = self._trial(s, q, alpha, optimistic, test)
