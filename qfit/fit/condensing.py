@@ -165,6 +165,54 @@ def _fold(raug: np.ndarray, rows: list) -> np.ndarray:
     return r
 
 
+def _block(res, d_s, d_q, sens, offset, scale_s, scale_q) -> np.ndarray:
+    """Rows [A_k  b_k] of one residual block at a node with sensitivity B_k
+    (``sens``) and offset a_k, in scaled variables."""
+    res = np.asarray(res, dtype=float).ravel()
+    nx, nq, ny = scale_s.size, scale_q.size, sens.shape[1]
+    if res.size == 0:
+        return np.empty((0, ny + 1))
+    d_s = np.asarray(d_s, dtype=float).reshape(res.size, nx) * scale_s
+    d_q = np.asarray(d_q, dtype=float).reshape(res.size, nq) * scale_q
+    block = np.empty((res.size, ny + 1))
+    block[:, :ny] = d_s @ sens
+    block[:, ny - nq:ny] += d_q
+    block[:, ny] = res + d_s @ offset
+    return block
+
+
+class _Folder:
+    """Triangular factor of row blocks stacked as they come, folded by QR
+    whenever ``fold_rows`` rows are pending."""
+
+    def __init__(self, ncol: int, fold_rows: int):
+        self.raug = np.zeros((0, ncol))
+        self.pending: list = []
+        self.pending_rows = 0
+        self.rows = 0
+        self.fold_rows = fold_rows
+
+    def add(self, block: np.ndarray) -> None:
+        if block.shape[0] == 0:
+            return
+        self.pending.append(block)
+        self.pending_rows += block.shape[0]
+        self.rows += block.shape[0]
+        if self.pending_rows >= self.fold_rows:
+            self.raug = _fold(self.raug, self.pending)
+            self.pending, self.pending_rows = [], 0
+
+    def factor(self) -> np.ndarray:
+        """The (ncol, ncol) factor of every row added (zero rows padded)."""
+        ncol = self.raug.shape[1]
+        raug = self.raug
+        if self.pending or raug.shape[0] == 0:
+            raug = _fold(raug, self.pending)
+        if raug.shape[0] < ncol:
+            raug = np.vstack([raug, np.zeros((ncol - raug.shape[0], ncol))])
+        return raug
+
+
 def condense(lin: ShootingLinearization, s0_free: np.ndarray,
              scale_s: np.ndarray, scale_q: np.ndarray,
              fold_rows: int = 2048) -> CondensedProblem:
@@ -191,40 +239,18 @@ def condense(lin: ShootingLinearization, s0_free: np.ndarray,
         sens[k + 1] = g_scaled @ sens[k]
         sens[k + 1, :, n0:] += P[k] * (inv_s[:, None] * scale_q[None, :])
 
-    raug = np.zeros((0, ny + 1))
-    pending: list = []
-    pending_rows = 0
-    n_residuals = 0
-
-    def add_block(res, d_s, d_q, node):
-        nonlocal raug, pending, pending_rows, n_residuals
-        res = np.asarray(res, dtype=float).ravel()
-        if res.size == 0:
-            return
-        d_s = np.asarray(d_s, dtype=float).reshape(res.size, nx) * scale_s
-        d_q = np.asarray(d_q, dtype=float).reshape(res.size, nq) * scale_q
-        block = np.empty((res.size, ny + 1))
-        block[:, :ny] = d_s @ sens[node]
-        block[:, n0:ny] += d_q
-        block[:, ny] = res + d_s @ offset[node]
-        pending.append(block)
-        pending_rows += res.size
-        n_residuals += res.size
-        if pending_rows >= max(fold_rows, 4 * (ny + 1)):
-            raug = _fold(raug, pending)
-            pending, pending_rows = [], 0
-
+    folder = _Folder(ny + 1, max(fold_rows, 4 * (ny + 1)))
     for k in range(m):
-        add_block(lin.residuals[k], lin.dr_ds[k], lin.dr_dq[k], k)
-    add_block(lin.prior, lin.prior_ds0, lin.prior_dq, 0)
-    raug = _fold(raug, pending) if (pending or raug.shape[0] == 0) else raug
-    if raug.shape[0] < ny + 1:
-        raug = np.vstack([raug, np.zeros((ny + 1 - raug.shape[0], ny + 1))])
+        folder.add(_block(lin.residuals[k], lin.dr_ds[k], lin.dr_dq[k], sens[k], offset[k],
+                          scale_s, scale_q))
+    folder.add(_block(lin.prior, lin.prior_ds0, lin.prior_dq, sens[0], offset[0],
+                      scale_s, scale_q))
+    raug = folder.factor()
 
     return CondensedProblem(
         R=raug[:ny, :ny].copy(), z=raug[:ny, ny].copy(),
         rho2=float(raug[ny, ny] ** 2), node_offset=offset,
-        node_sensitivity=sens, n_residuals=n_residuals,
+        node_sensitivity=sens, n_residuals=folder.rows,
         free_index=free_index, scale_s=scale_s, scale_q=scale_q)
 
 
