@@ -61,14 +61,10 @@ def make_data(folder: Path, text: str, noise=0.0, seed=0, name="truth.qfp"):
 
 
 def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None):
-    from qfit.bind import bind
-    from qfit.fit.driver import FitOptions, fit_problem
-    from qfit.fit.problem import build_problem
-    from qfit.project import load_project
+    from qfit import api
 
-    problem = build_problem(bind(load_project(path)))
-    return fit_problem(problem, FitOptions(kkt_tol=kkt_tol, rtol=rtol, max_iter=max_iter,
-                                           plot_samples=10), restart=restart)
+    options = api.FitOptions(kkt_tol=kkt_tol, rtol=rtol, max_iter=max_iter, plot_samples=10)
+    return api.fit(api.load_problem(path), options, restart=restart)
 
 
 def copy_models(folder: Path):

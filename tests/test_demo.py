@@ -111,9 +111,6 @@ def test_small_powertrain_setup_follows_the_seed(drive):
 # -- recovery on a short noise-free drive ----------------------------------------
 
 def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
-    from qfit.bind import bind
-    from qfit.fit.driver import FitOptions, fit_problem
-    from qfit.fit.problem import build_problem
 
     drive.generate(tmp_path, duration=3.0, noise=False)
     truth = load_project(tmp_path / drive.TRUTH_PROJECT)
@@ -128,6 +125,7 @@ def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
                      if o.name == "z_v_wh" else g for o, g in zip(truth.outputs, truth.geometry))
     timing = (dataclasses.replace(truth.timing[0], n_intervals=3),)
     objective = dataclasses.replace(truth.objective, nstop=100)
+    from qfit import api
     from qfit.project.write import format_project
 
     text = format_project(dataclasses.replace(truth, params=params, outputs=outputs,
@@ -135,8 +133,8 @@ def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
                                               objective=objective))
     path = tmp_path / "short.qfp"
     path.write_text(text)
-    problem = build_problem(bind(load_project(path)))
-    result = fit_problem(problem, FitOptions())
+    problem = api.load_problem(path)
+    result = api.fit(problem, api.FitOptions())
     assert result.converged, result.message
     est = {e.name if e.kind == "param" else f"{e.kind}({e.name})": e
            for e in result.unknowns if not e.fixed}

@@ -72,15 +72,13 @@ geometry: 1
 def test_confidence_intervals_are_honest(tmp_path):
     """Over 200 noise realizations the 95 % intervals cover the truth in
     92-98 % of the cases, for every free unknown (c0, k, offset)."""
-    from qfit.bind import bind
-    from qfit.fit.driver import FitOptions, fit_problem
-    from qfit.fit.problem import build_problem
-    from qfit.project import load_project
+    from qfit import api
+
 
     copy_models(tmp_path)
     sigma = 0.02
     make_data(tmp_path, _decay_project(noise_sigma=sigma))
-    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    problem = api.load_problem(tmp_path / "truth.qfp")
     clean = problem.residual_sets[0]
     truth = {"c": 1.0, "k": 1.5, "offset(z_c)": 0.1}
     start = {"c": 1.2, "k": 1.0, "offset(z_c)": 0.0}
@@ -93,7 +91,7 @@ def test_confidence_intervals_are_honest(tmp_path):
         noisy = dataclasses.replace(clean, observed=clean.observed
                                     + rng.normal(0, sigma, clean.observed.size))
         trial = dataclasses.replace(problem, residual_sets=(noisy,), unknowns=unknowns)
-        result = fit_problem(trial, FitOptions(plot_samples=2))
+        result = api.fit(trial, api.FitOptions(plot_samples=2))
         assert result.converged
         for label, value in truth.items():
             est = result.unknown(label)
@@ -106,15 +104,13 @@ def test_weighted_intervals_use_the_sandwich_covariance(tmp_path):
     """With deliberate weights (not inverse noise levels) on the residuals,
     the 95 % intervals still cover the truth 92-98 % of the time: the
     covariance is C (A'W^2A) C, not C."""
-    from qfit.bind import bind
-    from qfit.fit.driver import FitOptions, fit_problem
-    from qfit.fit.problem import build_problem
-    from qfit.project import load_project
+    from qfit import api
+
 
     copy_models(tmp_path)
     sigma = 0.02
     make_data(tmp_path, _decay_project(n_samples=41, noise_sigma=sigma, offset_free=False))
-    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    problem = api.load_problem(tmp_path / "truth.qfp")
     clean = problem.residual_sets[0]
     weight = 1.0 + 8.0 * np.exp(-3.0 * clean.tau)     # stress the start, as curvature would
     rng = np.random.Generator(np.random.PCG64(7))
@@ -125,8 +121,8 @@ def test_weighted_intervals_use_the_sandwich_covariance(tmp_path):
         noisy = dataclasses.replace(clean, observed=clean.observed
                                     + rng.normal(0, sigma, clean.observed.size),
                                     factor=weight / sigma, weight=weight)
-        result = fit_problem(dataclasses.replace(problem, residual_sets=(noisy,)),
-                             FitOptions(plot_samples=2))
+        result = api.fit(dataclasses.replace(problem, residual_sets=(noisy,)),
+                             api.FitOptions(plot_samples=2))
         for label, value in (("c", 1.0), ("k", 1.5)):
             est = result.unknown(label)
             hits[label] += est.ci_lower <= value <= est.ci_upper
@@ -218,6 +214,7 @@ def test_multiple_shooting_succeeds_where_single_shooting_fails(tmp_path):
 
 
 def test_warm_start_converges_in_one_iteration(tmp_path):
+    from qfit import api
     from qfit.io.restart import format_restart
 
     make_data(tmp_path, oscillator_text(), noise=0.001, seed=11)
@@ -226,11 +223,8 @@ def test_warm_start_converges_in_one_iteration(tmp_path):
     assert first.converged and first.iterations >= 3
     import json
 
-    from qfit.bind import bind
-    from qfit.fit.problem import build_problem
-    from qfit.project import load_project
 
-    problem = build_problem(bind(load_project(tmp_path / "fit.qfp")))
+    problem = api.load_problem(tmp_path / "fit.qfp")
     restart = json.loads(format_restart(first, problem.labels))
     second = fit_project(tmp_path / "fit.qfp", restart=restart)
     assert second.converged and second.iterations <= 1
@@ -240,14 +234,12 @@ def test_warm_start_converges_in_one_iteration(tmp_path):
 def test_objective_is_smooth_in_the_delay(tmp_path):
     """On noisy 100 Hz data the objective as a function of the delay has one
     minimum over +-3 sample periods: no ripple with the sample period."""
-    from qfit.bind import bind
-    from qfit.fit.problem import build_problem
+    from qfit import api
     from qfit.fit.shooting import Shooting
     from qfit.fit.start import initial_nodes
-    from qfit.project import load_project
 
     make_data(tmp_path, oscillator_text(), noise=0.02, seed=2)
-    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    problem = api.load_problem(tmp_path / "truth.qfp")
     shooting = Shooting(problem, rtol=1e-10)
     q0 = problem.q_init
     s = initial_nodes(problem, q0, shooting.rtol, shooting.atol)
@@ -268,16 +260,14 @@ def test_initial_nodes_follow_the_forward_simulation(tmp_path, monkeypatch):
     """The starting nodes are one forward simulation over the horizon (through
     the dead-zone switches) read at the node times; if that fails, interval
     by interval, restarting a failed interval from the previous node."""
+    from qfit import api
     import qfit.integrate
-    from qfit.bind import bind
     from qfit.errors import IntegrationError
     from qfit.fit import shooting as shooting_module
     from qfit.fit.start import initial_nodes
-    from qfit.fit.problem import build_problem
-    from qfit.project import load_project
 
     make_data(tmp_path, oscillator_text(), noise=0.0, seed=0)
-    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    problem = api.load_problem(tmp_path / "truth.qfp")
     shooting = shooting_module.Shooting(problem, rtol=1e-8)
     q0 = problem.q_init
     nodes = initial_nodes(problem, q0, shooting.rtol, shooting.atol)
@@ -311,15 +301,13 @@ def test_result_trajectory_reuses_the_last_linearization(tmp_path):
     """The .plot and norms read the last linearization's dense output; its
     nominal trajectory is bitwise the nominal-only integration's (switches
     included), and any other point integrates anew."""
-    from qfit.bind import bind
+    from qfit import api
     from qfit.fit.driver import plot_times
-    from qfit.fit.problem import build_problem
     from qfit.fit.shooting import Shooting
     from qfit.fit.start import initial_nodes
-    from qfit.project import load_project
 
     make_data(tmp_path, oscillator_text(), noise=0.0, seed=0)
-    problem = build_problem(bind(load_project(tmp_path / "truth.qfp")))
+    problem = api.load_problem(tmp_path / "truth.qfp")
     shooting = Shooting(problem)
     q = problem.q_init
     s = initial_nodes(problem, q, shooting.rtol, shooting.atol)

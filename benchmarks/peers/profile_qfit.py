@@ -73,7 +73,8 @@ def classify(stack):
             return "residual assembly"
         if sub == "fit/condensing.py":
             return "condensing"
-        if sub == "fit/gauss_newton.py":
+        if sub in ("fit/gauss_newton.py", "fit/descent.py", "fit/linesearch.py",
+                   "fit/termination.py"):
             return "subproblem / line search"
         if sub == "fit/stats.py":
             return "statistics"
