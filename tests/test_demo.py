@@ -111,6 +111,7 @@ def test_small_powertrain_setup_follows_the_seed(drive):
 # -- recovery on a short noise-free drive ----------------------------------------
 
 def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
+    from qfit import api
 
     drive.generate(tmp_path, duration=3.0, noise=False)
     truth = load_project(tmp_path / drive.TRUTH_PROJECT)
@@ -125,7 +126,6 @@ def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
                      if o.name == "z_v_wh" else g for o, g in zip(truth.outputs, truth.geometry))
     timing = (dataclasses.replace(truth.timing[0], n_intervals=3),)
     objective = dataclasses.replace(truth.objective, nstop=100)
-    from qfit import api
     from qfit.project.write import format_project
 
     text = format_project(dataclasses.replace(truth, params=params, outputs=outputs,
