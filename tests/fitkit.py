@@ -10,6 +10,7 @@ from pathlib import Path
 
 HERE = Path(__file__).parent
 
+#: the dead-zone oscillator project every fitting and result-file test starts from
 OSCILLATOR = """\
 model = DeadZoneOscillator
 timing: 1
@@ -24,14 +25,15 @@ params: 3
   1 c 1/s 0 {c} {c_max} inf 0.1 n
   2 d m 0 {d} 1 inf 0.1 {fix_d}
 outputs: 2
-  0 position m data/x.txt n {dt} {sigma} 0 y
-  1 spring_force N data/f.txt n {dt} 1 0 n
+  0 position m {data}/x.txt n {dt} {sigma} 0 y
+  1 spring_force N {data}/f.txt n {dt} {force_sigma} {force_curvature} n
 geometry: 1
   0 -0.1 {delay} 0.1 {fix_delay} -1 {offset} 1 {fix_offset}
 """
 
 TRUTH = dict(T=10, n=10, nstop=0, x0=1, fix_x="n", k=4, c=0.3, c_max=10, d=0.1, fix_d="n",
-             dt=0.01, sigma=0.01, delay=0.02, fix_delay="n", offset=0.05, fix_offset="n")
+             dt=0.01, sigma=0.01, delay=0.02, fix_delay="n", offset=0.05, fix_offset="n",
+             data="data", force_sigma=1, force_curvature=0)
 
 
 def oscillator_text(**changes) -> str:

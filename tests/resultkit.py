@@ -8,26 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-#: a small oscillator project: 4 s, 4 shooting intervals, a fitted and an unused output
-PROJECT = """\
-model = DeadZoneOscillator
-timing: 1
-  0 4 4
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 2
-  0 x m -5 1 5 inf 1 n
-  1 v m/s -5 0 5 inf 1 y
-params: 3
-  0 k 1/s^2 0.1 {k} 100 inf 1 n
-  1 c 1/s 0 {c} 10 inf 0.1 n
-  2 d m 0 0.1 1 inf 0.1 y
-outputs: 2
-  0 position m {data}/x.txt n 0.01 0.01 0 y
-  1 spring_force N {data}/f.txt n 0.01 0.01 {f} n
-geometry: 1
-  0 -0.1 0.02 0.1 n -1 0.05 1 n
-"""
+from fitkit import oscillator_text
+
+#: the small oscillator project: 4 s, 4 shooting intervals, a fitted and an unused output
+SMALL = dict(T=4, n=4, d=0.1, fix_d="y", force_sigma=0.01)
+
+
+def project_text(k: float, c: float, data: str = "data", f: float = 0.0) -> str:
+    return oscillator_text(**SMALL, k=k, c=c, data=data, force_curvature=f)
 
 
 def write_project(folder: Path, name: str = "osc", data: str = "data", k_init: float = 4.3,
@@ -39,11 +27,11 @@ def write_project(folder: Path, name: str = "osc", data: str = "data", k_init: f
 
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.qfp"
-    path.write_text(PROJECT.format(k=4, c=0.3, data=data, f=curvature))
+    path.write_text(project_text(4, 0.3, data, curvature))
     status = main(["simulate", "-q", str(path), "--write-measurements", str(folder),
                    "--noise", str(noise), "--seed", str(seed), "-o", str(folder / "sim")])
     assert status == 0
-    path.write_text(PROJECT.format(k=k_init, c=c_init, data=data, f=curvature))
+    path.write_text(project_text(k_init, c_init, data, curvature))
     return path
 
 

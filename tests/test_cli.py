@@ -218,6 +218,7 @@ def test_command_word_may_follow_options(fitted):
     assert run_qfit("-q", "check", folder / "fit.qfp").returncode == 0
 
 
+@pytest.mark.slow
 def test_killed_runs_never_leave_partial_results(fitted, tmp_path):
     """SIGKILL at several moments: each result file is absent or complete."""
     folder, _ = fitted

@@ -196,6 +196,7 @@ def test_unknown_pinned_at_bound_is_reported(tmp_path):
     assert np.all(np.isfinite(result.covariance))
 
 
+@pytest.mark.slow
 def test_multiple_shooting_succeeds_where_single_shooting_fails(tmp_path):
     """The oscillator started at a badly wrong frequency (k = 9 instead of 4):
     single shooting ends in a local minimum, 40 shooting intervals find the truth."""

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from qfit.cli import main
-from resultkit import PROJECT, write_project
+from resultkit import project_text, write_project
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 REPO = DOCS.parent
@@ -27,7 +27,7 @@ def _deps(capsys, *args):
 
 def test_deps_lists_project_data_and_model_files(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    text = PROJECT.format(k=4, c=0.3, data="data", f=0)
+    text = project_text(4, 0.3, "data")
     text = text.replace("model = DeadZoneOscillator", "model = models/my_osc.py:Osc")
     text = text.replace("outputs: 2", "controls: 1\n  0 u N data/u.txt n 0.01\noutputs: 2")
     Path("sub").mkdir()
@@ -52,7 +52,7 @@ def test_make_escape():
 
 def test_deps_file_is_a_target_and_written_atomically(tmp_path, capsys):
     project = tmp_path / "p.qfp"
-    project.write_text(PROJECT.format(k=4, c=0.3, data="d", f=0))
+    project.write_text(project_text(4, 0.3, "d"))
     depfile = tmp_path / "out" / "p.d"
     status, out = _deps(capsys, project, "--depfile", depfile, "-o", tmp_path / "out")
     assert status == 0 and out == ""
