@@ -27,7 +27,7 @@ from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, Trajectory
 
 __all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "load_problem",
-           "fit", "write_results", "simulate", "eig"]
+           "fit", "write_results", "simulate", "write_measurements", "eig"]
 
 
 def load_project(path, check_files: bool = True):
@@ -94,6 +94,20 @@ class Simulation:
         from qfit.simulate import synthetic_measurements
 
         return synthetic_measurements(problem.bound, self.solution, noise=noise, seed=seed)
+
+
+def write_measurements(problem: Problem, data: dict, folder) -> list[tuple[Path, int]]:
+    """Write measurements {project output index: values} as the data files the
+    project names, relative to ``folder``; returns (path, number of samples)."""
+    from qfit.atomic import write_text_atomic
+    from qfit.simulate import format_series
+
+    written = []
+    for i, values in data.items():
+        path = Path(folder) / problem.project.outputs[i].file
+        write_text_atomic(path, format_series(values))
+        written.append((path, len(values)))
+    return written
 
 
 def simulate(problem: Problem, rtol: float = 1e-8, per_interval: int = 1000) -> Simulation:

@@ -30,7 +30,6 @@ def run(args, progress_factory) -> tuple[int, str]:
     from qfit import api
     from qfit.atomic import write_text_atomic
     from qfit.io.plotfile import format_plot_trajectory
-    from qfit.simulate import format_series
 
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise OptionError(f"--noise must be a finite number >= 0, got {args.noise:g}")
@@ -49,8 +48,6 @@ def run(args, progress_factory) -> tuple[int, str]:
     if args.write_measurements:
         target = Path(args.write_measurements)
         data = simulation.measurements(problem, noise=args.noise, seed=args.seed)
-        for i, values in data.items():
-            path = target / project.outputs[i].file
-            write_text_atomic(path, format_series(values))
-            lines.append(f"wrote {path} ({len(values)} samples)")
+        for path, n in api.write_measurements(problem, data, target):
+            lines.append(f"wrote {path} ({n} samples)")
     return 0, "\n".join(lines)
