@@ -80,8 +80,8 @@ Goodness of fit (5.16)
     known (a large Q with guessed sigmas may mean overestimated sigmas).
 
 The t, F, normal and chi-square quantiles and Q come from
-:mod:`qfit.fit.distributions` (pure Python, real degrees of freedom), so a
-fit never imports scipy.
+:mod:`scipy.special` (``stdtrit``, ``fdtri``, ``ndtri``, ``chdtri``,
+``chdtrc``; real degrees of freedom).
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qfit.fit.distributions import chi2_isf, chi2_sf, f_quantile, normal_quantile, t_quantile
+from scipy import special
 
 
 @dataclass(eq=False)
@@ -216,13 +216,15 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
     applied = scale_by_variance_factor and variance_factor is not None
     cov_used = cov_scaled if applied else cov
 
+    if not 0.0 < confidence < 1.0:  # scipy would answer NaN or inf
+        raise ValueError(f"confidence must lie strictly between 0 and 1, got {confidence!r}")
     alpha = 1.0 - confidence
     if applied:
-        quantile = float(t_quantile(dof_effective, 1.0 - alpha / 2.0))
-        joint = float(rank * f_quantile(rank, dof_effective, 1.0 - alpha)) if rank else None
+        quantile = float(special.stdtrit(dof_effective, 1.0 - alpha / 2.0))
+        joint = float(rank * special.fdtri(rank, dof_effective, 1.0 - alpha)) if rank else None
     else:
-        quantile = float(normal_quantile(1.0 - alpha / 2.0))
-        joint = float(chi2_isf(rank, alpha)) if rank else None
+        quantile = float(special.ndtri(1.0 - alpha / 2.0))
+        joint = float(special.chdtri(rank, alpha)) if rank else None
 
     std = np.sqrt(np.diag(cov_used).copy())
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -252,7 +254,7 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
         confidence_level=confidence, quantile=quantile,
         confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
         chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
-        goodness_of_fit=(float(chi2_sf(dof_effective, chi2))
+        goodness_of_fit=(float(special.chdtrc(dof_effective, chi2))
                          if dof > 0 and dof_effective > 0 else None),
         singular_values=sv, condition_number=condition,
         null_directions=null_directions, null_unknowns=null_unknowns)
