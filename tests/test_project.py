@@ -390,157 +390,89 @@ def test_data_path_that_is_a_folder(tmp_path):
     assert info.value.detail.startswith("data file of output 'z_c' is a folder, not a file")
 
 
-# -- the built parser is cached ----------------------------------------------
+# -- lark keeps the built parser in the user cache folder --------------------
 
-def _fresh_parse(monkeypatch, cache_dir):
+CACHE_FILE = "qfp-parser.lark-cache"
+
+
+def _fresh_parse(monkeypatch, cache_dir, text=MINIMAL):
+    """Parse in a new parser, as a new process would."""
     from qfit.project import parse as parse_module
 
     monkeypatch.setenv("QFIT_CACHE_DIR", str(cache_dir))
     parse_module._parser.cache_clear()
     try:
-        return parse(MINIMAL)
+        return parse(text)
     finally:
         parse_module._parser.cache_clear()
 
 
 def test_built_parser_is_cached_and_reused(tmp_path, monkeypatch):
     expected = parse(MINIMAL)
+    assert _fresh_parse(monkeypatch, tmp_path / "cache") == expected   # folder created
+    entry = tmp_path / "cache" / CACHE_FILE
+    assert entry.stat().st_size > 0
+    stamp = entry.stat().st_mtime_ns
+    assert _fresh_parse(monkeypatch, tmp_path / "cache") == expected
+    assert entry.stat().st_mtime_ns == stamp          # loaded, not rebuilt
+
+
+@pytest.mark.parametrize("damage", ["garbage", "empty", "truncated", "key-then-garbage"])
+def test_damaged_parser_cache_is_rebuilt(tmp_path, monkeypatch, capfd, damage):
+    expected = _fresh_parse(monkeypatch, tmp_path)
+    entry = tmp_path / CACHE_FILE
+    good = entry.read_bytes()
+    key = good.split(b"\n", 1)[0] + b"\n"
+    entry.write_bytes({"garbage": b"not a pickle", "empty": b"",
+                       "truncated": good[:len(good) // 2],
+                       "key-then-garbage": key + b"not a pickle"}[damage])
+    capfd.readouterr()
     assert _fresh_parse(monkeypatch, tmp_path) == expected
-    entries = list(tmp_path.glob("qfp-parser-*.lark"))
-    assert len(entries) == 1 and entries[0].stat().st_size > 0
-    stamp = entries[0].stat().st_mtime_ns
+    assert entry.read_bytes().startswith(key) and len(entry.read_bytes()) > len(key)
+    stamp = entry.stat().st_mtime_ns                  # rewritten, and now loaded:
     assert _fresh_parse(monkeypatch, tmp_path) == expected
-    assert entries[0].stat().st_mtime_ns == stamp          # loaded, not rebuilt
-    assert not list(tmp_path.glob(".*.tmp"))
+    assert entry.stat().st_mtime_ns == stamp
+    assert capfd.readouterr() == ("", "")             # silently
 
 
-def test_damaged_parser_cache_is_rebuilt(tmp_path, monkeypatch):
-    expected = parse(MINIMAL)
-    _fresh_parse(monkeypatch, tmp_path)
-    (entry,) = tmp_path.glob("qfp-parser-*.lark")
-    entry.write_bytes(b"not a pickle")
-    assert _fresh_parse(monkeypatch, tmp_path) == expected
-    assert entry.read_bytes() != b"not a pickle"
-
-
-def test_unwritable_parser_cache_only_costs_the_rebuild(tmp_path, monkeypatch):
-    blocker = tmp_path / "a-file"
-    blocker.write_text("")                 # the cache folder would be inside a file
-    assert _fresh_parse(monkeypatch, blocker / "cache") == parse(MINIMAL)
-
-
-# -- the line items of an unchanged project file are cached ------------------
-
-def _lark_must_not_run(monkeypatch):
-    from qfit.project import parse as parse_module
-
-    def refuse(text, path):
-        raise AssertionError("lark was asked to parse")
-
-    monkeypatch.setattr(parse_module, "_parse_with_lark", refuse)
-
-
-def test_unchanged_project_file_is_read_from_the_line_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
-    path = tmp_path / "p.qfp"
-    path.write_text(MINIMAL)
-    first = parse_project(path.read_text(), path, check_files=False)
-    (entry,) = (tmp_path / "cache" / "projects").glob("p.qfp-*.json")
-    with monkeypatch.context() as patch:
-        _lark_must_not_run(patch)
-        assert parse_project(path.read_text(), path, check_files=False) == first
-        path.write_text(MINIMAL.replace("0.5 10", "0.6 10"))    # any edit misses
-        with pytest.raises(AssertionError, match="lark was asked"):
-            parse_project(path.read_text(), path, check_files=False)
-    changed = parse_project(path.read_text(), path, check_files=False)
-    assert changed.params[0].init == 0.6
-    entry.write_text("{damaged")
-    assert parse_project(path.read_text(), path, check_files=False) == changed
-    assert entry.read_text().startswith('{"format":1')
-
-
-@pytest.mark.parametrize("bad, cached", [
-    ("model = Decay\nsolver =\n", False),        # lark's syntax error: never cached
-    ("timing 1\n", True),                         # lines parse; the block check fails
-])
-def test_errors_are_the_same_from_the_line_cache(tmp_path, monkeypatch, bad, cached):
-    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
-    path = tmp_path / "bad.qfp"
-    path.write_text(bad + MINIMAL.replace("model = Decay\n", ""))
+def test_errors_are_the_same_with_a_cached_parser(tmp_path, monkeypatch):
+    bad = MINIMAL.replace("model = Decay", "model =")
     messages = []
     for _ in range(2):
         with pytest.raises(ProjectError) as info:
-            parse_project(path.read_text(), path, check_files=False)
+            _fresh_parse(monkeypatch, tmp_path, bad)
         messages.append(str(info.value))
-    assert messages[0] == messages[1]
-    assert bool(list((tmp_path / "cache").rglob("*.json"))) is cached
+    assert (tmp_path / CACHE_FILE).is_file()
+    assert messages[0] == messages[1] and "missing value after 'model ='" in messages[0]
 
 
-def test_second_run_on_an_unchanged_project_does_not_import_lark(tmp_path):
-    import os
-    import subprocess
-    import sys
-
-    path = tmp_path / "p.qfp"
-    path.write_text(MINIMAL)
-    code = ("import sys\nfrom qfit.project import parse_project\n"
-            f"p = {str(path)!r}\n"
-            "parse_project(open(p).read(), p, check_files=False)\n"
-            "print('lark' in sys.modules)")
-    env = dict(os.environ, QFIT_CACHE_DIR=str(tmp_path / "cache"))
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           env=env, check=True).stdout.strip() for _ in range(2)]
-    assert runs == ["True", "False"]
-
-
-def test_cache_entries_someone_else_could_write_are_ignored(tmp_path, monkeypatch):
-    import os
-
-    from qfit.project import parse as parse_module
-
-    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
-    path = tmp_path / "p.qfp"
-    path.write_text(MINIMAL)
-    first = parse_project(path.read_text(), path, check_files=False)
-    (entry,) = (tmp_path / "cache" / "projects").glob("p.qfp-*.json")
-    calls = []
-    real = parse_module._parse_with_lark
-    monkeypatch.setattr(parse_module, "_parse_with_lark",
-                        lambda text, where: calls.append(1) or real(text, where))
-    os.chmod(entry, 0o666)                       # world-writable: not trusted
-    assert parse_project(path.read_text(), path, check_files=False) == first
-    assert calls == [1] and not entry.stat().st_mode & 0o022   # rebuilt as ours
-    if os.getuid() == 0:                         # root can hand it to another user
-        os.chown(entry, os.getuid() + 4242, -1)
-        assert parse_project(path.read_text(), path, check_files=False) == first
-        assert calls == [1, 1] and entry.stat().st_uid == 0
-    assert parse_project(path.read_text(), path, check_files=False) == first
-    assert len(calls) == (2 if os.getuid() == 0 else 1)     # our own entry is used
-
-
-def test_unusable_cache_folder_setting_still_parses(monkeypatch, tmp_path):
-    from qfit.project import parse as parse_module
-
-    monkeypatch.setenv("QFIT_CACHE_DIR", "~no-such-user-qfit/cache")
-    parse_module._parser.cache_clear()
-    try:
-        path = tmp_path / "p.qfp"
-        path.write_text(MINIMAL)
-        assert parse_project(path.read_text(), path, check_files=False).params[0].name == "k"
-    finally:
-        parse_module._parser.cache_clear()
-
-
-def test_parser_tables_someone_else_could_write_are_rebuilt(tmp_path, monkeypatch):
-    import os
-
+@pytest.mark.parametrize("where", ["inside-a-file", "entry-is-a-folder", "no-such-user",
+                                   "read-only-folder"])
+def test_unusable_cache_never_breaks_parsing(tmp_path, monkeypatch, capfd, where):
+    """(As root the read-only folder is still written; elsewhere it is not.)"""
+    monkeypatch.chdir(tmp_path)
+    if where == "inside-a-file":            # the cache folder would be inside a file
+        (tmp_path / "a-file").write_text("")
+        folder = tmp_path / "a-file" / "cache"
+    elif where == "entry-is-a-folder":      # neither read nor written
+        folder = tmp_path / "cache"
+        (folder / CACHE_FILE).mkdir(parents=True)
+    elif where == "no-such-user":           # '~user' that cannot be expanded
+        folder = "~no-such-user-qfit/cache"
+    else:
+        folder = tmp_path / "ro"
+        folder.mkdir()
+        folder.chmod(0o555)
     expected = parse(MINIMAL)
-    _fresh_parse(monkeypatch, tmp_path)
-    (entry,) = tmp_path.glob("qfp-parser-*.lark")
-    os.chmod(entry, 0o666)
-    before = entry.stat().st_ino
-    assert _fresh_parse(monkeypatch, tmp_path) == expected
-    assert entry.stat().st_ino != before and not entry.stat().st_mode & 0o022
+    capfd.readouterr()
+    try:
+        assert _fresh_parse(monkeypatch, folder) == expected
+        assert _fresh_parse(monkeypatch, folder) == expected
+    finally:
+        if where == "read-only-folder":
+            folder.chmod(0o755)
+    assert capfd.readouterr() == ("", "")
+    assert not (tmp_path / "~no-such-user-qfit").exists()
 
 
 def test_cr_only_line_ends_are_named():

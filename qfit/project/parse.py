@@ -5,33 +5,19 @@ The grammar (``grammar/qfp.lark``, installed as package data of
 gives them meaning.  Lark's own errors are mapped to :class:`ProjectError`
 with the offending line and a caret.
 
-Building the LALR tables takes about 15 ms, a tenth of a small fit, so the
-built parser is kept in the user cache folder (:func:`qfit.paths.user_cache_dir`)
-under a name derived from the grammar text, the parser options and lark's
-version (``Lark.save``/``Lark.load``, written via a temporary file and
-rename).  A missing, stale or unreadable entry is rebuilt; a cache folder that
-cannot be written only costs the rebuild.
-
-Importing lark alone costs about 30 ms, a sixth of a small fit.  So the line
-items of a project *file* that parsed without error are kept as well, in one
-JSON entry per project path (``projects/<name>-<path digest>.json`` in the
-same folder), keyed by a SHA-256 of the text, the grammar, this module's
-source and lark's version.  A run on an unchanged project reads that entry
-and never imports lark; any change to the text (or to qfit's parser or to
-lark) misses and parses again, so the entry can only repeat what lark said.
-Files that do not parse are never cached: their errors always come from lark.
-
-Both entries are loaded only if they belong to the user and nobody else can
-write them (a parser entry is a pickle, a line entry names the model file to
-import); anything else, and a cache folder that cannot be named, means
-parsing without the cache.
+The LALR tables are built once and kept by lark itself (``Lark(cache=path)``)
+in ``qfp-parser.lark-cache`` in the user cache folder
+(:func:`qfit.paths.user_cache_dir`).  Lark keys the entry by the grammar, the
+parser options, its own version and Python's, and rebuilds and rewrites an
+entry that is missing, stale or damaged; a folder that cannot be created or
+written only costs the rebuild.  The entry is a pickle, so it is kept in the
+user's own folder, not at lark's default (``cache=True``: a predictable name in
+the shared temporary folder), and never beside the package, which may be
+installed read-only.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -78,55 +64,27 @@ def grammar_text() -> str:
         return resources.files("qfit.grammar").joinpath("qfp.lark").read_text(encoding="utf-8")
 
 
-def _cache_dir() -> Path | None:
+PARSER_OPTIONS = {"parser": "lalr", "lexer": "contextual"}
+CACHE_NAME = "qfp-parser.lark-cache"
+
+
+def _cache_file() -> str | bool:
+    """The path lark keeps the built parser in, or False for no cache."""
     from qfit.paths import user_cache_dir
 
     try:
-        return user_cache_dir()
-    except (RuntimeError, OSError, ValueError):  # e.g. '~nosuchuser/...'
-        return None
-
-
-def _trusted(path: Path) -> bool:
-    """Only our own entries are loaded: a parser entry is a pickle and a line
-    entry names the model to import, so a file someone else could have
-    written (another owner, or group/world writable) is ignored and rebuilt."""
-    st = os.stat(path)
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        folder = user_cache_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+    except (RuntimeError, OSError, ValueError):  # '~nosuchuser/...', a file in the way
         return False
-    return not st.st_mode & 0o022
-
-
-PARSER_OPTIONS = {"parser": "lalr", "lexer": "contextual"}
+    return str(folder / CACHE_NAME)
 
 
 @lru_cache(maxsize=1)
 def _parser():
     import lark
 
-    grammar = grammar_text()
-    key = hashlib.sha256(repr((grammar, sorted(PARSER_OPTIONS.items()), lark.__version__))
-                         .encode("utf-8")).hexdigest()[:16]
-    folder = _cache_dir()
-    if folder is None:
-        return lark.Lark(grammar, **PARSER_OPTIONS)
-    cached = folder / f"qfp-parser-{key}.lark"
-    try:
-        if _trusted(cached):
-            with open(cached, "rb") as handle:
-                return lark.Lark.load(handle)
-    except Exception:  # missing, or written by another lark: rebuild
-        pass
-    parser = lark.Lark(grammar, **PARSER_OPTIONS)
-    try:
-        from qfit.atomic import write_atomic
-
-        buffer = io.BytesIO()
-        parser.save(buffer)
-        write_atomic(cached, lambda handle: handle.write(buffer.getvalue()), binary=True)
-    except OSError:
-        pass
-    return parser
+    return lark.Lark(grammar_text(), cache=_cache_file(), **PARSER_OPTIONS)
 
 
 def _token(tok, strip: str = "") -> Token:
@@ -135,106 +93,8 @@ def _token(tok, strip: str = "") -> Token:
     return Token(core, Span(tok.line, tok.column, max(len(core), 1)))
 
 
-LINES_FORMAT = 1
-
-
-def _lines_key(text: str) -> str:
-    import importlib.util
-
-    lark_init = importlib.util.find_spec("lark").origin  # its version line, without importing it
-    parts = [text.encode("utf-8", "surrogatepass"), grammar_text().encode("utf-8"),
-             Path(__file__).read_bytes(), Path(lark_init).read_bytes()]
-    digest = hashlib.sha256()
-    for data in parts:
-        digest.update(len(data).to_bytes(8, "little"))
-        digest.update(data)
-    return digest.hexdigest()
-
-
-def _lines_entry(path) -> Path | None:
-    try:
-        source = Path(path).resolve()
-        if not source.is_file():
-            return None
-    except (OSError, ValueError, TypeError):
-        return None
-    folder = _cache_dir()
-    if folder is None:
-        return None
-    tag = hashlib.sha256(str(source).encode("utf-8", "surrogatepass")).hexdigest()[:16]
-    return folder / "projects" / f"{source.name}-{tag}.json"
-
-
-def _encode(item) -> list:
-    def tok(t):
-        return None if t is None else [t.text, t.span.line, t.span.col, t.span.width]
-
-    if isinstance(item, HeaderLine):
-        return ["header", tok(item.name), tok(item.count)]
-    if isinstance(item, KeyLine):
-        return ["key", tok(item.key), tok(item.value)]
-    return ["row", [tok(f) for f in item.fields], item.line, item.end_col]
-
-
-def _decode(entry) -> object:
-    def tok(t):
-        return None if t is None else Token(str(t[0]), Span(int(t[1]), int(t[2]), int(t[3])))
-
-    kind = entry[0]
-    if kind == "header":
-        return HeaderLine(tok(entry[1]), tok(entry[2]))
-    if kind == "key":
-        return KeyLine(tok(entry[1]), tok(entry[2]))
-    if kind == "row":
-        return RowLine(tuple(tok(f) for f in entry[1]), int(entry[2]), int(entry[3]))
-    raise ValueError(f"unknown line kind {kind!r}")
-
-
-def _cached_lines(entry: Path, key: str):
-    import json
-
-    try:
-        if not _trusted(entry):
-            return None
-        data = json.loads(entry.read_text(encoding="utf-8"))
-        if data.get("format") != LINES_FORMAT or data.get("key") != key:
-            return None
-        return [_decode(item) for item in data["items"]]
-    except Exception:  # missing, stale, damaged: parse again
-        return None
-
-
-def _store_lines(entry: Path, key: str, items) -> None:
-    import json
-
-    from qfit.atomic import write_text_atomic
-
-    text = json.dumps({"format": LINES_FORMAT, "key": key,
-                       "items": [_encode(item) for item in items]}, separators=(",", ":"))
-    try:
-        write_text_atomic(entry, text + "\n")
-    except OSError:
-        pass
-
-
 def parse_lines(text: str, path) -> list:
-    """Parse project text into HeaderLine / KeyLine / RowLine items (from the
-    line cache when the file is unchanged, see the module doc)."""
-    entry = _lines_entry(path)
-    if entry is None:
-        return _parse_with_lark(text, path)
-    try:
-        key = _lines_key(text)
-    except Exception:  # an install without sources (key material unreadable)
-        return _parse_with_lark(text, path)
-    items = _cached_lines(entry, key)
-    if items is None:
-        items = _parse_with_lark(text, path)
-        _store_lines(entry, key, items)
-    return items
-
-
-def _parse_with_lark(text: str, path) -> list:
+    """Parse project text into HeaderLine / KeyLine / RowLine items."""
     from lark import Transformer
     from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
