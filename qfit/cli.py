@@ -1,10 +1,14 @@
 """Command-line front end: ``qfit [command] [options] project.qfp``.
 
 The only module that prints or exits.  Commands: ``fit`` (the default, so
-``qfit project.qfp`` fits), ``check``, ``simulate``, ``plot``, ``diff``
-(two result files, no project), ``deps`` (make rules).  Exit status: 0 success
-(fit converged), 2 bad input, 3 fit not converged within the iteration
-limit, 1 anything else.
+``qfit project.qfp`` fits), ``check``, ``simulate``, ``eig``, ``plot``,
+``diff`` (two result files, no project), ``deps`` (make rules).  The command
+is the first word after the flags every command takes (``-q``, ``-v``,
+``--debug``, ``-F``: ``qfit -q check p.qfp``); when that word is no command
+name, the command is ``fit`` (``qfit -i 5 p.qfp``, ``qfit -o check p.qfp``).
+Exit status: 0 success (fit converged, diff: the files agree), 2 bad input,
+3 fit not converged within the iteration limit, 1 anything else (diff: the
+files differ).
 """
 
 from __future__ import annotations
@@ -18,9 +22,10 @@ from qfit import __version__
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
 
-#: command name -> module in qfit.commands with HELP, add_arguments(parser)
-#: and run(args, progress_factory) returning an exit status or (status, text);
-#: optional module flags: TAKES_PROJECT = False, TEXT_IS_RESULT = True
+#: command name -> module in qfit.commands with HELP, parents() (the parent
+#: parsers of qfit.commands.options it takes), add_arguments(parser) and
+#: run(args, progress_factory) returning an exit status or (status, text);
+#: optional: EPILOG (default options.epilog()), TEXT_IS_RESULT = True
 COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps", "eig")
 
 
@@ -29,12 +34,12 @@ def command_module(name: str):
 
     return importlib.import_module(f"qfit.commands.{name}")
 
-EPILOG = """\
-exit status: 0 success (fit converged), 2 bad input (project, data, model or
-option), 3 fit not converged within the iteration limit (results are still
-written, marked not converged), 1 any other failure.
 
-environment: QFIT_CACHE_DIR sets where the measurement-data cache is kept.
+EXIT_STATUS = """\
+exit status: 0 success, 2 bad input (project, data, model or option), 1 any
+other failure; a fit that does not converge within the iteration limit exits
+with 3 (its results are still written, marked not converged), and diff exits
+with 1 when the files differ.  'qfit COMMAND -h' shows the options of each.
 """
 
 
@@ -46,64 +51,68 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"qfit: error: {message}\n")
 
 
-def _common(parser: argparse.ArgumentParser, takes_project: bool = True) -> None:
-    if takes_project:  # a command module may declare TAKES_PROJECT = False (diff)
-        parser.add_argument("project", help="the project file (.qfp)")
-    parser.add_argument("-q", "--quiet", action="store_true", help="print only errors")
-    parser.add_argument("-v", "--verbose", action="store_true", help="print more detail")
-    parser.add_argument("--debug", action="store_true",
-                        help="show a Python traceback on errors (for bug reports)")
-    parser.add_argument("-F", "--force", action="store_true",
-                        help="rebuild the measurement-data cache even if it is up to date")
-
-
 def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
     """The parser with the sub-parsers of ``commands`` (default: all)."""
+    from qfit.commands import options
+
+    raw = argparse.RawDescriptionHelpFormatter
     parser = _Parser(prog="qfit", description="Estimate unknown parameters of ODE models from "
                      "measured time series.  'qfit project.qfp' fits; see the commands below.",
-                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                     epilog=f"{EXIT_STATUS}\n{options.ENVIRONMENT}", formatter_class=raw)
     parser.add_argument("--version", action="version", version=f"qfit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
-
     for name in commands:
         module = command_module(name)
-        command = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=EPILOG,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-        _common(command, getattr(module, "TAKES_PROJECT", True))
+        command = sub.add_parser(name, parents=[options.messages(), *module.parents()],
+                                 help=module.HELP, description=module.HELP,
+                                 epilog=getattr(module, "EPILOG", None) or options.epilog(),
+                                 formatter_class=raw)
         module.add_arguments(command)
     return parser
 
 
-def _value_options(parser: argparse.ArgumentParser) -> set[str]:
-    """Option strings of all commands that take a value."""
-    options = set()
-    for action in parser._subparsers._group_actions[0].choices.values():
-        for sub_action in action._actions:
-            if sub_action.option_strings and sub_action.nargs != 0:
-                options.update(sub_action.option_strings)
-    return options
+def _first_word(argv: list[str]) -> int:
+    """Index of the first word that is none of the leading flags (module doc);
+    ``-qv`` is two of them.  Any other option may take a value, which is not
+    a command word even if it is spelt like one (``-o check``)."""
+    from qfit.commands.options import LEADING_FLAGS
+
+    def leading(word):
+        return word in LEADING_FLAGS or (
+            len(word) > 2 and word[0] == "-" and word[1] != "-"
+            and all(f"-{c}" in LEADING_FLAGS for c in word[1:]))
+
+    i = 0
+    while i < len(argv) and leading(argv[i]):
+        i += 1
+    return i
 
 
-def _arrange(argv: list[str], parser: argparse.ArgumentParser) -> list[str]:
-    """Put the command word first, inserting 'fit' when none is given, so that
-    'qfit -q check p.qfp' and 'qfit -a 1e-8 p.qfp' both work."""
-    if not argv or argv[0] in ("-h", "--help", "--version"):
-        return argv
-    value_options = _value_options(parser)
-    skip = False
-    for i, word in enumerate(argv):
-        if skip:
-            skip = False
-            continue
-        if word in value_options:
-            skip = True
-            continue
-        if word.startswith("-"):
-            continue
-        if word in COMMANDS:
-            return [word, *argv[:i], *argv[i + 1:]]
-        break
+def with_command(argv: list[str]) -> list[str]:
+    """``argv`` with the command word first, ``fit`` when there is none."""
+    i = _first_word(argv)
+    if i < len(argv) and argv[i] in COMMANDS:
+        return [argv[i], *argv[:i], *argv[i + 1:]]
     return ["fit", *argv]
+
+
+def unknown_command(argv: list[str]) -> str | None:
+    """The message for a command word that looks misspelt ('qfit chek p.qfp'):
+    close to a command name, no file, and no path or file name suffix (a
+    project file that does not exist is reported as such)."""
+    i = _first_word(argv)
+    if i == len(argv):
+        return None
+    word = argv[i]
+    if word in COMMANDS or word.startswith("-") or "." in word or "/" in word or os.sep in word:
+        return None
+    import difflib
+
+    close = difflib.get_close_matches(word, COMMANDS, n=1)
+    if not close or os.path.exists(word):
+        return None
+    return (f"unknown command '{word}' (did you mean '{close[0]}'?); the commands are "
+            f"{', '.join(COMMANDS)}")
 
 
 class _StderrFormatter(logging.Formatter):
@@ -145,16 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     if argv == ["--version"]:  # answered before any command module is imported
         print(f"qfit {__version__}")
         return EXIT_OK
-    if argv and not argv[0].startswith("-"):
-        # 'qfit check p.qfp' or 'qfit p.qfp': the command is known without
-        # the option tables of the others, so only its parser is built
-        # (importing and building all seven takes about 4 ms)
-        command = argv[0] if argv[0] in COMMANDS else "fit"
-        parser = build_parser((command,))
-        args = parser.parse_args(argv if argv[0] in COMMANDS else ["fit", *argv])
-    else:
+    if not argv or argv[0] in ("-h", "--help", "--version"):
         parser = build_parser()
-        args = parser.parse_args(_arrange(argv, parser))
+        args = parser.parse_args(argv)
+    else:
+        message = unknown_command(argv)
+        if message:
+            sys.stderr.write(f"qfit: error: {message}\n")
+            return EXIT_BAD_INPUT
+        argv = with_command(argv)
+        # only the command's parser: importing and building all seven takes about 4 ms
+        parser = build_parser(argv[:1])
+        args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT

@@ -346,3 +346,105 @@ def test_unwritable_output_paths_exit_2(tmp_path):
     out = run_qfit("simulate", tmp_path / "truth.qfp", "-o", tmp_path / "afile")
     assert out.returncode == 2 and out.stderr.startswith(f"qfit: error: {tmp_path / 'afile'}")
     assert "Traceback" not in out.stderr and "internal error" not in out.stderr
+
+
+# -- the command word and the shared options ----------------------------------
+
+@pytest.mark.parametrize("argv, expected", [
+    (["p.qfp"], ["fit", "p.qfp"]),
+    (["-i", "5", "p.qfp"], ["fit", "-i", "5", "p.qfp"]),
+    (["fit", "-q", "p.qfp"], ["fit", "-q", "p.qfp"]),
+    (["-q", "check", "p.qfp"], ["check", "-q", "p.qfp"]),
+    (["-qv", "--debug", "-F", "eig", "p.qfp"], ["eig", "-qv", "--debug", "-F", "p.qfp"]),
+    (["-o", "check", "p.qfp"], ["fit", "-o", "check", "p.qfp"]),   # a value, not the command
+    (["p.qfp", "-o", "plot"], ["fit", "p.qfp", "-o", "plot"]),
+    (["--", "check"], ["fit", "--", "check"]),
+    (["diff", "a.yaml", "b.yaml"], ["diff", "a.yaml", "b.yaml"]),
+])
+def test_command_word_comes_first_and_fit_is_the_default(argv, expected):
+    from qfit.cli import with_command
+
+    assert with_command(argv) == expected
+
+
+def test_an_option_value_spelt_like_a_command_stays_a_value():
+    from qfit.cli import build_parser, with_command
+
+    args = build_parser(("fit",)).parse_args(with_command(["-q", "-o", "check", "p.qfp"]))
+    assert (args.command, args.project, args.output_dir, args.quiet) == ("fit", "p.qfp",
+                                                                         "check", True)
+
+
+@pytest.mark.parametrize("argv, suggestion", [
+    (["chek", "p.qfp"], "check"), (["-q", "fitt", "p.qfp"], "fit"), (["plots"], "plot"),
+])
+def test_misspelt_command_is_named_with_a_suggestion(argv, suggestion, capsys, tmp_path,
+                                                     monkeypatch):
+    from qfit.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    word = next(w for w in argv if not w.startswith("-"))
+    assert capsys.readouterr().err == (
+        f"qfit: error: unknown command '{word}' (did you mean '{suggestion}'?); the commands "
+        f"are fit, check, simulate, plot, diff, deps, eig\n")
+
+
+def test_project_files_are_not_taken_for_misspelt_commands(capsys, tmp_path, monkeypatch):
+    from qfit.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["chek.qfp"]) == 2
+    assert capsys.readouterr().err == "qfit: error: chek.qfp: project file not found\n"
+    (tmp_path / "chek").write_text("")           # an existing file is the project
+    assert main(["chek"]) == 2
+    assert "unknown command" not in capsys.readouterr().err
+
+
+def _help(capsys, *argv) -> str:
+    from qfit.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([*argv, "-h"])
+    assert info.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_each_command_help_states_its_own_exit_status(capsys):
+    from qfit.cli import COMMANDS
+
+    takes_force = {"fit", "check", "simulate", "eig", "plot"}
+    for name in COMMANDS:
+        text = _help(capsys, name)
+        assert (" -F, --force " in text) == (name in takes_force), name
+        assert ("not converged" in text) == (name == "fit"), name
+        assert ("QFIT_CACHE_DIR" in text) == (name != "diff"), name
+        if name not in ("fit", "diff"):
+            assert "exit status: 0 success, 2 bad input (project, data, model or option)" in text
+    assert "exit status: 0 converged, 3 not converged" in _help(capsys, "fit")
+    assert ("exit status: 0 the files agree, 1 something differs (or an internal failure),\n"
+            "2 a file cannot be read or an option is bad.") in _help(capsys, "diff")
+    top = _help(capsys)
+    assert "diff exits\nwith 1 when the files differ" in top and "QFIT_CACHE_DIR" in top
+
+
+def test_shared_options_mean_the_same_in_every_command():
+    from qfit.cli import build_parser
+
+    parser = build_parser()
+    for name in ("fit", "simulate", "eig"):
+        args = parser.parse_args([name, "p.qfp", "-t", "1e-6", "-o", "out", "-q", "-F"])
+        assert (args.tol, args.output_dir, args.quiet, args.force) == (1e-6, "out", True, True)
+        assert parser.parse_args([name, "p.qfp"]).tol == 1e-8
+    args = parser.parse_args(["deps", "p.qfp", "-o", "out", "-v"])
+    assert (args.output_dir, args.verbose) == ("out", True)
+
+
+def test_diff_takes_no_force_option(capsys):
+    from qfit.cli import main
+
+    for argv in (["diff", "-F", "a.yaml", "b.yaml"], ["-F", "diff", "a.yaml", "b.yaml"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        assert "qfit: error: unrecognized arguments: -F" in capsys.readouterr().err

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 from qfit.bind import BoundProject, bind
+from qfit.commands import options
 from qfit.project import load_project
 
 
 HELP = "parse and validate a project, load its data, print a summary"
 
 
+def parents() -> list:
+    return [options.project(), options.force()]
+
+
 def add_arguments(parser) -> None:
-    """check takes only the common options"""
+    """check takes only the shared options"""
 
 
 def _free_fixed(flags) -> str:

@@ -19,15 +19,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from qfit.commands import options
+
 #: the rules are the product: printed even with -q
 TEXT_IS_RESULT = True
 
 HELP = "print make rules: the project's result files depend on its project, data and model files"
 
 
+def parents() -> list:
+    return [options.project(),
+            options.output_dir("the folder the fit writes the results to (as for the fit)")]
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("-o", "--output-dir", metavar="DIR",
-                        help="the folder the fit writes the results to (as for the fit)")
     parser.add_argument("--depfile", metavar="FILE",
                         help="write the rules to FILE (atomically) and make FILE a target too")
     parser.add_argument("-P", "--phony", action="store_true",

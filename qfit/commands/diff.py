@@ -18,13 +18,20 @@ import math
 
 HELP = "compare two result files (.yaml or .m): estimates, std devs, residual norms"
 
-#: diff takes two result files, not a project (see qfit.cli._common)
-TAKES_PROJECT = False
+EPILOG = """\
+exit status: 0 the files agree, 1 something differs (or an internal failure),
+2 a file cannot be read or an option is bad.
+"""
 
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-12
 GROUPS = ("params", "states", "delays", "offsets")
 NORMS = ("weighted_l1", "weighted_l2", "unweighted_l1", "unweighted_l2")
+
+
+def parents() -> list:
+    """Two result files instead of a project, and no data cache."""
+    return []
 
 
 def add_arguments(parser) -> None:

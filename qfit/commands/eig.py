@@ -33,6 +33,7 @@ import math
 from pathlib import Path
 
 from qfit.bind import bind
+from qfit.commands import options
 from qfit.errors import OptionError, QfitError
 from qfit.project import load_project
 
@@ -40,6 +41,12 @@ HELP = ("eigenvalues of the model linearised along the simulated (or fitted) tra
         "eigenfrequencies, damping factors, decay constants; writes PROJECT.eig.yaml")
 
 DEFAULT_TIMES = 100
+
+
+def parents() -> list:
+    return [options.project(), options.force(),
+            options.output_dir("folder for PROJECT.eig.yaml (default: beside the project)"),
+            options.integrator_tol()]
 
 
 def add_arguments(parser) -> None:
@@ -50,10 +57,6 @@ def add_arguments(parser) -> None:
                         help="use the fitted parameters and shooting nodes of the restart file "
                         "PROJECT.restart.json that 'qfit PROJECT.qfp' wrote (looked for in -o "
                         "DIR, else beside the project)")
-    parser.add_argument("-o", "--output-dir", metavar="DIR",
-                        help="folder for PROJECT.eig.yaml (default: beside the project)")
-    parser.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                        help="integrator tolerance (default 1e-8)")
     parser.add_argument("--gap", type=float, default=1.3, metavar="RATIO",
                         help="a ratio larger than RATIO between neighbouring frequencies "
                         "(decay rates) starts a new cluster (default 1.3)")

@@ -7,11 +7,24 @@ import sys
 from pathlib import Path
 
 from qfit.bind import bind
+from qfit.commands import options
 from qfit.errors import OptionError
 from qfit.project import load_project
 
 
 HELP = "fit the project (the default command: 'qfit project.qfp')"
+
+EPILOG = options.epilog("""\
+exit status: 0 converged, 3 not converged within the iteration limit (results
+are still written, marked not converged), 2 bad input (project, data, model or
+option), 1 any other failure.
+""")
+
+
+def parents() -> list:
+    return [options.project(), options.force(),
+            options.output_dir("folder for the result files (default: beside the project file)"),
+            options.integrator_tol()]
 
 
 def add_arguments(fit) -> None:
@@ -28,10 +41,6 @@ def add_arguments(fit) -> None:
                      help="maximum number of Gauss-Newton iterations (default 100)")
     fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
                      help="Levenberg-Marquardt regularisation factor (default 0)")
-    fit.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                     help="integrator tolerance (default 1e-8)")
-    fit.add_argument("-o", "--output-dir", metavar="DIR",
-                     help="folder for the result files (default: beside the project file)")
     from qfit.commands.plot import add_plot_options
 
     add_plot_options(fit, for_fit=True)

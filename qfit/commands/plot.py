@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from qfit.commands import options
 from qfit.errors import OptionError
 
 HELP = "draw the figures of the last fit (outputs, zoom windows, residuals, correlation, " \
@@ -75,10 +76,13 @@ def add_plot_options(parser, for_fit: bool = False) -> None:
                             "(default 120)")
 
 
+def parents() -> list:
+    return [options.project(), options.force(),
+            options.output_dir("the folder of the fit's results, where the figures go too "
+                               "(default: beside the project file)")]
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("-o", "--output-dir", metavar="DIR",
-                        help="the folder of the fit's results, where the figures go too "
-                        "(default: beside the project file)")
     add_plot_options(parser)
 
 

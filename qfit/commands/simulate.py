@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 from qfit.bind import bind
+from qfit.commands import options
 from qfit.errors import OptionError
 from qfit.project import load_project
 
@@ -14,11 +15,13 @@ HELP = ("integrate with the initial values, write PROJECT.sim.plot and optionall
         "measurements")
 
 
+def parents() -> list:
+    return [options.project(), options.force(),
+            options.output_dir("folder for PROJECT.sim.plot (default: beside the project)"),
+            options.integrator_tol()]
+
+
 def add_arguments(simulate) -> None:
-    simulate.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                          help="integrator tolerance (default 1e-8)")
-    simulate.add_argument("-o", "--output-dir", metavar="DIR",
-                          help="folder for PROJECT.sim.plot (default: beside the project)")
     simulate.add_argument("--write-measurements", metavar="DIR",
                           help="write synthetic measurement files (named as in the outputs "
                           "block) into DIR")

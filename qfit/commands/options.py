@@ -1,0 +1,76 @@
+"""The options several commands take, each defined once as an argparse parent
+parser (``add_parser(name, parents=...)``), and the texts under a command's
+help.
+
+A command module lists the parents it takes in ``parents()`` and adds its own
+options in ``add_arguments(parser)``; :mod:`qfit.cli` adds :func:`messages`
+to every command.  The parents are made by factories because the ``-o`` help
+names what each command writes there.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+#: the flags of :func:`messages` and :func:`force`; they take no value, so
+#: they may stand before the command word ('qfit -q check p.qfp')
+QUIET, VERBOSE, DEBUG, FORCE = ("-q", "--quiet"), ("-v", "--verbose"), ("--debug",), ("-F", "--force")
+LEADING_FLAGS = frozenset((*QUIET, *VERBOSE, *DEBUG, *FORCE))
+
+# The texts are wrapped here: the help keeps them as they are (argparse's
+# RawDescriptionHelpFormatter), so that paragraphs stay apart.
+ENVIRONMENT = """\
+environment: QFIT_CACHE_DIR sets where the measurement-data cache and the
+built project parser are kept.
+"""
+
+#: the exit statuses of a command that reads a project and writes or prints
+#: what it found (the fit and diff have their own)
+EXIT_STATUS = """\
+exit status: 0 success, 2 bad input (project, data, model or option), 1 any
+other failure.
+"""
+
+
+def epilog(exit_status: str = EXIT_STATUS) -> str:
+    """The text under the help of a command that reads a project."""
+    return f"{exit_status}\n{ENVIRONMENT}"
+
+
+def _parent() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(add_help=False)
+
+
+def messages() -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument(*QUIET, action="store_true", help="print only errors")
+    parent.add_argument(*VERBOSE, action="store_true", help="print more detail")
+    parent.add_argument(*DEBUG, action="store_true",
+                        help="show a Python traceback on errors (for bug reports)")
+    return parent
+
+
+def project() -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument("project", help="the project file (.qfp)")
+    return parent
+
+
+def force() -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument(*FORCE, action="store_true",
+                        help="rebuild the measurement-data cache even if it is up to date")
+    return parent
+
+
+def output_dir(help: str) -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument("-o", "--output-dir", metavar="DIR", help=help)
+    return parent
+
+
+def integrator_tol() -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
+                        help="integrator tolerance (default 1e-8)")
+    return parent
