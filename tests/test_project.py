@@ -449,7 +449,8 @@ def test_errors_are_the_same_with_a_cached_parser(tmp_path, monkeypatch):
 @pytest.mark.parametrize("where", ["inside-a-file", "entry-is-a-folder", "no-such-user",
                                    "read-only-folder"])
 def test_unusable_cache_never_breaks_parsing(tmp_path, monkeypatch, capfd, where):
-    """(As root the read-only folder is still written; elsewhere it is not.)"""
+    import os
+
     monkeypatch.chdir(tmp_path)
     if where == "inside-a-file":            # the cache folder would be inside a file
         (tmp_path / "a-file").write_text("")
@@ -460,6 +461,8 @@ def test_unusable_cache_never_breaks_parsing(tmp_path, monkeypatch, capfd, where
     elif where == "no-such-user":           # '~user' that cannot be expanded
         folder = "~no-such-user-qfit/cache"
     else:
+        if os.geteuid() == 0:
+            pytest.skip("root ignores directory permissions")
         folder = tmp_path / "ro"
         folder.mkdir()
         folder.chmod(0o555)
