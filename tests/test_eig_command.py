@@ -3,7 +3,6 @@ and a first-order decay), the report, the .eig.yaml file, --from-fit."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 
@@ -72,10 +71,8 @@ def project(tmp_path):
 
 def run_eig(*argv):
     """The eig command with the options the CLI gives it."""
-    parser = argparse.ArgumentParser()
-    cli._common(parser)
-    eig.add_arguments(parser)
-    return eig.run(parser.parse_args([str(a) for a in argv]), cli.Progress)
+    args = cli.build_parser(("eig",)).parse_args(["eig", *map(str, argv)])
+    return eig.run(args, cli.Progress)
 
 
 def test_registered_in_the_cli():
