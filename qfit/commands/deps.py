@@ -72,7 +72,7 @@ def inputs(project) -> list[Path]:
 
 
 def targets(project_path: Path, output_dir: str | None) -> list[Path]:
-    from qfit.commands.fit import result_paths
+    from qfit.io.paths import result_paths
 
     paths = result_paths(project_path, output_dir)
     folder = paths["m"].parent

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from qfit.bind import bind
 from qfit.errors import OptionError
+from qfit.io.paths import result_paths
 from qfit.project import load_project
 
 
@@ -35,13 +36,6 @@ def add_arguments(fit) -> None:
     from qfit.commands.plot import add_plot_options
 
     add_plot_options(fit, for_fit=True)
-
-
-def result_paths(project_path: Path, output_dir: str | None) -> dict[str, Path]:
-    folder = Path(output_dir) if output_dir else project_path.parent
-    stem = project_path.stem
-    return {"m": folder / f"{stem}.m", "plot": folder / f"{stem}.plot",
-            "yaml": folder / f"{stem}.yaml", "restart": folder / f"{stem}.restart.json"}
 
 
 def check_options(args) -> None:

@@ -146,7 +146,7 @@ def plot_after_fit(args, result, project, bound, paths) -> list[Path]:
 
 
 def run(args, progress_factory):
-    from qfit.commands.fit import result_paths
+    from qfit.io.paths import result_paths
     from qfit.io.summary import read_summary, result_from_summary
     from qfit.project import load_project
 
