@@ -145,3 +145,17 @@ def test_a_value_that_is_no_number_makes_the_file_unreadable(tmp_path, capsys, b
     status, out, err = _diff(capsys, good, bad)
     assert (status, out) == (2, "")
     assert err == f"qfit: error: {bad}: objective is not a number: 'oops'\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("qfit.a = 1\n", ":1: not a qfit .m result file (unexpected '.')"),
+    ("qfit = struct();\nqfit.status = 'converged'\n",
+     ":2: not a qfit .m result file (unexpected end of line)"),
+    ("qfit = struct();\nqfit.status = 'converged';\n",
+     ": not a qfit .m result file (no project, model, version, ...)"),
+])
+def test_an_unreadable_m_file_is_named_with_its_line(tmp_path, capsys, base, text, message):
+    good = _write(tmp_path, "good.m", base)
+    bad = tmp_path / "bad.m"
+    bad.write_text(text)
+    assert _diff(capsys, good, bad) == (2, "", f"qfit: error: {bad}{message}\n")

@@ -1,26 +1,32 @@
-"""PROJECT.yaml: content, determinism, agreement with PROJECT.m (read by
-Octave and by our own .m parser), written for unconverged fits too."""
+"""PROJECT.yaml and PROJECT.m: content, the exact bytes, determinism,
+agreement of the two (read by Octave and by our own .m grammar), float round
+trips, written for unconverged fits too, unreadable files."""
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 import os
 import re
 import shutil
+import struct
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from qfit.io.matlab import format_matlab
-from qfit.io.summary import (FORMAT, SummaryError, dump_yaml, format_summary, parse_matlab,
-                             read_summary, result_from_summary, summary_dict)
+from qfit.io.mstruct import format_struct, parse_struct
+from qfit.io.numbers import Matrix
+from qfit.io.summary import (FORMAT, SummaryError, format_summary, read_summary,
+                             result_from_summary, summary_dict)
+from qfit.io.yamlfile import dump_yaml
 from resultkit import fit, synthetic_result, write_project
 
 
@@ -144,8 +150,8 @@ def test_octave_reads_the_m_file_as_the_yaml_says(fitted, tmp_path):
 def test_synthetic_round_trips_through_both_formats():
     result = synthetic_result(with_trajectory=False)
     expected = summary_dict(result)
-    assert yaml.safe_load(format_summary(result)) == expected
-    from_m = parse_matlab(format_matlab(result))
+    assert yaml.safe_load(format_summary(result)) == {"format": FORMAT, **expected}
+    from_m = parse_struct(format_matlab(result))
     assert from_m == expected
     assert from_m["message"] == "converged: it's the 'KKT' measure"
     assert from_m["params"]["d-zone"]["fixed"] is True
@@ -162,17 +168,15 @@ def test_synthetic_round_trips_through_both_formats():
 
 
 def test_no_unknowns_and_one_unknown():
-    from dataclasses import replace
-
-    import numpy as np
-
     result = synthetic_result(with_trajectory=False)
     empty = replace(result, covariance_names=(), covariance=np.zeros((0, 0)),
                     correlation=np.zeros((0, 0)), null_directions=())
-    assert parse_matlab(format_matlab(empty)) == summary_dict(empty)
+    assert parse_struct(format_matlab(empty)) == summary_dict(empty)
+    assert "qfit.covariance = zeros(0, 0);\nqfit.correlation = zeros(0, 0);\n" \
+        "qfit.null_directions = {};\n" in format_matlab(empty)
     one = replace(result, covariance_names=("k",), covariance=np.array([[2e-6]]),
                   correlation=np.array([[1.0]]), null_directions=(("k",),))
-    parsed = parse_matlab(format_matlab(one))
+    parsed = parse_struct(format_matlab(one))
     assert parsed == summary_dict(one)
     assert parsed["covariance"] == [[2e-6]] and parsed["null_directions"] == [["k"]]
 
@@ -185,206 +189,472 @@ def test_unconverged_fit_writes_yaml_marked(tmp_path):
     assert read_summary(tmp_path / "osc.m") == data
 
 
-@pytest.mark.parametrize("text, suffix", [
-    ("not: [valid", ".yaml"), ("a: 1\n", ".yaml"), ("qfit.x = ;\n", ".m"),
-    ("disp(1);\n", ".m"), ("", ".m"),
+@pytest.mark.parametrize("text, suffix, message", [
+    ("not: [valid", ".yaml", ":1: not a qfit result file (not valid YAML: expected ',' or ']', "
+                             "but got '<stream end>')"),
+    ("a: 1\n", ".yaml", ": not a qfit result summary (no 'format: qfit-summary-1')"),
+    ("qfit.x = ;\n", ".m", ":1: not a qfit .m result file (unexpected '.')"),
+    ("disp(1);\n", ".m", ":1: not a qfit .m result file (unexpected 'disp')"),
+    ("", ".m", ":1: not a qfit .m result file (unexpected end of file)"),
+    ("% qfit\nqfit = struct();\nqfit.x = ;\n", ".m",
+     ":3: not a qfit .m result file (unexpected ';')"),
+    ("qfit = struct();\nqfit.x = 1\nqfit.y = 2;\n", ".m",
+     ":2: not a qfit .m result file (unexpected end of line)"),
+    ("qfit = struct();\nqfit.a = 1;\nqfit.a.b = 2;\n", ".m",
+     ": not a qfit .m result file (qfit.a.b set inside a value)"),
+    ("qfit = struct();\nqfit.status = 'x';\n", ".m",
+     ": not a qfit .m result file (no project, model, version, ...)"),
 ])
-def test_unreadable_result_files(tmp_path, text, suffix):
+def test_unreadable_result_files(tmp_path, text, suffix, message):
     path = tmp_path / f"r{suffix}"
     path.write_text(text)
     with pytest.raises(SummaryError) as info:
         read_summary(path)
-    assert str(path) in str(info.value) and info.value.exit_status == 2
+    assert str(info.value) == f"{path}{message}" and info.value.exit_status == 2
     with pytest.raises(SummaryError, match="not found"):
         read_summary(tmp_path / "missing.yaml")
 
 
 def test_names_that_clean_to_the_same_matlab_field_stay_distinct():
-    from qfit.io.matlab import unique_field_names
+    from qfit.io.mstruct import unique_field_names
 
     assert unique_field_names(["a-b", "a_b", "a.b", "1x", "k"]) == ["a_b", "a_b_2", "a_b_3",
                                                                     "x_1x", "k"]
 
 
 def test_damaged_summary_value_is_an_input_error():
-    from qfit.io.summary import SummaryError, result_from_summary
-
     with pytest.raises(SummaryError, match="x.yaml: not a qfit result file \\(a value of the "
                                            "wrong type"):
         result_from_summary({"objective": "abc"}, path="x.yaml")
 
 
-# ----------------------------------------------------------------------------- the YAML writer
-# format_summary writes the YAML with its own emitter (qfit.io.summary.dump_yaml),
-# not with PyYAML; it must write exactly what this Dumper (the one it replaced) writes.
 
 
-@functools.lru_cache(maxsize=None)
-def _reference_dumper():
-    class Dumper(yaml.SafeDumper):
-        """Mappings in block style, lists (vectors, matrix rows, names) in flow style."""
+# ----------------------------------------------------------------------------- the exact bytes
+# The expected texts are what the writers wrote before they moved onto PyYAML
+# and the generic .m writer; a change to a field, its order or its spelling fails here.
 
-    def represent_list(dumper, data):
-        flow = all(not isinstance(v, list) for v in data)
-        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
-
-    def represent_dict(dumper, data):
-        return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=False)
-
-    Dumper.add_representer(list, represent_list)
-    Dumper.add_representer(dict, represent_dict)
-    return Dumper
-
-
-def _reference(data) -> str:
-    return yaml.dump(data, Dumper=_reference_dumper(), sort_keys=False, allow_unicode=True,
-                     width=1 << 16)
-
-
-def _assert_same_as_pyyaml(data):
-    expected = _reference(data)
-    assert dump_yaml(data) == expected
-    return expected
-
-
-def _body(text: str) -> str:
-    header, body = text.split("\n", 1)
-    assert header.startswith("# qfit ")
-    return body
-
-
-def test_writer_matches_pyyaml_on_fit_results(fitted, tmp_path):
-    from dataclasses import replace
-
-    import numpy as np
-
-    _, out = fitted
-    written = (out / "osc.yaml").read_text(encoding="utf-8")
-    data = read_summary(out / "osc.yaml")  # floats read back exactly
-    assert _assert_same_as_pyyaml(data) == _body(written)
-
-    project = write_project(tmp_path, k_init=6.0, c_init=0.1)
-    assert fit(project, "-i", "1") == 3  # unconverged
-    written = (tmp_path / "osc.yaml").read_text(encoding="utf-8")
-    assert _assert_same_as_pyyaml(read_summary(tmp_path / "osc.yaml")) == _body(written)
-
+def _odd_result():
+    """A small result with the numbers and strings the writers must spell exactly:
+    the smallest subnormal, -0.0, nan, infinite bounds, the largest and the
+    smallest normal double, unicode and quotes, a name MATLAB must clean."""
     result = synthetic_result(with_trajectory=False)
-    empty = replace(result, covariance_names=(), covariance=np.zeros((0, 0)),
-                    correlation=np.zeros((0, 0)), null_directions=(), options={})
-    one = replace(result, covariance_names=("k",), covariance=np.array([[2e-6]]),
-                  correlation=np.array([[1.0]]), null_directions=(("k",),))
-    odd = replace(result, project="yes", model="models/a b.py:Odd", version="1e3",
-                  message="it's \"odd\": 100% (ok)\n#2 - x\ttab ünïcødé",
-                  objective=math.nan, chi2=math.inf, confidence_level=1e16,
-                  estimates=tuple(replace(e, unit=u) for e, u in
-                                  zip(result.estimates, ["1/min", "mol/l", "N m", "", "~",
-                                                         "null", "- m"])))
-    for r in (result, empty, one, odd):
-        text = format_summary(r)
-        assert _body(text) == _assert_same_as_pyyaml(summary_dict(r))
-        assert _nan_free(yaml.safe_load(text)) == _nan_free(summary_dict(r))
+    k, c, d, x, _, delay, _ = result.estimates
+    k = replace(k, value=5e-324, init=-0.0, std=1e16, rel_std_percent=1e-8, unit="μs ü")
+    c = replace(c, value=math.nan, lower=-math.inf, upper=math.inf, unit="it's")
+    return replace(result, estimates=(k, c, d, x, delay), outputs=result.outputs[:1],
+                   objective=1.7976931348623157e308, chi2=2.2250738585072014e-308,
+                   message='say "hi": 100% #1', covariance_names=("k", "c"),
+                   covariance=np.array([[1.69e-06, -6.1e-08], [-6.1e-08, 1.44e-08]]),
+                   correlation=np.array([[1.0, -0.39], [-0.39, 1.0]]))
 
 
-def _nan_free(data):
-    """nan != nan: compare nan as a marker."""
-    if isinstance(data, dict):
-        return {k: _nan_free(v) for k, v in data.items()}
-    if isinstance(data, list):
-        return [_nan_free(v) for v in data]
-    if isinstance(data, float) and data != data:
-        return "<nan>"
-    return data
+EXPECTED_YAML = """\
+# qfit 0.1.0 summary: project osc.qfp, model DeadZoneOscillator (same content as the .m file)
+format: qfit-summary-1
+project: osc.qfp
+model: DeadZoneOscillator
+version: 0.1.0
+status: converged
+message: 'say "hi": 100% #1'
+converged: true
+iterations: 5
+objective: 1.7976931348623157e+308
+chi2: 2.2250738585072014e-308
+n_residuals: 381
+n_estimated: 4
+dof: 377
+variance_factor: null
+variance_factor_applied: false
+goodness_of_fit: null
+confidence_level: 0.95
+options:
+  integrator_tol: 1.0e-08
+  kkt_tol: 1.0e-06
+  levenberg: 0.0
+  max_iter: 100
+params:
+  k:
+    unit: μs ü
+    value: 5.0e-324
+    init: -0.0
+    bounds: [0.1, 100.0]
+    fixed: false
+    at_bound: false
+    identifiable: true
+    std: 1.0e+16
+    rel_std_percent: 1.0e-08
+    ci: [3.987, 3.993]
+  c:
+    unit: it's
+    value: .nan
+    init: 0.27
+    bounds: [-.inf, .inf]
+    fixed: false
+    at_bound: false
+    identifiable: true
+    std: 0.00012
+    rel_std_percent: 0.04
+    ci: [0.29996, 0.30044]
+  d-zone:
+    unit: m
+    value: 0.1
+    init: 0.1
+    bounds: [0.0, 1.0]
+    fixed: true
+    at_bound: false
+    identifiable: true
+    std: 0.0
+    rel_std_percent: 0.0
+    ci: [0.1, 0.1]
+states:
+  x:
+    unit: m
+    value: 1.0
+    init: 1.0
+    bounds: [-5.0, .inf]
+    fixed: false
+    at_bound: false
+    identifiable: true
+    std: 0.00024
+    rel_std_percent: 0.024
+    ci: [0.9995, 1.0005]
+delays:
+  position:
+    unit: s
+    value: 0.1
+    init: 0.02
+    bounds: [-0.1, 0.1]
+    fixed: false
+    at_bound: true
+    identifiable: true
+    std: 0.0
+    rel_std_percent: 0.0
+    ci: [0.0, 0.0]
+offsets: {}
+outputs:
+  position:
+    unit: m
+    used: true
+    n: 381
+    sample_rate: 100.0
+    weighted_l1: 66.5
+    weighted_l1_per_sample: 0.17454068241469817
+    weighted_l2: 3.5
+    weighted_l2_per_sample: 0.17931043185249598
+    unweighted_l1: 0.665
+    unweighted_l1_per_sample: 0.0017454068241469817
+    unweighted_l2: 0.035
+    unweighted_l2_per_sample: 0.0017931043185249599
+covariance_names: [k, c]
+covariance:
+- [1.69e-06, -6.1e-08]
+- [-6.1e-08, 1.44e-08]
+correlation:
+- [1.0, -0.39]
+- [-0.39, 1.0]
+null_directions:
+- [k, c]
+"""
+
+EXPECTED_M = """% qfit 0.1.0 results: project osc.qfp, model DeadZoneOscillator
+% Load with run('<this file>') in MATLAB or source('<this file>') in Octave.
+qfit = struct();
+qfit.project = 'osc.qfp';
+qfit.model = 'DeadZoneOscillator';
+qfit.version = '0.1.0';
+qfit.status = 'converged';
+qfit.message = 'say "hi": 100% #1';
+qfit.converged = true;
+qfit.iterations = 5;
+qfit.objective = 1.7976931348623157e+308;
+qfit.chi2 = 2.2250738585072014e-308;
+qfit.n_residuals = 381;
+qfit.n_estimated = 4;
+qfit.dof = 377;
+qfit.variance_factor = [];
+qfit.variance_factor_applied = false;
+qfit.goodness_of_fit = [];
+qfit.confidence_level = 0.95;
+qfit.options.integrator_tol = 1e-08;
+qfit.options.kkt_tol = 1e-06;
+qfit.options.levenberg = 0;
+qfit.options.max_iter = 100;
+qfit.params.k.name = 'k';
+qfit.params.k.unit = 'μs ü';
+qfit.params.k.value = 5e-324;
+qfit.params.k.init = 0;
+qfit.params.k.bounds = [0.1, 100];
+qfit.params.k.fixed = false;
+qfit.params.k.at_bound = false;
+qfit.params.k.identifiable = true;
+qfit.params.k.std = 1e+16;
+qfit.params.k.rel_std_percent = 1e-08;
+qfit.params.k.ci = [3.987, 3.993];
+qfit.params.c.name = 'c';
+qfit.params.c.unit = 'it''s';
+qfit.params.c.value = NaN;
+qfit.params.c.init = 0.27;
+qfit.params.c.bounds = [-Inf, Inf];
+qfit.params.c.fixed = false;
+qfit.params.c.at_bound = false;
+qfit.params.c.identifiable = true;
+qfit.params.c.std = 0.00012;
+qfit.params.c.rel_std_percent = 0.04;
+qfit.params.c.ci = [0.29996, 0.30044];
+qfit.params.d_zone.name = 'd-zone';
+qfit.params.d_zone.unit = 'm';
+qfit.params.d_zone.value = 0.1;
+qfit.params.d_zone.init = 0.1;
+qfit.params.d_zone.bounds = [0, 1];
+qfit.params.d_zone.fixed = true;
+qfit.params.d_zone.at_bound = false;
+qfit.params.d_zone.identifiable = true;
+qfit.params.d_zone.std = 0;
+qfit.params.d_zone.rel_std_percent = 0;
+qfit.params.d_zone.ci = [0.1, 0.1];
+qfit.states.x.name = 'x';
+qfit.states.x.unit = 'm';
+qfit.states.x.value = 1;
+qfit.states.x.init = 1;
+qfit.states.x.bounds = [-5, Inf];
+qfit.states.x.fixed = false;
+qfit.states.x.at_bound = false;
+qfit.states.x.identifiable = true;
+qfit.states.x.std = 0.00024;
+qfit.states.x.rel_std_percent = 0.024;
+qfit.states.x.ci = [0.9995, 1.0005];
+qfit.delays.position.name = 'position';
+qfit.delays.position.unit = 's';
+qfit.delays.position.value = 0.1;
+qfit.delays.position.init = 0.02;
+qfit.delays.position.bounds = [-0.1, 0.1];
+qfit.delays.position.fixed = false;
+qfit.delays.position.at_bound = true;
+qfit.delays.position.identifiable = true;
+qfit.delays.position.std = 0;
+qfit.delays.position.rel_std_percent = 0;
+qfit.delays.position.ci = [0, 0];
+qfit.offsets = struct();
+qfit.outputs.position.name = 'position';
+qfit.outputs.position.unit = 'm';
+qfit.outputs.position.used = true;
+qfit.outputs.position.n = 381;
+qfit.outputs.position.sample_rate = 100;
+qfit.outputs.position.weighted_l1 = 66.5;
+qfit.outputs.position.weighted_l1_per_sample = 0.17454068241469817;
+qfit.outputs.position.weighted_l2 = 3.5;
+qfit.outputs.position.weighted_l2_per_sample = 0.17931043185249598;
+qfit.outputs.position.unweighted_l1 = 0.665;
+qfit.outputs.position.unweighted_l1_per_sample = 0.0017454068241469817;
+qfit.outputs.position.unweighted_l2 = 0.035;
+qfit.outputs.position.unweighted_l2_per_sample = 0.0017931043185249599;
+qfit.covariance_names = {'k', 'c'};
+qfit.covariance = [
+    1.69e-06, -6.1e-08;
+    -6.1e-08, 1.44e-08
+];
+qfit.correlation = [
+    1, -0.39;
+    -0.39, 1
+];
+qfit.null_directions = {{'k', 'c'}};
+"""
 
 
-TRICKY = ["yes", "No", "ON", "off", "null", "Null", "~", "", " ", "  ", "1e3", "1.0e3", "1.5",
-          ".5", "1_000", "0x1f", "0b101", "017", "-1", "+1", "1:20", "190:20:30.15", ".inf",
-          "-.Inf", ".NaN", "2001-12-14", "2001-12-14t21:59:43.10-05:00", "=", "<<", "!", "&",
-          "*", " a", "a ", "a: b", "a:b", "a :b", ":a", "?", "? a", "-", "- x", "-x", "--- a",
-          "...", "..x", "#x", "a #x", "a#x", "it's", "'q'", '"q"', "[a]", "{a}", "a, b", "a,b",
-          "%x", "@x", "`x", "|", ">", "1/min", "mol/l", "N m", "models/consecutive.py:Consecutive",
-          "delay(position)", "converged: the KKT measure (predicted ...) fell below",
-          "a\nb", "a\n", "\na", "a\n\nb", "a \nb", "a\n b", "a\tb", "\t", "\x00", "\x07", "\x1b",
-          "\x7f", "\x85", "\xa0", "\u2028", "\u2029", "\ufeff", "\ufffe", "é", "ü m", "μs",
-          "日本語", "😀", "a😀b", "\U0010ffff", "\\", "\\n", "x" * 122, "x" * 123, "x" * 200,
-          "a\x85b", "a\u2028b", "\r", "a\rb", "0.1.0", "0.1.0\n", "09", "00", "0", "0190",
-          ".", "..", "1.", "1..2", "true\n", "~\n", "!\n", "12:30", "1_0", "+", "+.inf",
-          ".5e+3", "1.0e+3", "2001-1-1 1:00:00", "2001-12-14 21:59:43.10 -5"]
+def test_the_yaml_file_is_the_expected_text(tmp_path):
+    from qfit.io.summary import write_summary
 
-YAML_ALPHABET = (" \t\n\r:#-?,[]{}'\"!&*|>%@`~.=<_+/()0123456789abexyzTNn"
-                 "\x00\x07\x1b\x7f\x85\xa0\u2028\u2029\ufeff\ufffe\ufffd\u00e9\u03bc\u65e5"
-                 "\U0001f600\U0010ffff")
-
-texts = st.one_of(st.sampled_from(TRICKY), st.text(alphabet=YAML_ALPHABET, max_size=12),
-                  st.text(alphabet="0123456789._-+:eEx \n", max_size=8), st.text(max_size=20))
-floats = st.one_of(st.floats(), st.sampled_from([math.inf, -math.inf, math.nan, -0.0, 0.0,
-                                                  1e-300, 5e-324, 1e16, 1e17, -1e16, 1e-8,
-                                                  1.5e300, 1.7976931348623157e308, 0.1, 3.0]))
-scalars = st.one_of(texts, floats, st.integers(), st.integers(-10, 10), st.booleans(),
-                    st.none())
-vectors = st.lists(scalars, max_size=5)
-matrices = st.lists(st.lists(floats, max_size=4), max_size=4)
-nested = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
-                      | st.dictionaries(texts, inner, max_size=4), max_leaves=12)
-values = st.one_of(scalars, vectors, matrices, nested, st.just({}).map(dict),
-                   st.just([]).map(list))
-entries = st.dictionaries(texts, values, max_size=6)
-summaries = st.fixed_dictionaries(
-    {"format": st.just(FORMAT), "project": texts, "model": texts, "message": texts,
-     "converged": st.booleans(), "iterations": st.integers(), "objective": floats,
-     "variance_factor": st.one_of(st.none(), floats),
-     "options": st.dictionaries(texts, scalars, max_size=5),
-     "params": st.dictionaries(texts, entries, max_size=4),
-     "outputs": st.dictionaries(texts, entries, max_size=3),
-     "covariance_names": st.lists(texts, max_size=4), "covariance": matrices,
-     "null_directions": st.lists(st.lists(texts, max_size=3), max_size=3)})
+    write_summary(_odd_result(), tmp_path / "odd.yaml")
+    assert (tmp_path / "odd.yaml").read_bytes() == EXPECTED_YAML.encode("utf-8")
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(summaries)
-@example({"format": FORMAT, "project": "", "model": " a", "message": "a\n b",
-          "converged": True, "iterations": 0, "objective": -0.0, "variance_factor": None,
-          "options": {}, "params": {"": {"": []}, "x" * 123: {"a\nb": {}}}, "outputs": {},
-          "covariance_names": [], "covariance": [[]], "null_directions": [["~", "a: b"]]})
-def test_writer_matches_pyyaml_on_summary_shaped_data(data):
-    _assert_same_as_pyyaml(data)
+def test_the_m_file_is_the_expected_text(tmp_path):
+    from qfit.io.matlab import write_matlab
+
+    write_matlab(_odd_result(), tmp_path / "odd.m")
+    assert (tmp_path / "odd.m").read_bytes() == EXPECTED_M.encode("utf-8")
+    # and reads back to the summary: everything but the sign of -0.0 (init of k),
+    # which the .m writes as 0 (equal as numbers, so == cannot see it)
+    expected, parsed = summary_dict(_odd_result()), read_summary(tmp_path / "odd.m")
+    assert math.isnan(parsed["params"]["c"]["value"])
+    parsed["params"]["c"]["value"] = expected["params"]["c"]["value"] = "nan"
+    assert parsed == expected
+    assert math.copysign(1, parsed["params"]["k"]["init"]) == 1.0
 
 
-@settings(max_examples=1000, deadline=None)
-@given(texts)
-def test_plain_text_resolves_as_pyyaml_resolves_it(text):
-    from yaml.nodes import ScalarNode
-
-    from qfit.io.summary import _resolves_to_other_tag
-
-    tag = yaml.resolver.Resolver().resolve(ScalarNode, text, (True, False))
-    assert _resolves_to_other_tag(text) == (tag != "tag:yaml.org,2002:str")
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.one_of(nested, st.dictionaries(texts, nested, max_size=5)))
-def test_writer_matches_pyyaml_on_any_nesting(data):
-    _assert_same_as_pyyaml(data)
-
-
-@pytest.mark.parametrize("text", [
-    "word " * 14000, "it's " * 14000, "tab\t " * 12000 + "\n", "a\n" * 10 + "b " * 33000,
-    "x" * 70000, ("a" * 65530 + " ") * 3])
-def test_writer_matches_pyyaml_on_lines_past_the_width(text):
-    # strings (plain, single and double quoted) and flow sequences are folded
-    # at the width; the summary never gets there, but the writer must still agree
-    _assert_same_as_pyyaml({"message": text, "k": {text[:30]: [text, 1.0]}})
-    _assert_same_as_pyyaml({"names": [text[:50]] * 2000, "row": [[0.1] * 7000]})
-
-
-def test_format_summary_does_not_import_yaml():
+def test_the_same_result_gives_the_same_bytes_in_any_process(tmp_path):
+    """No hash order, no time, no path: two processes with different hash
+    seeds write the same bytes."""
     tests = Path(__file__).resolve().parent
     code = (f"import sys; sys.path.insert(0, {str(tests)!r})\n"
-            "from resultkit import synthetic_result\n"
-            "import qfit.io.summary\n"
-            "text = qfit.io.summary.format_summary(synthetic_result(with_trajectory=False))\n"
-            "assert text.startswith('# qfit ')\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('yaml', '_yaml')))\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "[]"
+            "from test_summary import _odd_result\n"
+            "from qfit.io.summary import format_summary\n"
+            "from qfit.io.matlab import format_matlab\n"
+            "sys.stdout.buffer.write((format_summary(_odd_result()) + format_matlab("
+            "_odd_result())).encode())\n")
+    outputs = []
+    for seed in ("1", "2"):
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120,
+                              env={**os.environ, "PYTHONHASHSEED": seed})
+        assert done.returncode == 0, done.stderr
+        outputs.append(done.stdout)
+    assert outputs[0] == outputs[1] == (EXPECTED_YAML + EXPECTED_M).encode("utf-8")
+
+
+@pytest.mark.skipif(not hasattr(yaml, "CSafeDumper"), reason="PyYAML without libyaml")
+def test_the_python_emitter_writes_what_libyaml_writes(fitted, monkeypatch):
+    """Without libyaml the files are the same (for the names a project can hold)."""
+    import qfit.io.yamlfile as yamlfile
+
+    _, out = fitted
+    data = summary_dict(_odd_result())
+    with_c = dump_yaml(data)
+    monkeypatch.delattr(yaml, "CSafeDumper")
+    yamlfile._dumper.cache_clear()
+    try:
+        assert dump_yaml(data) == with_c
+        text = (out / "osc.yaml").read_text(encoding="utf-8")
+        assert "# " + dump_yaml(yaml.safe_load(text)) == "# " + text.split("\n", 1)[1]
+    finally:
+        yamlfile._dumper.cache_clear()
+
+
+def test_yaml_style():
+    data = {"scalars": {"s": "yes", "n": "1.5", "h": "0x1f", "p": "1e3", "q": "it's", "e": "", "u": None, "b": False,
+                        "i": -7},
+            "empty": {}, "none": [], "vector": [1.5, "a b", True],
+            "matrix": Matrix([[1.0, 2.0], []]), "nested": [[1], "x"],
+            "records": [{"kind": "real", "count": 3}, {}]}
+    assert dump_yaml(data) == """\
+scalars:
+  s: 'yes'
+  n: '1.5'
+  h: '0x1f'
+  p: 1e3
+  q: it's
+  e: ''
+  u: null
+  b: false
+  i: -7
+empty: {}
+none: []
+vector: [1.5, a b, true]
+matrix:
+- [1.0, 2.0]
+- []
+nested:
+- [1]
+- x
+records:
+- {kind: real, count: 3}
+- {}
+"""
+    assert dump_yaml({"a": [[0.5, math.inf]]}, float_format="%.3e", indent_sequences=True) \
+        == "a:\n  - [5.000e-01, .inf]\n"
+    long = ["x" * 40] * 3000   # one line however long
+    assert dump_yaml({"names": long}).count("\n") == 1
+
+
+# ----------------------------------------------------------------------------- float round trips
+
+def _bits(x: float) -> bytes:
+    return struct.pack("<d", x)
+
+
+SPECIAL = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072009e-308, 2.2250738585072014e-308,
+           1.7976931348623157e308, -1.7976931348623157e308, math.inf, -math.inf, 1e16, 1e17,
+           1e15, 999999999999999.9, 0.1, 1 / 3, 3.0, -1e-8, 1e22, 123456789012345680.0]
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(allow_nan=False, allow_subnormal=True))
+@example(5e-324)
+@example(-0.0)
+def test_floats_read_back_bit_for_bit(x):
+    assert _bits(yaml.safe_load(dump_yaml({"x": x}))["x"]) == _bits(x)
+    back = parse_struct(format_struct({"x": x, "v": [x, x]}))
+    if x == 0.0:  # the .m writes -0.0 as 0: MATLAB's disp prints -0 as 0 as well
+        assert back == {"x": 0, "v": [0, 0]}
+    else:
+        assert _bits(float(back["x"])) == _bits(x) and list(map(_bits, back["v"])) == [_bits(x)] * 2
+
+
+def test_special_floats_are_spelled_as_yaml_and_matlab_spell_them():
+    text = dump_yaml({"x": SPECIAL + [math.nan]})
+    assert text == ("x: [0.0, -0.0, 5.0e-324, -5.0e-324, 2.225073858507201e-308, "
+                    "2.2250738585072014e-308, 1.7976931348623157e+308, -1.7976931348623157e+308, "
+                    ".inf, -.inf, 1.0e+16, 1.0e+17, 1000000000000000.0, 999999999999999.9, 0.1, "
+                    "0.3333333333333333, 3.0, -1.0e-08, 1.0e+22, 1.2345678901234568e+17, .nan]\n")
+    back = yaml.safe_load(text)["x"]
+    assert list(map(_bits, back[:-1])) == list(map(_bits, SPECIAL)) and math.isnan(back[-1])
+    m = format_struct({"x": Matrix([SPECIAL[2:] + [math.nan]])})
+    assert m.splitlines()[2] == ("    5e-324, -5e-324, 2.225073858507201e-308, "
+                                 "2.2250738585072014e-308, 1.7976931348623157e+308, "
+                                 "-1.7976931348623157e+308, Inf, -Inf, 1e+16, 1e+17, "
+                                 "1000000000000000.0, 999999999999999.9, 0.1, 0.3333333333333333, "
+                                 "3, -1e-08, 1e+22, 1.2345678901234568e+17, NaN")
+    row = parse_struct(m)["x"][0]
+    assert list(map(_bits, map(float, row[:-1]))) == list(map(_bits, SPECIAL[2:]))
+    assert math.isnan(row[-1])
+
+
+# ----------------------------------------------------------------------------- the .m grammar
+
+def test_any_data_round_trips_through_the_m_script():
+    data = {"true": 1, "qfit": "x", "struct": {"zeros": [1.5, -2]}, "Inf": math.inf,
+            "cell": [], "undefined": None, "flag": False,
+            "table": {"a b": {"unit": "it's ü"}, "a_b": {"unit": "m"}, "1": {}},
+            "row": Matrix([[1.0, 2.5]]), "empty": Matrix(), "cells": [["a"], []],
+            "nothing": {}}
+    text = format_struct(data, ["a header"])
+    assert text == """\
+% a header
+qfit = struct();
+qfit.true = 1;
+qfit.qfit = 'x';
+qfit.struct.zeros = [1.5, -2];
+qfit.Inf = Inf;
+qfit.cell = {};
+qfit.undefined = [];
+qfit.flag = false;
+qfit.table.a_b.name = 'a b';
+qfit.table.a_b.unit = 'it''s ü';
+qfit.table.a_b_2.name = 'a_b';
+qfit.table.a_b_2.unit = 'm';
+qfit.table.x_1.name = '1';
+qfit.row = [
+    1, 2.5
+];
+qfit.empty = zeros(0, 0);
+qfit.cells = {{'a'}, {}};
+qfit.nothing = struct();
+"""
+    back = parse_struct(text)
+    assert back == data and list(back["table"]) == ["a b", "a_b", "1"]
+    assert isinstance(back["row"], Matrix) and not isinstance(back["struct"]["zeros"], Matrix)
+    assert isinstance(back["true"], int) and isinstance(back["row"][0][1], float)
+
+
+@pytest.mark.skipif(shutil.which("octave") is None, reason="octave is not installed")
+def test_octave_reads_the_expected_m_text(tmp_path):
+    """Octave's own parser on the odd texts and numbers, bit for bit (num2hex:
+    jsonencode rounds to 15 digits and flushes subnormals)."""
+    (tmp_path / "odd.m").write_text(EXPECTED_M, encoding="utf-8")
+    checks = ["strcmp(qfit.params.c.unit, 'it''s')", "strcmp(qfit.params.d_zone.name, 'd-zone')",
+              "strcmp(qfit.message, 'say \"hi\": 100% #1')", "isnan(qfit.params.c.value)",
+              "isequal(qfit.params.c.bounds, [-Inf, Inf])", "isempty(qfit.variance_factor)",
+              "isequal(fieldnames(qfit.offsets), cell(0, 1))", "iscell(qfit.null_directions)",
+              "isequal(qfit.null_directions{1}, {'k', 'c'})", "qfit.params.d_zone.fixed == true",
+              "isequal(size(qfit.covariance), [2, 2])"]
+    numbers = {"qfit.params.k.value": 5e-324, "qfit.objective": 1.7976931348623157e308,
+               "qfit.chi2": 2.2250738585072014e-308, "qfit.covariance(2, 1)": -6.1e-08,
+               "qfit.outputs.position.unweighted_l2_per_sample": 0.0017931043185249599}
+    script = (f"source('{tmp_path / 'odd.m'}'); "
+              + " ".join(f"printf('%d\\n', {c});" for c in checks)
+              + " ".join(f"printf('%s\\n', num2hex({n}));" for n in numbers))
+    done = subprocess.run(["octave", "--no-gui", "--quiet", "--no-window-system", "--eval",
+                           script], capture_output=True, text=True, timeout=120)
+    lines = done.stdout.split()
+    assert lines[:len(checks)] == ["1"] * len(checks), (done.stdout, done.stderr)
+    assert lines[len(checks):] == [struct.pack(">d", x).hex() for x in numbers.values()]

@@ -1,8 +1,15 @@
-"""Deterministic number formatting shared by the writers."""
+"""Deterministic number formatting shared by the writers, and the marker for
+numeric matrices in the data they write."""
 
 from __future__ import annotations
 
 import math
+
+
+class Matrix(list):
+    """Rows of numbers (a list of lists).  The .m writer writes it as a MATLAB
+    matrix, ``zeros(0, 0)`` when empty, where a plain list is a row vector or
+    a cell; YAML writes it as a list."""
 
 
 def matlab_number(value) -> str:
