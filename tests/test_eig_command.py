@@ -188,3 +188,41 @@ def test_bad_options(project, option, message):
     with pytest.raises(OptionError) as info:
         run_eig(project, *option)
     assert message in str(info.value)
+
+
+def test_eig_file_is_the_expected_text(tmp_path):
+    """The bytes of the eig file (what its hand-written YAML wrote before it went
+    through qfit.io.yamlfile): %.9e numbers, .inf/.nan, subnormals, sequences
+    indented under their key, clusters as flow mappings, no clusters as []."""
+    from types import SimpleNamespace as NS
+
+    from qfit.io.yamlfile import format_yaml, write_yaml
+
+    lin = NS(t=np.array([0.0, 0.5, 1e-320]),
+             eigenvalues=np.array([[-1 + 2j, -1 - 2j, 0j], [np.inf + 0j, complex(np.nan, 0),
+                                                           5e-324 + 1e300j], [0, 0, -2.5]]))
+    summary = NS(oscillations=[NS(frequency_hz=(0.3183098861837907, 0.5), damping=(0.447, 1.0),
+                                  count=np.int64(2))],
+                 real=[NS(decay_constant_s=(0.4, np.inf), count=3),
+                       NS(decay_constant_s=(-np.inf, np.nan), count=1)])
+    write_yaml(tmp_path / "x.eig.yaml", "qfit eig: h", eig.eig_dict(lin, summary),
+               **eig.EIG_STYLE)
+    assert (tmp_path / "x.eig.yaml").read_text() == """\
+# qfit eig: h
+times: [0.000000000e+00, 5.000000000e-01, 9.999888672e-321]
+eigenvalues_real:
+  - [-1.000000000e+00, -1.000000000e+00, 0.000000000e+00]
+  - [.inf, .nan, 4.940656458e-324]
+  - [0.000000000e+00, 0.000000000e+00, -2.500000000e+00]
+eigenvalues_imag:
+  - [2.000000000e+00, -2.000000000e+00, 0.000000000e+00]
+  - [0.000000000e+00, 0.000000000e+00, 1.000000000e+300]
+  - [0.000000000e+00, 0.000000000e+00, 0.000000000e+00]
+clusters:
+  - {kind: complex, f_min: 3.183098862e-01, f_max: 5.000000000e-01, damping_min: 4.470000000e-01, damping_max: 1.000000000e+00, count: 2}
+  - {kind: real, decay_min: 4.000000000e-01, decay_max: .inf, count: 3}
+  - {kind: real, decay_min: -.inf, decay_max: .nan, count: 1}
+"""
+    none = format_yaml("h", eig.eig_dict(lin, NS(oscillations=[], real=[])), **eig.EIG_STYLE)
+    assert none.endswith("  - [0.000000000e+00, 0.000000000e+00, 0.000000000e+00]\n"
+                         "clusters: []\n")

@@ -21,10 +21,12 @@ decay constant t = -1/lambda (5.53).
       - {kind: complex, f_min, f_max, damping_min, damping_max, count}
       - {kind: real, decay_min, decay_max, count}
 
-Numbers are written as ``%.9e`` (``.inf``/``-.inf``/``.nan`` for the
-non-finite decay constants of zero or unstable eigenvalues), so the file is
-deterministic and every value parses as a YAML float.  ``count`` is the number
-of pairs (complex) or eigenvalues (real) in the cluster over all times.
+:func:`eig_dict` is that content; :mod:`qfit.io.yamlfile` writes it with
+numbers as ``%.9e`` (``.inf``/``-.inf``/``.nan`` for the non-finite decay
+constants of zero or unstable eigenvalues) and the lists indented under
+their keys (``EIG_STYLE``), so the file is deterministic and every value
+parses as a YAML float.  ``count`` is the number of pairs (complex) or
+eigenvalues (real) in the cluster over all times.
 """
 
 from __future__ import annotations
@@ -108,37 +110,26 @@ def analyse(bound, times, rtol=1e-8, restart=None, gap=1.3):
     return eig_analysis(model, times, x, p, u, scale=problem.s_scale, gap=gap)
 
 
-# -- formatting -------------------------------------------------------------
-def _yaml_number(v: float) -> str:
-    v = float(v)
-    if math.isnan(v):
-        return ".nan"
-    if math.isinf(v):
-        return ".inf" if v > 0 else "-.inf"
-    return f"{v:.9e}"
+# -- the eig file ------------------------------------------------------------
+def eig_dict(lin, summary) -> dict:
+    """The content of ``<stem>.eig.yaml`` (module doc) as plain data."""
+    from qfit.io.numbers import Matrix
+
+    clusters = [{"kind": "complex", "f_min": float(c.frequency_hz[0]),
+                 "f_max": float(c.frequency_hz[1]), "damping_min": float(c.damping[0]),
+                 "damping_max": float(c.damping[1]), "count": int(c.count)}
+                for c in summary.oscillations]
+    clusters += [{"kind": "real", "decay_min": float(c.decay_constant_s[0]),
+                  "decay_max": float(c.decay_constant_s[1]), "count": int(c.count)}
+                 for c in summary.real]
+    return {"times": [float(t) for t in lin.t],
+            "eigenvalues_real": Matrix(row.real.tolist() for row in lin.eigenvalues),
+            "eigenvalues_imag": Matrix(row.imag.tolist() for row in lin.eigenvalues),
+            "clusters": clusters}
 
 
-def _yaml_list(values) -> str:
-    return "[" + ", ".join(_yaml_number(v) for v in values) + "]"
-
-
-def format_yaml(lin, summary, header: str) -> str:
-    lines = [f"# {header}", f"times: {_yaml_list(lin.t)}", "eigenvalues_real:"]
-    lines += [f"  - {_yaml_list(row.real)}" for row in lin.eigenvalues]
-    lines.append("eigenvalues_imag:")
-    lines += [f"  - {_yaml_list(row.imag)}" for row in lin.eigenvalues]
-    clusters = []
-    for c in summary.oscillations:
-        clusters.append(f"  - {{kind: complex, f_min: {_yaml_number(c.frequency_hz[0])}, "
-                        f"f_max: {_yaml_number(c.frequency_hz[1])}, "
-                        f"damping_min: {_yaml_number(c.damping[0])}, "
-                        f"damping_max: {_yaml_number(c.damping[1])}, count: {c.count}}}")
-    for c in summary.real:
-        clusters.append(f"  - {{kind: real, decay_min: {_yaml_number(c.decay_constant_s[0])}, "
-                        f"decay_max: {_yaml_number(c.decay_constant_s[1])}, count: {c.count}}}")
-    lines.append("clusters:" if clusters else "clusters: []")
-    lines += clusters
-    return "\n".join(lines) + "\n"
+#: how the eig file writes numbers and lists (module doc)
+EIG_STYLE = {"float_format": "%.9e", "indent_sequences": True}
 
 
 def _g(v: float) -> str:
@@ -188,7 +179,7 @@ def _columns(rows) -> list[str]:
 def run(args, progress_factory) -> tuple[int, str]:
     import numpy as np
 
-    from qfit.atomic import write_text_atomic
+    from qfit.io.yamlfile import write_yaml
 
     _check_options(args)
     project_path = Path(args.project)
@@ -218,6 +209,6 @@ def run(args, progress_factory) -> tuple[int, str]:
               f"{args.times} time{'s' if args.times != 1 else ''} in 0 .. {horizon:g} s, "
               f"trajectory {source}")
     path = folder / f"{project_path.stem}.eig.yaml"
-    write_text_atomic(path, format_yaml(lin, summary, header))
+    write_yaml(path, header, eig_dict(lin, summary), **EIG_STYLE)
     text = "\n".join([header, "", format_table(summary), "", f"wrote {path}"])
     return 0, text
