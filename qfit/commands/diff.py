@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from qfit.io.summary import GROUPS, NORM_KEYS, SummaryError, read_summary
+
 HELP = "compare two result files (.yaml or .m): estimates, std devs, residual norms"
 
 #: diff takes two result files, not a project (see qfit.cli._common)
@@ -23,8 +25,6 @@ TAKES_PROJECT = False
 
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-12
-GROUPS = ("params", "states", "delays", "offsets")
-NORMS = ("weighted_l1", "weighted_l2", "unweighted_l1", "unweighted_l2")
 
 
 def add_arguments(parser) -> None:
@@ -44,8 +44,6 @@ def _number(value, where: str, label: str):
         return None
     if isinstance(value, (bool, int, float)):
         return float(value)
-    from qfit.io.summary import SummaryError
-
     raise SummaryError(f"{where}: {label} is not a number: {value!r}")
 
 
@@ -72,15 +70,15 @@ def quantities(data: dict, where: str = "the result file") -> dict[str, object]:
 
     for key in ("objective", "chi2"):
         put(key, data.get(key))
-    for group in GROUPS:
+    for kind, group in GROUPS:
         for name, e in (data.get(group) or {}).items():
-            label = f"{group[:-1]} {name}"
+            label = f"{kind} {name}"
             out[f"{label} fixed"] = "fixed" if e.get("fixed") else "free"
             put(f"{label} value", e.get("value"))
             if not e.get("fixed"):
                 put(f"{label} std", e.get("std"))
     for name, o in (data.get("outputs") or {}).items():
-        for key in NORMS:
+        for key in NORM_KEYS:
             put(f"output {name} {key.replace('_', ' ')}", o.get(key))
     return out
 
@@ -132,7 +130,6 @@ def format_table(rows, name_a: str, name_b: str, show_all: bool) -> str:
 
 def run(args, progress_factory):
     from qfit.errors import OptionError
-    from qfit.io.summary import read_summary
 
     for option, value in (("--rtol", args.rtol), ("--atol", args.atol)):
         if not value >= 0:

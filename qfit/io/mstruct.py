@@ -104,51 +104,29 @@ def _number(token) -> int | float:
     return int(token) if token.lstrip("-").isdigit() else float(token)
 
 
+# the grammar's rules (and aliases) -> their value from the children
+_VALUES = {
+    "string": lambda items: items[0][1:-1].replace("''", "'"),
+    "number": lambda items: _number(items[0]),
+    "true": lambda items: True,
+    "false": lambda items: False,
+    "undefined": lambda items: None,
+    "vector": lambda items: [_number(v) for v in items],
+    "row": lambda items: [_number(v) for v in items],
+    "matrix": lambda items: Matrix(items),
+    "no_rows": lambda items: Matrix(),
+    "no_fields": lambda items: {},
+    "no_items": lambda items: [],
+    "cell": lambda items: list(items),
+    "assignment": lambda items: ([str(t) for t in items[:-1]], items[-1]),
+}
+
+
 @functools.lru_cache(maxsize=None)
 def _parser():
     import lark
 
     import qfit.grammar
-
-    class Values(lark.Transformer):
-        def string(self, items):
-            return items[0][1:-1].replace("''", "'")
-
-        def number(self, items):
-            return _number(items[0])
-
-        def true(self, items):
-            return True
-
-        def false(self, items):
-            return False
-
-        def undefined(self, items):
-            return None
-
-        def vector(self, items):
-            return [_number(v) for v in items]
-
-        def row(self, items):
-            return [_number(v) for v in items]
-
-        def matrix(self, items):
-            return Matrix(items)
-
-        def no_rows(self, items):
-            return Matrix()
-
-        def no_fields(self, items):
-            return {}
-
-        def no_items(self, items):
-            return []
-
-        def cell(self, items):
-            return list(items)
-
-        def assignment(self, items):
-            return [str(t) for t in items[:-1]], items[-1]
 
     try:
         grammar = (Path(qfit.grammar.__file__).parent / "mstruct.lark").read_text("utf-8")
@@ -156,7 +134,9 @@ def _parser():
         from importlib import resources
 
         grammar = resources.files("qfit.grammar").joinpath("mstruct.lark").read_text("utf-8")
-    return lark.Lark(grammar, parser="lalr", transformer=Values()), lark.UnexpectedInput
+    values = type("Values", (lark.Transformer,),
+                  {rule: staticmethod(value) for rule, value in _VALUES.items()})
+    return lark.Lark(grammar, parser="lalr", transformer=values()), lark.UnexpectedInput
 
 
 def parse_struct(text: str, path="<string>") -> dict:

@@ -11,7 +11,7 @@ fields a result file holds::
     objective, chi2, n_residuals, n_estimated, dof
     variance_factor, variance_factor_applied, goodness_of_fit, confidence_level
     options: {integrator_tol, kkt_tol, levenberg, max_iter, ...}   # sorted
-    params / states / delays / offsets:   # keyed by the project's name (delay/offset: the output's)
+    params / states / delays / offsets:  # keyed by the project's name (delay/offset: the output's)
       NAME: {unit, value, init, bounds: [lo, hi], fixed, at_bound, identifiable,
              std, rel_std_percent, ci: [lo, hi]}
     outputs:
@@ -178,8 +178,8 @@ def _parse_matlab(text: str, path) -> dict:
     required = [key for key, _, _ in TOP] + [group for _, group in GROUPS] + ["outputs"]
     missing = [key for key in required if key not in data]
     if missing:
-        more = ", ..." if len(missing) > 3 else ""
-        raise SummaryError(f"{path}: not a qfit .m result file (no {', '.join(missing[:3])}{more})")
+        named = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
+        raise SummaryError(f"{path}: not a qfit .m result file (no {named})")
     return data
 
 
