@@ -133,7 +133,7 @@ def plot_after_fit(args, result, paths) -> list[Path]:
 def run(args, progress_factory):
     from dataclasses import replace
 
-    from qfit.commands.fit import result_paths
+    from qfit.io.paths import result_paths
     from qfit.io.residuals import ResidualFileError, read_residuals
     from qfit.io.summary import read_summary, result_from_summary
 
