@@ -19,8 +19,7 @@ import os
 import sys
 
 from qfit import __version__
-
-EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
+from qfit.errors import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK
 
 #: command name -> module in qfit.commands with HELP, parents() (the parent
 #: parsers of qfit.commands.options it takes), add_arguments(parser) and

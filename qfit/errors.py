@@ -8,11 +8,15 @@ adds); ``exit_status`` is the process exit code the CLI uses for it.  Only
 
 from __future__ import annotations
 
+#: the process exit codes: success (a fit: converged), anything else, bad input,
+#: a fit that did not converge (its results are written all the same)
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
+
 
 class QfitError(Exception):
     """Base class: a problem the user can fix.  Exit status 2 (bad input)."""
 
-    exit_status = 2
+    exit_status = EXIT_BAD_INPUT
 
     def __init__(self, message: str):
         super().__init__(message)
@@ -81,7 +85,7 @@ class IntegrationError(QfitError):
     """The integrator could not continue (step size underflow, too many steps,
     a switching event it cannot resolve).  Names trajectory and time."""
 
-    exit_status = 1
+    exit_status = EXIT_FAILURE
 
     def __init__(self, message: str, trajectory: int | None = None,
                  time: float | None = None, status=None):

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qfit.errors import EXIT_NOT_CONVERGED, EXIT_OK
 from qfit.fit.unknowns import Unknown
 
 
@@ -125,4 +126,4 @@ class FitResult:
 
     @property
     def exit_status(self) -> int:
-        return 0 if self.converged else 3
+        return EXIT_OK if self.converged else EXIT_NOT_CONVERGED
