@@ -270,6 +270,30 @@ def test_plot_file_loads_in_gnuplot(fitted):
     assert int(records) == data.shape[0] and float(max_x) == pytest.approx(10.0)
 
 
+@pytest.mark.skipif(shutil.which("octave") is None or shutil.which("gnuplot") is None,
+                    reason="octave or gnuplot not installed")
+def test_residual_file_loads_in_octave_and_gnuplot(fitted):
+    """Both programs read the residual file as the documented commands do
+    (docs/results.md); the sums of squares agree with the norms in the .yaml."""
+    import yaml
+
+    folder, _ = fitted
+    norms = yaml.safe_load((folder / "fit.yaml").read_text())["outputs"]
+    script = ("r = load('fit.residuals'); w = r(r(:,1) == 0, 4); "
+              "printf('%d %d %.15g\\n', size(r, 2), numel(w), sqrt(sum(w .^ 2)));")
+    out = subprocess.run(["octave", "--no-gui", "--quiet", "--no-window-system", "--eval", script],
+                         cwd=folder, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    columns, n, l2 = out.stdout.split()
+    assert (int(columns), int(n)) == (4, norms["position"]["n"])
+    assert float(l2) == pytest.approx(norms["position"]["weighted_l2"], rel=1e-9)
+    out = subprocess.run(["gnuplot", "-e", "stats 'fit.residuals' using ($1 == 1 ? $4 : 1/0) "
+                          "nooutput; print STATS_records"], cwd=folder, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert int((out.stdout or out.stderr).split()[-1]) == norms["spring_force"]["n"]
+
+
 def test_progress_is_shown_only_on_a_terminal(monkeypatch):
     import io
 
