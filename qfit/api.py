@@ -12,6 +12,7 @@ simulated or fitted trajectory (seed 5.5).
     >>> problem = qfit.load_problem("projects/small_powertrain.qfp")
     >>> result = qfit.fit(problem)
     >>> result.unknown("delay(z_v_wh)").value
+    >>> qfit.write_results(result, problem, qfit.result_paths("projects/small_powertrain.qfp", "out"))
 
 The commands in :mod:`qfit.commands` parse arguments, call these functions
 and format what they return; they do no numerics of their own.
@@ -25,9 +26,10 @@ from pathlib import Path
 from qfit.fit.driver import FitOptions
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, Trajectory
+from qfit.io.paths import result_paths
 
 __all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "load_problem",
-           "fit", "write_results", "simulate", "write_measurements", "eig"]
+           "fit", "result_paths", "write_results", "simulate", "write_measurements", "eig"]
 
 
 def load_project(path, check_files: bool = True):
@@ -65,7 +67,7 @@ def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | 
 
 
 def write_results(result: FitResult, problem: Problem, paths: dict[str, Path]) -> list[Path]:
-    """Write the result files to ``paths`` (:func:`qfit.io.paths.result_paths`);
+    """Write the result files to ``paths`` (:func:`result_paths`);
     each is written to a temporary file and renamed."""
     from qfit.io.matlab import write_matlab
     from qfit.io.plotfile import write_plot
