@@ -41,12 +41,6 @@ class BoundProject:
     def control_order(self) -> list[int]:
         return _order(self.model.controls, self.project.controls)
 
-    @property
-    def output_order(self) -> list[int]:
-        """Model output index for each project output."""
-        names = list(self.model.outputs)
-        return [names.index(o.name) for o in self.project.outputs]
-
 
 def _order(model_names, rows) -> list[int]:
     index = {row.name: i for i, row in enumerate(rows)}
