@@ -406,3 +406,26 @@ def test_bad_sample_time(tmp_path, dt):
 def test_data_error_str(tmp_path):
     err = DataError("m/x.txt", "expected one number per line, found 'abc'", line=17)
     assert str(err) == "m/x.txt:17: expected one number per line, found 'abc'"
+
+
+def test_a_megabyte_token_is_rejected_in_linear_time(tmp_path):
+    """A long run of digits before a bad byte: the number pattern must not
+    backtrack quadratically (a timeout turns a hang into a failure)."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "long.txt"
+    path.write_bytes(b"1.5\n" + b"1" * 1_000_000 + b"x\n2\n")
+    code = f"""
+from qfit.data.reader import parse_bytes
+from qfit.errors import DataError
+try:
+    parse_bytes(open({str(path)!r}, 'rb').read(), 'long.txt')
+except DataError as exc:
+    print(exc)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == ("long.txt:2: expected one number per line, found "
+                                   "'1111111111111111111111111111111111111111'...")

@@ -485,3 +485,49 @@ def test_cr_only_line_ends_are_named():
     # CR LF files still parse (tested above); a stray CR inside a line of an
     # LF file is whitespace, as before
     assert parse(MINIMAL.replace("model = Decay", "model = Decay\r ")).model == "Decay"
+
+
+# -- long and huge tokens ------------------------------------------------------
+
+def _in_a_child(code: str, timeout: float = 60):
+    """Run ``code`` in a fresh interpreter; a quadratic parser would hang it for
+    minutes on the megabyte tokens below, so the timeout turns a hang into a
+    failure (it measures no speed)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=timeout)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def test_a_megabyte_number_token_is_rejected_at_its_position():
+    out = _in_a_child(f"""
+from qfit.errors import ProjectError
+from qfit.project import parse_project
+text = {MINIMAL!r}.replace("0 k 1/s 0 0.5 10", "0 k 1/s 0 " + "1" * 1_000_000 + "x 10")
+try:
+    parse_project(text, "p.qfp", check_files=False)
+except ProjectError as exc:
+    print(str(exc).splitlines()[0])
+""")
+    assert out.strip() == ("p.qfp:9:13: column 'init' of parameter 0 must be a number (C "
+                           "syntax, e.g. 1.5, -2e-3, inf), found '1111111111111111111111111111"
+                           "111111111111'... (1000001 characters)")
+
+
+@pytest.mark.parametrize("digits", [19, 5000])
+def test_huge_integers_are_too_large_not_malformed(digits):
+    big = "9" * digits
+    error = error_of(MINIMAL.replace("timing: 1", f"timing: {big}"))
+    assert (error.line, error.col) == (2, 9)
+    assert "object count of 'timing:' is too large (at most 100000)" in error.message
+    error = error_of(MINIMAL.replace("  0 10 5", f"  {big} 10 5"))
+    assert (error.line, error.col) == (3, 3)
+    assert "object number" in error.message and "is too large" in error.message
+    error = error_of(MINIMAL.replace("  0 LSQ - 0 1 1 0", f"  0 LSQ - 0 1 1 {big}"))
+    assert (error.line, error.col) == (5, 17)
+    assert "column 'nstop' of objective 0: the integer" in error.message
+    assert "is too large (at most 18 digits)" in error.message
+    assert convert("9" * 18, "int") == 10 ** 18 - 1

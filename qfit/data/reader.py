@@ -43,8 +43,10 @@ _BOM = b"\xef\xbb\xbf"
 # (which reports it).  'i' and 'f' are absent on purpose: 'inf' is an error.
 _ALPHABET = b"0123456789+-.eEnNaA \t\r\n"
 _STRIP = b" \t\r"
+# linear-time: no quantifier can give characters back to a following one
+# (\d+\.?\d* would be quadratic on a long run of digits before a bad byte)
 _NUMBER = re.compile(
-    rb"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[nN][aA][nN])"
+    rb"[+-]?(?:(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|[nN][aA][nN])"
 )
 _INFINITY = re.compile(rb"[+-]?(?:inf|infinity)", re.IGNORECASE)
 _CHUNK = 1 << 18  # lines per progress step

@@ -20,9 +20,28 @@ from qfit.project import types as t
 from qfit.project.columns import BLOCKS, BOOL, DOUBLE, INT, KEYS, KIND_DESCRIPTION, STRING, BlockSpec
 from qfit.project.parse import HeaderLine, KeyLine, RowLine, parse_lines
 
+# Every quantifier is followed by a character it cannot match, so a match
+# attempt takes time linear in the token (a pattern like [0-9]+\.?[0-9]* is
+# quadratic on a long run of digits followed by a bad character).
 _INT = re.compile(r"[+-]?[0-9]+\Z")
-_DOUBLE = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z")
+_DOUBLE = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 _INF = re.compile(r"[+-]?inf(inity)?\Z", re.IGNORECASE)
+
+#: digits of the largest integer a project file may hold (counts, numbers, nstop)
+MAX_INT_DIGITS = 18
+#: characters of an offending token shown in a message
+SHOWN = 40
+
+
+class NumberTooLarge(ValueError):
+    """An integer token with more than MAX_INT_DIGITS digits."""
+
+
+def shown(text: str) -> str:
+    """The token as a message quotes it: in full if short, else its start and length."""
+    if len(text) <= SHOWN:
+        return repr(text)
+    return f"{text[:SHOWN]!r}... ({len(text)} characters)"
 
 
 #: more objects than this in one block is a typo, not a project
@@ -30,9 +49,12 @@ MAX_OBJECTS = 100_000
 
 
 def convert(text: str, kind: str):
-    """Convert one field; raises ValueError if it is not of ``kind``."""
+    """Convert one field; raises ValueError if it is not of ``kind``
+    (:class:`NumberTooLarge` for an integer of more than MAX_INT_DIGITS digits)."""
     if kind == INT:
         if _INT.match(text):
+            if len(text.lstrip("+-")) > MAX_INT_DIGITS:
+                raise NumberTooLarge(text)
             return int(text)
     elif kind == DOUBLE:
         if _DOUBLE.match(text) or _INF.match(text):
@@ -81,9 +103,12 @@ class _Assembler:
                             f"block header '{name}:' needs the object count, e.g. '{name}: 3'")
         try:
             count = convert(item.count.text, INT)
+        except NumberTooLarge:
+            raise self.fail(item.count.span, f"object count of '{name}:' is too large "
+                            f"(at most {MAX_OBJECTS}), found {shown(item.count.text)}") from None
         except ValueError:
             raise self.fail(item.count.span, f"object count of '{name}:' must be an integer, "
-                            f"found {item.count.text!r}") from None
+                            f"found {shown(item.count.text)}") from None
         if count < 0:
             raise self.fail(item.count.span, "object count must not be negative")
         if count > MAX_OBJECTS:
@@ -141,13 +166,18 @@ class _Assembler:
     def _object(self, spec: BlockSpec, row: RowLine, count: int, numbered_as=None):
         fields = row.fields
         first = fields[0]
-        if not _INT.match(first.text):
+        try:
+            number = convert(first.text, INT)
+        except NumberTooLarge:
+            raise self.fail(first.span, f"object number {shown(first.text)} is too large: "
+                            f"'{spec.signature}: {count}' numbers its objects 0 to "
+                            f"{count - 1}") from None
+        except ValueError:
             hint = ""
             if len(fields) > 1 and fields[1].text.startswith(":"):
                 hint = f"; a block header has the colon right after the name: '{first.text}:'"
             raise self.fail(first.span, f"expected the object number (an integer) at the start of "
-                            f"the line, found {first.text!r}{hint}")
-        number = int(first.text)
+                            f"the line, found {shown(first.text)}{hint}") from None
         if numbered_as is not None:
             block, n = numbered_as
             if not 0 <= number < n:
@@ -173,9 +203,13 @@ class _Assembler:
         for column, tok in zip(columns, fields[1:]):
             try:
                 values[column.attr] = convert(tok.text, column.kind)
+            except NumberTooLarge:
+                raise self.fail(tok.span, f"column '{column.name}' of {spec.what} {number}: the "
+                                f"integer {shown(tok.text)} is too large (at most "
+                                f"{MAX_INT_DIGITS} digits)") from None
             except ValueError:
                 raise self.fail(tok.span, f"column '{column.name}' of {spec.what} {number} must be "
-                                f"{KIND_DESCRIPTION[column.kind]}, found {tok.text!r}") from None
+                                f"{KIND_DESCRIPTION[column.kind]}, found {shown(tok.text)}") from None
             spans.append((column.name, tok.span))
         return spec.row_type(number=number, spans=tuple(spans), **values)
 
