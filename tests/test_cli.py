@@ -473,3 +473,23 @@ def test_diff_takes_no_force_option(capsys):
             main(argv)
         assert info.value.code == 2
         assert "qfit: error: unrecognized arguments: -F" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [[], ["check"]])
+def test_a_reader_that_leaves_early_loses_nothing(fitted, tmp_path, command):
+    """``qfit p.qfp | head -1``: the fit goes on, writes every result file and
+    exits with the status it earned; no traceback, no 'internal error'."""
+    folder, _ = fitted
+    out = tmp_path / "out"
+    extra = ["-o", str(out)] if not command else []
+    child = subprocess.Popen([sys.executable, "-m", "qfit", *command, *extra,
+                              str(folder / "fit.qfp")], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE)
+    child.stdout.readline()
+    child.stdout.close()            # the reader goes away after the first line
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=120) == 0 and err == ""
+    if not command:
+        assert sorted(p.name for p in out.iterdir()) == [
+            "fit.m", "fit.plot", "fit.residuals", "fit.restart.json", "fit.yaml"]
+        assert (out / "fit.yaml").read_bytes() == (folder / "fit.yaml").read_bytes()
