@@ -98,7 +98,9 @@ def test_tolerance_and_levenberg_switches_are_used(fitted, tmp_path):
 
 @pytest.mark.parametrize("args,message", [
     (["-a", "0"], "qfit: error: -a (KKT tolerance) must be > 0, got 0"),
-    (["-t", "2"], "qfit: error: -t (integrator tolerance) must lie in (0, 1), got 2"),
+    (["-t", "2"], "qfit: error: -t (integrator tolerance) must lie in [1e-14, 0.01], got 2"),
+    (["-t", "1e-300"], "qfit: error: -t (integrator tolerance) must lie in [1e-14, 0.01], "
+                       "got 1e-300"),
     (["-i", "-1"], "qfit: error: -i (maximum iterations) must be >= 0, got -1"),
     (["-l", "-1"], "qfit: error: -l (Levenberg-Marquardt factor) must be >= 0, got -1"),
     (["-i", "x"], "argument -i/--max-iter: invalid int value: 'x'"),
@@ -492,4 +494,6 @@ def test_a_reader_that_leaves_early_loses_nothing(fitted, tmp_path, command):
     if not command:
         assert sorted(p.name for p in out.iterdir()) == [
             "fit.m", "fit.plot", "fit.residuals", "fit.restart.json", "fit.yaml"]
-        assert (out / "fit.yaml").read_bytes() == (folder / "fit.yaml").read_bytes()
+        run_qfit("-q", "-o", tmp_path / "whole", folder / "fit.qfp", check=True)
+        for name in ("fit.m", "fit.yaml", "fit.plot", "fit.residuals", "fit.restart.json"):
+            assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name

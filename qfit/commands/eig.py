@@ -65,8 +65,7 @@ def add_arguments(parser) -> None:
 def _check_options(args) -> None:
     if not 1 <= args.times <= 100_000:
         raise OptionError(f"--times must lie in 1..100000, got {args.times}")
-    if not (0 < args.tol < 1):
-        raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+    options.check_integrator_tol(args.tol)
     if not args.gap > 1:
         raise OptionError(f"--gap must be > 1, got {args.gap:g}")
 

@@ -52,8 +52,7 @@ def check_options(args) -> None:
         raise OptionError(f"-i (maximum iterations) must be >= 0, got {args.max_iter}")
     if not (args.levenberg >= 0 and math.isfinite(args.levenberg)):
         raise OptionError(f"-l (Levenberg-Marquardt factor) must be >= 0, got {args.levenberg:g}")
-    if not (0 < args.tol < 1):
-        raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+    options.check_integrator_tol(args.tol)
 
 
 def check_output_dir(folder: Path) -> None:

@@ -69,8 +69,23 @@ def output_dir(help: str) -> argparse.ArgumentParser:
     return parent
 
 
+#: the integrator tolerances -t accepts: below 1e-14 the steps drown in rounding
+#: (the run would only end at its step limit), above 1e-2 the error control is void
+TOL_RANGE = (1e-14, 1e-2)
+
+
 def integrator_tol() -> argparse.ArgumentParser:
     parent = _parent()
     parent.add_argument("-t", "--tol", type=float, default=1e-8, metavar="TOL",
-                        help="integrator tolerance (default 1e-8)")
+                        help=f"integrator tolerance, {TOL_RANGE[0]:g} to {TOL_RANGE[1]:g} "
+                        "(default 1e-8)")
     return parent
+
+
+def check_integrator_tol(tol: float) -> None:
+    from qfit.errors import OptionError
+
+    low, high = TOL_RANGE
+    if not low <= tol <= high:
+        raise OptionError(f"-t (integrator tolerance) must lie in [{low:g}, {high:g}], "
+                          f"got {tol:g}")

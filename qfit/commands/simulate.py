@@ -36,8 +36,7 @@ def run(args, progress_factory) -> tuple[int, str]:
 
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise OptionError(f"--noise must be a finite number >= 0, got {args.noise:g}")
-    if not (0 < args.tol < 1):
-        raise OptionError(f"-t (integrator tolerance) must lie in (0, 1), got {args.tol:g}")
+    options.check_integrator_tol(args.tol)
     project_path = Path(args.project)
     project = api.load_project(project_path, check_files=False)
     problem = api.load_problem(project, force=args.force, simulation=True,
