@@ -375,6 +375,17 @@ def test_unwritable_output_paths_exit_2(tmp_path):
     assert "Traceback" not in out.stderr and "internal error" not in out.stderr
 
 
+@pytest.mark.parametrize("command", ["fit", "simulate", "eig", "plot", "deps"])
+def test_an_empty_output_folder_is_refused(command, capsys):
+    from qfit.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([command, "p.qfp", "-o", ""])
+    assert info.value.code == 2
+    assert capsys.readouterr().err.endswith(
+        "qfit: error: argument -o/--output-dir: the folder name is empty\n")
+
+
 # -- the command word and the shared options ----------------------------------
 
 @pytest.mark.parametrize("argv, expected", [

@@ -63,9 +63,17 @@ def force() -> argparse.ArgumentParser:
     return parent
 
 
+def folder_name(text: str) -> str:
+    """An -o argument: a folder name, never empty (which would silently mean
+    'beside the project')."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the folder name is empty")
+    return text
+
+
 def output_dir(help: str) -> argparse.ArgumentParser:
     parent = _parent()
-    parent.add_argument("-o", "--output-dir", metavar="DIR", help=help)
+    parent.add_argument("-o", "--output-dir", metavar="DIR", type=folder_name, help=help)
     return parent
 
 
