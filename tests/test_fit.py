@@ -363,3 +363,20 @@ outputs: 1
     assert result.converged
     assert abs(result.unknown("k").value - 2.0) < 1e-6
     assert abs(result.unknown("b").value - 1.5) < 1e-6
+
+
+@pytest.mark.parametrize("max_iter", [0, 1, 2])
+def test_bound_flags_come_from_the_returned_point(tmp_path, max_iter):
+    """A fit stopped early reports at_bound only for unknowns that lie on their
+    bound; one the next step would merely head for is reported with its std
+    and interval (from this start the first steps aim at a bound of c)."""
+    make_data(tmp_path, oscillator_text(), noise=0.01, seed=3)
+    (tmp_path / "fit.qfp").write_text(oscillator_text(k=3, c=0.5, x0=0.8))
+    result = fit_project(tmp_path / "fit.qfp", max_iter=max_iter)
+    assert not result.converged
+    for u in result.unknowns:
+        if u.at_bound:
+            assert u.value in (u.lower, u.upper), u
+        elif not u.fixed:
+            assert 0 < u.std < math.inf and u.ci_lower < u.value < u.ci_upper, u
+    assert not result.unknown("c").at_bound   # interior, or (at -i 2) on a bound it leaves

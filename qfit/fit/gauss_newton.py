@@ -165,8 +165,11 @@ class IterationInfo:
 class SolveResult:
     """Outcome of :func:`solve`.
 
-    ``active_bounds`` is a mask over y = (s_0[s0_free], q); ``active_side`` is
-    -1 (at lower), +1 (at upper) or 0.  ``linearization`` and ``condensed``
+    ``active_bounds`` is a mask over y = (s_0[s0_free], q) of the unknowns that
+    lie on a bound at the returned point and that the step computed there keeps
+    on it; ``active_side`` is -1 (at lower), +1 (at upper) or 0.  A bound the
+    step would only reach from an interior point (a fit stopped early) is not
+    active.  ``linearization`` and ``condensed``
     belong to the returned point; ``kkt_history[j]`` is the KKT measure at
     iterate j (after a watchdog return that includes the abandoned iterate).
     """
@@ -236,14 +239,24 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
             status = outcome.status
             break
         iteration += 1
+    active_side = _bounds_held(here, descent)
     return SolveResult(
         s=here.s, q=here.q, status=status, converged=status.converged,
         iterations=iteration, objective=here.lin.objective(),
         infeasibility=here.lin.infeasibility(), linearization=here.lin,
-        condensed=here.step.condensed, active_bounds=here.step.side != 0,
-        active_side=here.step.side, kkt_history=np.asarray(history),
+        condensed=here.step.condensed, active_bounds=active_side != 0,
+        active_side=active_side, kkt_history=np.asarray(history),
         integration_failures=integration_failures, s0_free=descent.s0_free.copy(),
         relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns)
+
+
+def _bounds_held(here: Iterate, descent: GaussNewtonDescent) -> np.ndarray:
+    """The step's active sides where y is on that bound (the solver's steps land
+    exactly on the bounds they reach, so equality is the test)."""
+    side = here.step.side
+    on_lower = (side < 0) & (here.y == descent.lower)
+    on_upper = (side > 0) & (here.y == descent.upper)
+    return np.where(on_lower, -1, np.where(on_upper, 1, 0)).astype(side.dtype)
 
 
 def _info(iteration: int, here: Iterate, reached_by: SearchOutcome | None,
