@@ -144,7 +144,6 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
     ``values``: y at the solution; ``at_bound``: mask of active bounds.
     """
     J = np.atleast_2d(np.asarray(jacobian, dtype=float))
-    r = np.asarray(residuals, dtype=float).ravel()
     values = np.asarray(values, dtype=float).ravel()
     ny = J.shape[1]
     if values.size != ny:
@@ -152,70 +151,160 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
     names = [f"y{i}" for i in range(ny)] if names is None else list(names)
     at_bound = (np.zeros(ny, bool) if at_bound is None
                 else np.asarray(at_bound, dtype=bool).copy())
-    free_idx = np.flatnonzero(~at_bound)
-    n_free = free_idx.size
 
-    # Equilibrate columns: the rank decision must not depend on user scales.
-    Jf = J[:, free_idx]
-    col_norm = np.linalg.norm(Jf, axis=0)
-    zero_col = col_norm == 0.0
-    d = np.where(zero_col, 1.0, 1.0 / np.where(zero_col, 1.0, col_norm))
-    if n_free:
-        _, sv, vt = np.linalg.svd(Jf * d[None, :], full_matrices=True)
-        sv = np.concatenate([sv, np.zeros(n_free - sv.size)])
-    else:
-        sv, vt = np.zeros(0), np.zeros((0, 0))
-    sv_max = float(sv.max(initial=0.0))
-    keep = sv > rank_rtol * sv_max if sv_max > 0 else np.zeros(n_free, bool)
-    rank = int(np.count_nonzero(keep))
-
-    null_directions, null_unknowns = [], []
-    unidentifiable = np.zeros(ny, bool)
-    for i in np.flatnonzero(~keep):
-        v_local = vt[i]
-        v = np.zeros(ny)
-        v[free_idx] = v_local
-        involved = free_idx[np.abs(v_local) >= involvement * np.abs(v_local).max()]
-        null_directions.append(v)
-        null_unknowns.append(involved)
-        unidentifiable[involved] = True
+    svd = _FreeSVD.of(J, np.flatnonzero(~at_bound), rank_rtol)
+    null_directions, null_unknowns, unidentifiable = svd.null_space(ny, involvement)
     identifiable = ~at_bound & ~unidentifiable
+    cov, effective_trace = _covariance(svd, ny, unidentifiable,
+                                       noise_jacobian, unweighted_jacobian)
+    dof = _degrees_of_freedom(residuals, noise_residuals, svd.rank, effective_trace)
+    variance_factor = dof.variance_factor()
+    cov_scaled = _scaled(cov, variance_factor)
+    applied = scale_by_variance_factor and variance_factor is not None
+    cov_used = cov_scaled if applied else cov
+    quantile, joint = _quantiles(confidence, applied, dof.effective, svd.rank)
+    std = np.sqrt(np.diag(cov_used).copy())
 
-    # Truncated generalized inverse on the free unknowns, back to unscaled y.
+    return FitStatistics(
+        names=names, values=values, at_bound=at_bound, identifiable=identifiable,
+        covariance_apriori=cov, covariance_scaled=cov_scaled, covariance=cov_used,
+        variance_factor=variance_factor, variance_factor_applied=applied,
+        std_dev=std, rel_std_dev_percent=_relative_percent(std, values, at_bound),
+        correlation=_correlation(cov_used, std, identifiable),
+        confidence_level=confidence, quantile=quantile,
+        confidence_lower=values - quantile * std, confidence_upper=values + quantile * std,
+        joint_quantile=joint, chi2=dof.chi2, n_residuals=dof.n_residuals,
+        n_free=svd.free.size, n_estimated=svd.rank, dof=dof.integer,
+        goodness_of_fit=dof.goodness_of_fit(), singular_values=svd.singular_values,
+        condition_number=svd.condition_number(),
+        null_directions=null_directions, null_unknowns=null_unknowns)
+
+
+@dataclass(eq=False)
+class _FreeSVD:
+    """SVD of the column-equilibrated free Jacobian A_F D and its rank."""
+
+    free: np.ndarray             # indices F of the free unknowns in y
+    scale: np.ndarray            # diagonal of D (1 for a zero column)
+    singular_values: np.ndarray  # padded with zeros to |F|
+    vt: np.ndarray               # rows: right singular vectors v_i
+    sv_max: float
+    keep: np.ndarray             # bool: σ_i > rank_rtol · σ_max
+    rank: int
+
+    @classmethod
+    def of(cls, J, free, rank_rtol) -> _FreeSVD:
+        # Equilibrate columns: the rank decision must not depend on user scales.
+        n_free = free.size
+        Jf = J[:, free]
+        col_norm = np.linalg.norm(Jf, axis=0)
+        zero_col = col_norm == 0.0
+        d = np.where(zero_col, 1.0, 1.0 / np.where(zero_col, 1.0, col_norm))
+        if n_free:
+            _, sv, vt = np.linalg.svd(Jf * d[None, :], full_matrices=True)
+            sv = np.concatenate([sv, np.zeros(n_free - sv.size)])
+        else:
+            sv, vt = np.zeros(0), np.zeros((0, 0))
+        sv_max = float(sv.max(initial=0.0))
+        keep = sv > rank_rtol * sv_max if sv_max > 0 else np.zeros(n_free, bool)
+        return cls(free, d, sv, vt, sv_max, keep, int(np.count_nonzero(keep)))
+
+    def null_space(self, ny, involvement):
+        """Near-null directions as unit vectors over y, the indices of the
+        unknowns each involves, and the mask of all involved unknowns."""
+        directions, unknowns = [], []
+        unidentifiable = np.zeros(ny, bool)
+        for i in np.flatnonzero(~self.keep):
+            v_local = self.vt[i]
+            v = np.zeros(ny)
+            v[self.free] = v_local
+            involved = self.free[np.abs(v_local) >= involvement * np.abs(v_local).max()]
+            directions.append(v)
+            unknowns.append(involved)
+            unidentifiable[involved] = True
+        return directions, unknowns, unidentifiable
+
+    def truncated_inverse(self) -> np.ndarray:
+        """D V Σ⁻² Vᵀ D over the kept directions: C on the free unknowns."""
+        v_keep = self.vt[self.keep].T / self.singular_values[self.keep][None, :]
+        d = self.scale
+        return (d[:, None] * v_keep) @ (d[:, None] * v_keep).T
+
+    def condition_number(self) -> float:
+        positive = self.singular_values[self.singular_values > 0]
+        full_rank = self.rank == self.free.size and self.free.size
+        return float(self.sv_max / positive.min()) if full_rank else np.inf
+
+
+def _covariance(svd: _FreeSVD, ny, unidentifiable, noise_jacobian, unweighted_jacobian):
+    """C over y (0 at bounds, inf on unidentifiable unknowns) and, with
+    deliberate weights, tr(C XᵀX C AᵀW²A) (None otherwise)."""
     cov = np.zeros((ny, ny))
-    if rank:
-        v_keep = vt[keep].T / sv[keep][None, :]
-        cov_f = (d[:, None] * v_keep) @ (d[:, None] * v_keep).T
+    effective_trace = None
+    if svd.rank:
+        cov_f = svd.truncated_inverse()
         if noise_jacobian is not None:
-            W = np.atleast_2d(np.asarray(noise_jacobian, dtype=float))[:, free_idx]
-            half = W @ cov_f
-            if unweighted_jacobian is not None:
-                X = np.atleast_2d(np.asarray(unweighted_jacobian, dtype=float))[:, free_idx]
-                # tr(C X'X C A'W^2A) = ||X C W'||_F^2
-                effective_trace = float(np.sum((X @ cov_f @ W.T) ** 2))
-            cov_f = half.T @ half
-        cov[np.ix_(free_idx, free_idx)] = cov_f
+            cov_f, effective_trace = _sandwich(cov_f, svd.free, noise_jacobian,
+                                               unweighted_jacobian)
+        cov[np.ix_(svd.free, svd.free)] = cov_f
     diag_idx = np.flatnonzero(unidentifiable)
     cov[diag_idx, diag_idx] = np.inf
+    return cov, effective_trace
 
+
+def _sandwich(cov_f, free, noise_jacobian, unweighted_jacobian):
+    """C (AᵀW²A) C on the free unknowns, and the trace of the effective dof."""
+    W = np.atleast_2d(np.asarray(noise_jacobian, dtype=float))[:, free]
+    half = W @ cov_f
+    effective_trace = None
+    if unweighted_jacobian is not None:
+        X = np.atleast_2d(np.asarray(unweighted_jacobian, dtype=float))[:, free]
+        # tr(C X'X C A'W^2A) = ||X C W'||_F^2
+        effective_trace = float(np.sum((X @ cov_f @ W.T) ** 2))
+    return half.T @ half, effective_trace
+
+
+@dataclass(frozen=True)
+class _DegreesOfFreedom:
+    chi2: float          # ‖e‖², e the residuals as the noise model sees them
+    n_residuals: int
+    integer: int         # n_r - n_est, the reported ``dof``
+    effective: float     # ν of the variance factor, t quantile and Q
+
+    def defined(self) -> bool:
+        return self.integer > 0 and self.effective > 0
+
+    def variance_factor(self) -> float | None:
+        """β̂² (5.28), None without degrees of freedom."""
+        return self.chi2 / self.effective if self.defined() else None
+
+    def goodness_of_fit(self) -> float | None:
+        """Q (5.16)."""
+        return float(special.chdtrc(self.effective, self.chi2)) if self.defined() else None
+
+
+def _degrees_of_freedom(residuals, noise_residuals, rank, effective_trace):
+    r = np.asarray(residuals, dtype=float).ravel()
     n_res = r.size
     if noise_residuals is not None:
         r = np.asarray(noise_residuals, dtype=float).ravel()
         if r.size != n_res:
             raise ValueError(f"{r.size} noise residuals for {n_res} residuals")
-    chi2 = float(r @ r)
     dof = n_res - rank
-    if noise_jacobian is not None and unweighted_jacobian is not None and rank:
-        dof_effective = n_res - 2 * rank + effective_trace
-    else:
-        dof_effective = dof
-    variance_factor = chi2 / dof_effective if dof > 0 and dof_effective > 0 else None
-    cov_scaled = None
-    if variance_factor is not None:  # inf · 0 must stay inf, not NaN
-        cov_scaled = np.where(np.isinf(cov), np.inf, cov * variance_factor)
-    applied = scale_by_variance_factor and variance_factor is not None
-    cov_used = cov_scaled if applied else cov
+    effective = dof if effective_trace is None else n_res - 2 * rank + effective_trace
+    return _DegreesOfFreedom(float(r @ r), n_res, dof, effective)
 
+
+def _scaled(cov, variance_factor):
+    """β̂² C (5.30), None when β̂² is undefined."""
+    if variance_factor is None:
+        return None
+    return np.where(np.isinf(cov), np.inf, cov * variance_factor)  # inf · 0 stays inf
+
+
+def _quantiles(confidence, applied, dof_effective, rank):
+    """The quantile t of the intervals and γ(α) of the joint ellipsoid (5.39),
+    (5.35); γ is None when nothing is estimated."""
     if not 0.0 < confidence < 1.0:  # scipy would answer NaN or inf
         raise ValueError(f"confidence must lie strictly between 0 and 1, got {confidence!r}")
     alpha = 1.0 - confidence
@@ -225,14 +314,19 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
     else:
         quantile = float(special.ndtri(1.0 - alpha / 2.0))
         joint = float(special.chdtri(rank, alpha)) if rank else None
+    return quantile, joint
 
-    std = np.sqrt(np.diag(cov_used).copy())
+
+def _relative_percent(std, values, at_bound):
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(values != 0.0, 100.0 * std / np.abs(values), np.inf)
     rel[at_bound] = 0.0
-    lower = values - quantile * std
-    upper = values + quantile * std
+    return rel
 
+
+def _correlation(cov_used, std, identifiable):
+    """Correlations of the identifiable unknowns; 0 for the others."""
+    ny = std.size
     corr = np.zeros((ny, ny))
     ok = np.flatnonzero(identifiable)
     if ok.size:
@@ -242,22 +336,7 @@ def fit_statistics(jacobian, residuals, values, names=None, at_bound=None, *,
                           out=np.zeros_like(outer), where=outer > 0)
         corr[np.ix_(ok, ok)] = np.clip(block, -1.0, 1.0)
         corr[ok, ok] = 1.0
-
-    positive = sv[sv > 0]
-    condition = float(sv_max / positive.min()) if rank == n_free and n_free else np.inf
-
-    return FitStatistics(
-        names=names, values=values, at_bound=at_bound, identifiable=identifiable,
-        covariance_apriori=cov, covariance_scaled=cov_scaled, covariance=cov_used,
-        variance_factor=variance_factor, variance_factor_applied=applied,
-        std_dev=std, rel_std_dev_percent=rel, correlation=corr,
-        confidence_level=confidence, quantile=quantile,
-        confidence_lower=lower, confidence_upper=upper, joint_quantile=joint,
-        chi2=chi2, n_residuals=n_res, n_free=n_free, n_estimated=rank, dof=dof,
-        goodness_of_fit=(float(special.chdtrc(dof_effective, chi2))
-                         if dof > 0 and dof_effective > 0 else None),
-        singular_values=sv, condition_number=condition,
-        null_directions=null_directions, null_unknowns=null_unknowns)
+    return corr
 
 
 def statistics_of(result, names=None, **options) -> FitStatistics:
