@@ -219,6 +219,58 @@ def test_unknown_at_bound_is_excluded_from_covariance():
     assert np.all(st.correlation[1] == 0.0)
 
 
+def test_deliberate_weights_give_the_sandwich_covariance_and_effective_dof():
+    rng = np.random.default_rng(11)
+    n = 30
+    A = rng.normal(size=(n, 3))           # Jacobian of the weighted residuals r = w e
+    r = rng.normal(size=n)
+    w = 1.0 + 4.0 * rng.random(n)
+    at_bound = np.array([False, True, False])
+    st = fit_statistics(A, r, np.array([1.0, 5.0, 2.0]), None, at_bound,
+                        noise_jacobian=w[:, None] * A, noise_residuals=r / w,
+                        unweighted_jacobian=A / w[:, None])
+    F = A[:, ~at_bound]
+    C = np.linalg.inv(F.T @ F)
+    noise_fisher = F.T @ (w[:, None] ** 2 * F)
+    sandwich = C @ noise_fisher @ C
+    nu = n - 2 * 2 + np.trace(C @ (F.T @ (F / w[:, None] ** 2)) @ C @ noise_fisher)
+    e2 = np.sum((r / w) ** 2)
+    free = np.ix_(~at_bound, ~at_bound)
+    np.testing.assert_allclose(st.covariance_apriori[free], sandwich, rtol=1e-12)
+    assert np.all(st.covariance_apriori[1] == 0) and np.all(st.covariance_apriori[:, 1] == 0)
+    assert st.dof == n - 2 and st.chi2 == pytest.approx(e2, rel=1e-14)
+    assert st.variance_factor == pytest.approx(e2 / nu, rel=1e-12)
+    np.testing.assert_allclose(st.covariance[free], e2 / nu * sandwich, rtol=1e-12)
+    assert st.quantile == pytest.approx(dist.t.ppf(0.975, nu), rel=1e-12)
+    assert st.joint_quantile == pytest.approx(2 * dist.f.ppf(0.95, 2, nu), rel=1e-10)
+    assert st.goodness_of_fit == pytest.approx(dist.chi2.sf(e2, nu), rel=1e-10)
+
+
+def test_unit_weights_give_the_plain_statistics():
+    rng = np.random.default_rng(12)
+    A = rng.normal(size=(12, 2))
+    r = rng.normal(size=12)
+    plain = fit_statistics(A, r, np.ones(2))
+    unit = fit_statistics(A, r, np.ones(2), noise_jacobian=A, noise_residuals=r,
+                          unweighted_jacobian=A)
+    np.testing.assert_allclose(unit.covariance, plain.covariance, rtol=1e-12)
+    assert unit.quantile == pytest.approx(plain.quantile, rel=1e-12)
+    assert unit.goodness_of_fit == pytest.approx(plain.goodness_of_fit, rel=1e-12)
+    # without the unweighted Jacobian the dof stay n_r - n_est exactly
+    no_trace = fit_statistics(A, r, np.ones(2), noise_jacobian=A, noise_residuals=r)
+    assert no_trace.quantile == plain.quantile
+    assert no_trace.variance_factor == plain.variance_factor
+
+
+def test_inconsistent_sizes_are_named():
+    A = np.eye(3)
+    with pytest.raises(ValueError, match=r"^2 values for 3 Jacobian columns$"):
+        fit_statistics(A, np.ones(3), np.ones(2))
+    with pytest.raises(ValueError, match=r"^2 noise residuals for 3 residuals$"):
+        fit_statistics(A, np.ones(3), np.ones(3), noise_jacobian=A,
+                       noise_residuals=np.ones(2))
+
+
 # --------------------------------------------------------------------------
 # Rank deficiency
 
