@@ -531,3 +531,28 @@ def test_huge_integers_are_too_large_not_malformed(digits):
     assert "column 'nstop' of objective 0: the integer" in error.message
     assert "is too large (at most 18 digits)" in error.message
     assert convert("9" * 18, "int") == 10 ** 18 - 1
+
+
+def test_special_and_oversized_project_files_say_what_they_are(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe.qfp"
+    os.mkfifo(fifo)
+    (tmp_path / "null.qfp").symlink_to("/dev/null")
+    (tmp_path / "dangling.qfp").symlink_to(tmp_path / "gone.qfp")
+    big = tmp_path / "big.qfp"
+    with open(big, "wb") as handle:
+        handle.truncate(64 * 2**20 + 1)
+    expected = {
+        fifo: "is a named pipe (FIFO), not a project file",
+        tmp_path / "null.qfp": "is a device, not a project file",
+        tmp_path / "dangling.qfp": f"is a symbolic link to a file that does not exist "
+                                   f"({tmp_path / 'gone.qfp'})",
+        big: "is 67108865 bytes; a project file has at most 64 MiB (is this the right file?)",
+        tmp_path / "missing.qfp": "project file not found",
+        tmp_path: "is a directory, not a project file",
+    }
+    for path, message in expected.items():
+        with pytest.raises(ProjectError) as info:
+            load_project(path)
+        assert str(info.value) == f"{path}: {message}"

@@ -27,16 +27,51 @@ def parse_project(text: str, path="<string>", check_files: bool = True) -> Proje
     return project
 
 
-def load_project(path, check_files: bool = True) -> Project:
-    path = Path(path)
+#: a project file larger than this is refused before it is read: projects are
+#: a few kilobytes, so such a file is the wrong file
+MAX_PROJECT_BYTES = 64 * 2**20
+
+
+def _read_project_bytes(path: Path) -> bytes:
+    """The file's bytes; a missing, special or oversized file is a ProjectError
+    that says which it is (read once, with a size limit, so that a device such
+    as /dev/zero cannot fill the memory)."""
+    import os
+    import stat
+
     try:
-        raw = path.read_bytes()
+        info = os.stat(path)
     except FileNotFoundError:
+        if os.path.islink(path):
+            raise ProjectError(path, None, None, "is a symbolic link to a file that does not "
+                               f"exist ({os.readlink(path)})") from None
         raise ProjectError(path, None, None, "project file not found") from None
-    except IsADirectoryError:
-        raise ProjectError(path, None, None, "is a directory, not a project file") from None
     except OSError as exc:
         raise ProjectError(path, None, None, f"cannot read project file: {exc.strerror}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ProjectError(path, None, None, "is a directory, not a project file")
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a named pipe (FIFO)" if stat.S_ISFIFO(info.st_mode) else \
+            "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else \
+            "not a regular file"
+        raise ProjectError(path, None, None, f"is {kind}, not a project file")
+    if info.st_size > MAX_PROJECT_BYTES:
+        raise ProjectError(path, None, None, f"is {info.st_size} bytes; a project file has at "
+                           f"most {MAX_PROJECT_BYTES // 2**20} MiB (is this the right file?)")
+    try:
+        with open(path, "rb") as handle:
+            raw = handle.read(MAX_PROJECT_BYTES + 1)
+    except OSError as exc:
+        raise ProjectError(path, None, None, f"cannot read project file: {exc.strerror}") from None
+    if len(raw) > MAX_PROJECT_BYTES:  # it grew while being read
+        raise ProjectError(path, None, None, f"has more than {MAX_PROJECT_BYTES // 2**20} MiB; "
+                           "a project file is smaller (is this the right file?)")
+    return raw
+
+
+def load_project(path, check_files: bool = True) -> Project:
+    path = Path(path)
+    raw = _read_project_bytes(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
