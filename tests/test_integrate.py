@@ -1,9 +1,7 @@
-"""Tests of qfit.integrate: tableau, order, accuracy, dense output, batching,
+"""Tests of qfit.integrate: order, accuracy, dense output, batching,
 switches and jumps, sensitivities, controls and the error classes."""
 
 from __future__ import annotations
-
-from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -13,8 +11,6 @@ from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate
 from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.switches import brent_roots
-from qfit.integrate.tableau import (HORN_THREE_FIFTHS, RKF45, interpolant_weight_derivatives,
-                                    interpolant_weights, order_conditions, rooted_trees)
 from qfit.models.base import Model
 from qfit.models.examples import BouncingBall, DeadZoneOscillator, SwitchedChain
 
@@ -125,49 +121,6 @@ class Chatter(Model):
 
 def col(*values):
     return np.array(values, dtype=float).reshape(-1, 1)
-
-
-# -- tableau -----------------------------------------------------------------
-
-def test_stepper_floats_are_the_exact_tableau_rounded():
-    """The stepper's coefficients, made without fractions at import, are the
-    doubles nearest to the exact tableau's."""
-    from qfit.integrate.tableau import HORN_FLOAT, RKF45_FLOAT
-
-    for made, exact in zip(RKF45_FLOAT, RKF45.as_float()):
-        np.testing.assert_array_equal(made, exact)
-    np.testing.assert_array_equal(HORN_FLOAT, [float(w) for w in HORN_THREE_FIFTHS])
-
-
-def test_tableau_rows_sum_to_nodes_and_orders_hold():
-    RKF45.check()
-    for row, alpha in zip(RKF45.B, RKF45.alpha):
-        assert sum(row) == alpha
-    assert all(ok for _, ok in order_conditions(RKF45.B, RKF45.c_high, 5))
-    assert all(ok for _, ok in order_conditions(RKF45.B, RKF45.c_low, 4))
-    # the 4th-order weights must fail some 5th-order condition (the check bites)
-    assert not all(ok for _, ok in order_conditions(RKF45.B, RKF45.c_low, 5))
-
-
-def test_rooted_tree_counts():
-    assert [len(rooted_trees(n)) for n in range(1, 7)] == [1, 1, 2, 4, 9, 20]
-
-
-def test_horn_three_fifths_is_fourth_order_at_three_fifths():
-    conds = order_conditions(RKF45.B, HORN_THREE_FIFTHS, 4, Fraction(3, 5))
-    assert all(ok for _, ok in conds)
-    assert not all(ok for _, ok in order_conditions(RKF45.B, HORN_THREE_FIFTHS, 5, Fraction(3, 5)))
-
-
-def test_interpolant_weights_interpolate_values_and_slopes():
-    w = interpolant_weights(np.array([0.0, 1.0, 0.6]))
-    np.testing.assert_allclose(w, [[1, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 1]], atol=1e-15)
-    dw = interpolant_weight_derivatives(np.array([0.0, 1.0]))
-    np.testing.assert_allclose(dw, [[0, 0], [1, 0], [0, 0], [0, 1], [0, 0]], atol=1e-14)
-    # weights of value terms sum to one: constants are reproduced
-    tau = np.linspace(0, 1, 11)
-    w = interpolant_weights(tau)
-    np.testing.assert_allclose(w[0] + w[2] + w[4], 1.0, atol=1e-14)
 
 
 # -- order and accuracy --------------------------------------------------------

@@ -14,15 +14,7 @@ from qfit.integrate.control import StepSizeController
 from qfit.integrate.controls import SampledControl
 from qfit.integrate.solve import Solution, integrate
 from qfit.integrate.status import IntegrationStatus
-from qfit.integrate.tableau import ButcherTableau
-
-
-def __getattr__(name: str):
-    if name == "RKF45":  # the exact tableau is built on first use (tableau module doc)
-        from qfit.integrate import tableau
-
-        return tableau.RKF45
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+from qfit.integrate.tableau import RKF45, ButcherTableau
 
 __all__ = ["integrate", "Solution", "SampledControl", "IntegrationStatus",
            "StepSizeController", "RKF45", "ButcherTableau"]

@@ -40,13 +40,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from qfit.integrate.tableau import HORN_FLOAT, RKF45_FLOAT
+from qfit.integrate.tableau import RKF45
 
 FD_STEP = 1.4901161193847656e-08  # sqrt(machine epsilon)
 
-ALPHA, B, C4, C5 = RKF45_FLOAT
+ALPHA, B, C4, C5, W35 = RKF45.as_float()   # W35: Horn's eta_3/5 weights
 C_ERR = C5 - C4
-W35 = HORN_FLOAT
 
 
 def direction_eps(x, D, p_term):

@@ -23,14 +23,20 @@ the interpolant on [t_k, t_k + h] is, for tau in [0, 1],
 with the base polynomials of eq. (4.58) (:func:`interpolant_weights`).
 It matches value and derivative at both ends, so it is C^1 across steps.
 
-:func:`order_conditions` checks the classical Butcher order conditions
-Phi(tree) = 1/gamma(tree) over all rooted trees up to a given order; the tests
-use it to verify the tableau typed in below.
+The tableau :data:`RKF45` holds exact fractions and is checked when this
+module is imported (:meth:`ButcherTableau.check`): B strictly lower
+triangular with rows summing to the nodes, and the classical Butcher order
+conditions Phi(tree) = theta^|tree| / gamma(tree) over all rooted trees
+(theta = 1 for the step, 3/5 for eta_3/5), each weight vector of exactly its
+stated order.  The stepper's float coefficients are ``RKF45.as_float()``,
+made from that same object (float(Fraction) is the correctly rounded
+double).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np
@@ -42,7 +48,9 @@ class ButcherTableau:
 
     ``alpha`` are the nodes, ``B`` the strictly lower-triangular stage matrix,
     ``c_low``/``c_high`` the weights of the embedded lower/higher order
-    solutions, ``order_low``/``order_high`` their orders.
+    solutions, ``order_low``/``order_high`` their orders.  ``c_mid`` (may be
+    empty) are the weights of an intermediate value y_k + h sum_j c_mid_j k_j
+    at t_k + ``tau_mid`` h of order ``order_mid`` (Horn's eta_3/5).
     """
 
     name: str
@@ -52,21 +60,24 @@ class ButcherTableau:
     c_high: tuple
     order_low: int
     order_high: int
+    c_mid: tuple = ()
+    tau_mid: Fraction = Fraction(0)
+    order_mid: int = 0
 
     @property
     def stages(self) -> int:
         return len(self.alpha)
 
     def as_float(self):
-        """(alpha, B, c_low, c_high) as float arrays."""
-        return (np.array([float(a) for a in self.alpha]),
-                np.array([[float(b) for b in row] for row in self.B]),
-                np.array([float(c) for c in self.c_low]),
-                np.array([float(c) for c in self.c_high]))
+        """(alpha, B, c_low, c_high, c_mid) as float arrays (correctly rounded)."""
+        def floats(values):
+            return np.array([float(v) for v in values])
+        return (floats(self.alpha), np.array([floats(row) for row in self.B]),
+                floats(self.c_low), floats(self.c_high), floats(self.c_mid))
 
     def check(self) -> None:
         """Raise ValueError unless the tableau is explicit, its rows sum to
-        the nodes, and both weight vectors satisfy their order conditions."""
+        the nodes, and every weight vector has exactly its order."""
         s = self.stages
         if len(self.B) != s or any(len(row) != s for row in self.B):
             raise ValueError(f"{self.name}: B must be {s}x{s}")
@@ -75,69 +86,45 @@ class ButcherTableau:
                 raise ValueError(f"{self.name}: B is not strictly lower triangular")
             if sum(row) != self.alpha[i]:
                 raise ValueError(f"{self.name}: row {i} of B does not sum to alpha_{i}")
-        for weights, order in ((self.c_low, self.order_low), (self.c_high, self.order_high)):
-            failed = [t for t, ok in order_conditions(self.B, weights, order) if not ok]
+        solutions = [("c_low", self.c_low, self.order_low, 1),
+                     ("c_high", self.c_high, self.order_high, 1)]
+        if self.c_mid:
+            solutions.append(("c_mid", self.c_mid, self.order_mid, self.tau_mid))
+        memo = {}
+        for label, weights, order, scale in solutions:
+            if len(weights) != s:
+                raise ValueError(f"{self.name}: {label} must have {s} weights")
+            conditions = order_conditions(self.B, weights, order + 1, scale, memo)
+            failed = [t for t, ok in conditions if not ok and _tree_size(t) <= order]
             if failed:
-                raise ValueError(f"{self.name}: order {order} conditions fail for trees {failed}")
+                raise ValueError(f"{self.name}: {label} fails the order {order} conditions "
+                                 f"for trees {failed}")
+            if all(ok for _, ok in conditions):
+                raise ValueError(f"{self.name}: {label} is of order {order + 1}, "
+                                 f"not {order} as stated")
 
 
-# The coefficients as exact fractions in text: the float arrays the stepper
-# uses are made from them at import without the fractions module (int / int
-# is correctly rounded, the same double as float(Fraction)); the exact
-# tableau (RKF45, HORN_THREE_FIFTHS), which the order-condition tests check,
-# is built on first use (module __getattr__), which keeps fractions and
-# decimal out of a fit's start-up.
-_RKF45_TEXT = dict(
-    alpha=["0", "1/4", "3/8", "12/13", "1", "1/2"],
-    B=[["0", "0", "0", "0", "0", "0"],
-       ["1/4", "0", "0", "0", "0", "0"],
-       ["3/32", "9/32", "0", "0", "0", "0"],
-       ["1932/2197", "-7200/2197", "7296/2197", "0", "0", "0"],
-       ["439/216", "-8", "3680/513", "-845/4104", "0", "0"],
-       ["-8/27", "2", "-3544/2565", "1859/4104", "-11/40", "0"]],
-    c_low=["25/216", "0", "1408/2565", "2197/4104", "-1/5", "0"],
-    c_high=["16/135", "0", "6656/12825", "28561/56430", "-9/50", "2/55"],
+_F = Fraction
+
+#: Fehlberg's RKF4(5) (seed Fig. 4.1(b)) with Horn's eta_3/5 (seed eq. 4.55)
+RKF45 = ButcherTableau(
+    name="RKF4(5)",
+    alpha=(_F(0), _F(1, 4), _F(3, 8), _F(12, 13), _F(1), _F(1, 2)),
+    B=((_F(0), _F(0), _F(0), _F(0), _F(0), _F(0)),
+       (_F(1, 4), _F(0), _F(0), _F(0), _F(0), _F(0)),
+       (_F(3, 32), _F(9, 32), _F(0), _F(0), _F(0), _F(0)),
+       (_F(1932, 2197), _F(-7200, 2197), _F(7296, 2197), _F(0), _F(0), _F(0)),
+       (_F(439, 216), _F(-8), _F(3680, 513), _F(-845, 4104), _F(0), _F(0)),
+       (_F(-8, 27), _F(2), _F(-3544, 2565), _F(1859, 4104), _F(-11, 40), _F(0))),
+    c_low=(_F(25, 216), _F(0), _F(1408, 2565), _F(2197, 4104), _F(-1, 5), _F(0)),
+    c_high=(_F(16, 135), _F(0), _F(6656, 12825), _F(28561, 56430), _F(-9, 50), _F(2, 55)),
+    order_low=4,
+    order_high=5,
+    c_mid=(_F(1559, 12500), _F(0), _F(153856, 296875), _F(68107, 2612500), _F(-243, 31250),
+           _F(-2106, 34375)),
+    tau_mid=_F(3, 5),
+    order_mid=4,
 )
-#: weights of Horn's eta_3/5 (seed eq. 4.55), an O(h^5)-accurate value at 3/5 h
-_HORN_TEXT = ["1559/12500", "0", "153856/296875", "68107/2612500", "-243/31250", "-2106/34375"]
-
-
-def _ratio(text: str) -> float:
-    numerator, _, denominator = text.partition("/")
-    return int(numerator) / int(denominator or "1")
-
-
-#: (alpha, B, c_low, c_high) of RKF4(5) and Horn's weights, as float arrays
-RKF45_FLOAT = (np.array([_ratio(a) for a in _RKF45_TEXT["alpha"]]),
-               np.array([[_ratio(b) for b in row] for row in _RKF45_TEXT["B"]]),
-               np.array([_ratio(c) for c in _RKF45_TEXT["c_low"]]),
-               np.array([_ratio(c) for c in _RKF45_TEXT["c_high"]]))
-HORN_FLOAT = np.array([_ratio(w) for w in _HORN_TEXT])
-
-
-@lru_cache(maxsize=None)
-def _exact(name: str):
-    from fractions import Fraction
-
-    if name == "HORN_THREE_FIFTHS":
-        return tuple(map(Fraction, _HORN_TEXT))
-    text = _RKF45_TEXT
-    return ButcherTableau(
-        name="RKF4(5)",
-        alpha=tuple(map(Fraction, text["alpha"])),
-        B=tuple(tuple(map(Fraction, row)) for row in text["B"]),
-        c_low=tuple(map(Fraction, text["c_low"])),
-        c_high=tuple(map(Fraction, text["c_high"])),
-        order_low=4,
-        order_high=5,
-    )
-
-
-def __getattr__(name: str):
-    if name in ("RKF45", "HORN_THREE_FIFTHS"):
-        return _exact(name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 # -- order conditions over rooted trees ---------------------------------------
 # A rooted tree is a sorted tuple of its children (each a tree); () is the leaf.
@@ -179,29 +166,31 @@ def _density(tree) -> int:
     return g
 
 
-def _stage_weights(B, tree):
-    """g(tree)_i = prod over children u of (B g(u))_i  (exact fractions)."""
-    from fractions import Fraction
-
+def _stage_weights(B, tree, memo):
+    """g(tree)_i = prod over children u of (B g(u))_i  (exact fractions);
+    ``memo`` holds the trees of this B done so far (subtrees recur)."""
+    if tree in memo:
+        return memo[tree]
     s = len(B)
     g = [Fraction(1)] * s
     for child in tree:
-        gc = _stage_weights(B, child)
-        bg = [sum(B[i][j] * gc[j] for j in range(s)) for i in range(s)]
+        gc = _stage_weights(B, child, memo)
+        bg = [sum(B[i][j] * gc[j] for j in range(s) if B[i][j]) for i in range(s)]
         g = [g[i] * bg[i] for i in range(s)]
+    memo[tree] = g
     return g
 
 
-def order_conditions(B, weights, order: int, scale=1):
+def order_conditions(B, weights, order: int, scale=1, memo=None):
     """[(tree, satisfied)] for all trees up to ``order``:
     sum_i w_i g(tree)_i == scale**|tree| / gamma(tree).  ``scale`` checks a
-    solution at t + scale*h (e.g. Horn's eta_3/5 with scale 3/5)."""
-    from fractions import Fraction
-
+    solution at t + scale*h (e.g. Horn's eta_3/5 with scale 3/5).  ``memo``:
+    a dict kept between calls with the same B (the g(tree) are shared)."""
+    memo = {} if memo is None else memo
     result = []
     for n in range(1, order + 1):
         for tree in rooted_trees(n):
-            phi = sum(w * g for w, g in zip(weights, _stage_weights(B, tree)))
+            phi = sum(w * g for w, g in zip(weights, _stage_weights(B, tree, memo)))
             result.append((tree, phi == Fraction(scale) ** n / _density(tree)))
     return result
 
@@ -236,3 +225,6 @@ def interpolant_weight_derivatives(tau: np.ndarray) -> np.ndarray:
         np.polymul([625 / 36, 0, 0], [1, -2, 1]),
     ]
     return np.stack([np.polyval(np.polyder(c), tau) for c in polys])
+
+
+RKF45.check()  # the stepper runs this very tableau (rkf45 takes its floats)
