@@ -3,16 +3,23 @@
 ``integrate`` advances N independent trajectories together: each has its own
 t0, t1 and step size; every loop iteration attempts one step for all
 trajectories still running (masked accept/reject, no Python loop over
-trajectories).  Per iteration:
+trajectories; the working set, :mod:`qfit.integrate.working`).  Per
+iteration:
 
- 1. RKF4(5) step of the active trajectories (5 rhs calls: stages 2..6);
-    error norm and step-size control on the nominal solutions only.
- 2. For accepted steps: k1 at the new point (1 rhs call; needed by the next
-    step and by the interpolant, eq. 4.57), then the switching functions.
- 3. Crossings are located by Brent on the dense output; those steps are
-    recomputed with the shortened length, then the switch fires: jump,
-    mode flip, sensitivity update (see :mod:`qfit.integrate.switches`).
- 4. The accepted piece is stored for dense output.
+ 1. step: RKF4(5) step of the running trajectories (5 rhs calls: stages
+    2..6), ending at the next kink of the controls or at t1 if it is near.
+ 2. control: error norm on the nominal solutions, accept/reject, next step
+    sizes (:mod:`qfit.integrate.control`); then k1 at the new points (1 rhs
+    call; needed by the next step and by the interpolant, eq. 4.57).
+ 3. detect switches: the sign of every sigma_j at the step end and at
+    tau = 3/5, where the dense output equals eta_3/5 exactly (which catches
+    many double crossings), against its side (seed 4.3.3).
+ 4. locate and fire: crossings are located by Brent on the dense output, the
+    steps recomputed with the shortened length, then the switches fire:
+    jump, mode flip, sensitivity update (:mod:`qfit.integrate.crossing`).
+    Steps with a crossing are parked and handled in batches (park-and-batch,
+    :mod:`qfit.integrate.working`).
+ 5. The accepted pieces are stored for dense output (:mod:`qfit.integrate.dense`).
 
 Sensitivities (``sensitivities=True``) follow the nominal steps as
 directional variational equations (see :mod:`qfit.integrate.rkf45`).
@@ -29,143 +36,17 @@ import numpy as np
 
 from qfit.errors import ModelError
 from qfit.integrate.control import StepSizeController, initial_step, scaled_error_norm
-from qfit.integrate.rkf45 import BatchRHS, direction_eps, rk_step
+from qfit.integrate.crossing import Events, locate_and_fire
+from qfit.integrate.dense import Solution, Store
+from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
-from qfit.integrate.switches import TIME_FD, SwitchContext, brent_roots, fire_switches
-from qfit.integrate.tableau import interpolant_weights
+from qfit.integrate.switches import SwitchContext
+from qfit.integrate.working import Batch, EndValues, Step, WorkingSet
 
-#: consecutive switches of one trajectory closer than this (times the interval
-#: length) belong to one burst; more than MAX_BURST of them is chattering
-BURST_WINDOW = 1e-6
-MAX_BURST = 64
+__all__ = ["integrate", "Solution"]
+
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
-#: park-and-batch: a step with a crossing is not handled at once; the
-#: trajectory is parked (its state is left as it was, so the next iteration
-#: recomputes the very same step bitwise) until PARK_FRACTION of the running
-#: trajectories are parked, one has waited PARK_AGE iterations, or all are
-#: parked; then all parked crossings are located and fired in one batch.
-#: Per-trajectory arithmetic does not depend on the batch, so results are
-#: unchanged; switch handling runs on fewer, larger batches.
-PARK_FRACTION = 0.3
-PARK_AGE = 12
-
-
-#: dense-output stores up to this many values are joined by concatenation
-_SMALL_JOIN = 1 << 18
-
-
-class _Store:
-    """Accepted pieces for dense output.
-
-    Per piece: trajectory, start time, length, modes, and the interpolation
-    data V = (y_k, h k1, y_k+1, h k1_new, eta_3/5) (5, nx) and for
-    sensitivities VD (5, nx, nd).  Each :meth:`add` writes its pieces into
-    one fresh chunk laid out like the working arrays, (5, nx, m) and
-    (5, nx, nd, m) (contiguous copies, no per-step stacking);
-    :meth:`arrays` transposes and joins them once, on first use."""
-
-    def __init__(self, nx, nsw, nd, N, sign_dtype=float):
-        self.nx, self.nsw, self.nd = nx, nsw, nd
-        # modes are stored as int8 when they are all +-1 (exact; a quarter
-        # of the memory of the pieces' time data)
-        self.sign_dtype = sign_dtype
-        self.traj, self.t, self.h, self.sign = [], [], [], []
-        self.V, self.VD = [], []
-        self.n = 0
-
-    def add(self, traj, t, h, sign, x, k1, x5, k1n, x35, D, KD1, D5, KD1n, D35, idx=None):
-        """Store the pieces of columns ``idx`` (None: all) of the given
-        arrays (pieces of length h <= 0 are skipped).  Everything is copied."""
-        if idx is None:
-            keep = h > 0
-            if not keep.all():
-                idx = np.flatnonzero(keep)
-        else:
-            keep = h[idx] > 0
-            if not keep.all():
-                idx = idx[keep]
-        nx, nd = self.nx, self.nd if D is not None else 0
-        if idx is None:
-            n = traj.size
-            traj, t, h, sign = np.array(traj, dtype=np.int64), np.array(t), np.array(h), \
-                np.array(sign, dtype=self.sign_dtype)
-            # the chunk (5, nx, n) in the layout of the working arrays
-            # (arrays() transposes it into (n, 5, nx) when joining)
-            S = np.empty((5, nx, n))
-            S[0] = x
-            np.multiply(k1, h, out=S[1])
-            S[2] = x5
-            np.multiply(k1n, h, out=S[3])
-            S[4] = x35
-            if nd:
-                SD = np.empty((5, nx, nd, n))
-                SD[0] = D
-                np.multiply(KD1, h, out=SD[1])
-                SD[2] = D5
-                np.multiply(KD1n, h, out=SD[3])
-                SD[4] = D35
-        else:
-            n = idx.size
-            if n == 0:
-                return
-            traj = traj[idx].astype(np.int64, copy=False)
-            t, h = t[idx], h[idx]
-            sign = sign.take(idx, axis=1).astype(self.sign_dtype, copy=False)
-            S = np.empty((5, nx, n))
-            np.take(x, idx, axis=1, out=S[0], mode="clip")
-            np.take(k1, idx, axis=1, out=S[1], mode="clip")
-            S[1] *= h
-            np.take(x5, idx, axis=1, out=S[2], mode="clip")
-            np.take(k1n, idx, axis=1, out=S[3], mode="clip")
-            S[3] *= h
-            np.take(x35, idx, axis=1, out=S[4], mode="clip")
-            if nd:
-                SD = np.empty((5, nx, nd, n))
-                np.take(D, idx, axis=2, out=SD[0], mode="clip")
-                np.take(KD1, idx, axis=2, out=SD[1], mode="clip")
-                SD[1] *= h
-                np.take(D5, idx, axis=2, out=SD[2], mode="clip")
-                np.take(KD1n, idx, axis=2, out=SD[3], mode="clip")
-                SD[3] *= h
-                np.take(D35, idx, axis=2, out=SD[4], mode="clip")
-        self.traj.append(traj)
-        self.t.append(t)
-        self.h.append(h)
-        self.sign.append(sign)
-        self.V.append(S)
-        if nd:
-            self.VD.append(SD)
-        self.n += n
-
-    def arrays(self):
-        """(V (P, 5, nx), VD (P, 5, nx, nd) or None) of all pieces in storage
-        order."""
-        def join(chunks, shape):
-            if len(chunks) > 1 and self.n * int(np.prod(shape)) <= _SMALL_JOIN:
-                # few elements in many chunks: two whole-array copies cost
-                # less than a moveaxis per chunk
-                return np.ascontiguousarray(np.moveaxis(np.concatenate(chunks, axis=-1), -1, 0))
-            out = np.empty((self.n,) + shape)
-            a = 0
-            for c in chunks:
-                m = c.shape[-1]
-                out[a:a + m] = np.moveaxis(c, -1, 0)
-                a += m
-            return out
-        V = join(self.V, (5, self.nx))
-        VD = join(self.VD, (5, self.nx, self.nd)) if self.nd and self.VD else None
-        self.V = self.VD = None
-        return V, VD
-
-
-def _as_batch(name, value, rows, n):
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 1 and rows == 0 and a.size == 0:
-        a = np.zeros((0, n))
-    if a.shape != (rows, n):
-        raise ValueError(f"{name} must have shape ({rows}, {n}), got {a.shape}")
-    return a
 
 
 def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e-8,
@@ -179,6 +60,29 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     columns for G_p (None = all).  ``dense=False`` skips storing dense output.
     Returns a :class:`Solution`; raises IntegrationError on failure.
     """
+    batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
+    ws, end = _start(batch, sign0, rtol, atol, h_min)
+    store = None
+    if dense:
+        unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
+        store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
+                      np.int8 if unit else float)
+    loop = _Loop(batch, ws, end, store, rtol, atol, controller, max_steps)
+    loop.run()
+    return Solution(batch, end, loop.events.sorted(), store)
+
+
+def _as_batch(name, value, rows, n):
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 1 and rows == 0 and a.size == 0:
+        a = np.zeros((0, n))
+    if a.shape != (rows, n):
+        raise ValueError(f"{name} must have shape ({rows}, {n}), got {a.shape}")
+    return a
+
+
+def _batch(model, t0, t1, x0, p, control, sensitivities, sens_params) -> Batch:
+    """The inputs checked and in batch layout, with the batch rhs."""
     t0 = np.atleast_1d(np.asarray(t0, dtype=float))
     t1 = np.atleast_1d(np.asarray(t1, dtype=float))
     N = t0.shape[0]
@@ -186,584 +90,210 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         raise ValueError(f"t0 and t1 must have the same shape (N,), got {t0.shape} and {t1.shape}")
     if np.any(t1 < t0):
         raise ValueError("integrate needs t1 >= t0 for every trajectory")
-    nx, npar, nsw = model.n_states, model.n_params, model.n_switches
+    nx, npar = model.n_states, model.n_params
     x0 = _as_batch("x0", x0, nx, N)
     p = _as_batch("p", p, npar, N)
     if control is None and model.n_controls:
         raise ModelError(f"model {model.name} has controls {', '.join(model.controls)} "
                          f"but no control input was given")
-
     if sensitivities:
         sens_params = np.arange(npar) if sens_params is None else np.asarray(sens_params, int).reshape(-1)
         nd = nx + sens_params.size
+        # directions: the columns of G_x (parameter part 0), then of G_p
         E = np.zeros((npar, nd))
         E[sens_params, nx + np.arange(sens_params.size)] = 1.0
-        D = np.zeros((nx, nd, N))
-        D[np.arange(nx), np.arange(nx), :] = 1.0
     else:
         sens_params = np.zeros(0, int)
-        nd, E, D = 0, None, None
-    rhs = BatchRHS(model, control, p, E)
+        nd, E = 0, None
+    return Batch(model=model, t0=t0, t1=t1, scale=np.maximum(t1 - t0, 1e-300), x0=x0, p=p,
+                 control=control, rhs=BatchRHS(model, control, p, E),
+                 sens_params=sens_params, nd=nd)
+
+
+def _start(batch, sign0, rtol, atol, h_min):
+    """(working set of the trajectories with t1 > t0, end values of all):
+    modes and sides at t0, k1 there and the initial step sizes."""
+    model, rhs, t0, t1, x0 = batch.model, batch.rhs, batch.t0, batch.t1, batch.x0
+    N, nx, nsw, nd = t0.shape[0], model.n_states, model.n_switches, batch.nd
+    D = None
+    if nd:
+        D = np.zeros((nx, nd, N))
+        D[np.arange(nx), np.arange(nx), :] = 1.0
     span = t1 - t0
-    span_scale = np.maximum(span, 1e-300)
     if h_min is None:
         h_min_arr = 64 * np.finfo(float).eps * np.maximum(np.maximum(np.abs(t0), np.abs(t1)), span)
     else:
         h_min_arr = np.full(N, float(h_min))
-    sim_tol = SIMULTANEOUS * np.maximum(1.0, np.maximum(np.abs(t1), span))
-    ctx = SwitchContext(model, rhs, p, E, span_scale)
-
-    all_cols = np.arange(N)
-    breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)), dtype=float).reshape(-1)
     if nsw:
-        sigma0 = model.eval_switch(t0, x0, p, rhs.controls(t0))
+        sigma0 = model.eval_switch(t0, x0, batch.p, rhs.controls(t0))
         side = np.where(sigma0 >= 0, 1.0, -1.0)
         sign = side.copy() if sign0 is None else _as_batch("sign0", sign0, nsw, N).copy()
     else:
         side = np.zeros((0, N))
         sign = np.zeros((0, N))
     X = x0.copy()
+    all_cols = np.arange(N)
     K1, KD1 = rhs(all_cols, t0, X, D, sign)
     h = initial_step(K1, X, lambda hh: rhs(all_cols, t0 + hh, X + hh * K1, None, sign)[0],
                      span, rtol, atol)
-    attempts = np.zeros(N, dtype=np.int64)
-    accepted_steps = np.zeros(N, dtype=np.int64)
-    ev_traj, ev_t, ev_sw = [], [], []
-    store = None
-    if dense:
-        unit = bool(np.all(np.abs(sign) == 1.0))  # modes stay +-1 (they only flip)
-        store = _Store(nx, nsw, nd, N, np.int8 if unit else float)
+    columns = dict(t=t0, h=h, x=X, k1=K1, D=D, KD1=KD1, sign=sign, side=side,
+                   last_switch=np.full(N, -np.inf), burst=np.zeros(N, dtype=np.int64),
+                   t1=t1, h_min=h_min_arr, scale=batch.scale,
+                   sim_tol=SIMULTANEOUS * np.maximum(1.0, np.maximum(np.abs(t1), span)),
+                   attempts=np.zeros(N, dtype=np.int64), accepted=np.zeros(N, dtype=np.int64),
+                   parked=np.zeros(N, dtype=np.int64))
+    return WorkingSet(np.flatnonzero(span > 0), columns, rhs), EndValues(X, sign, D)
 
-    # The running trajectories live in compact working arrays (columns w of
-    # the full arrays); they are written back and compacted only when some
-    # finish.  Per-trajectory arithmetic is the same whatever the batch.
-    w = np.flatnonzero(span > 0)
-    tw, hw = t0[w], h[w]
-    Xw, K1w, sw, sidew = X[:, w], K1[:, w], sign[:, w], side[:, w]
-    Dw = KD1w = None
-    if nd:
-        Dw, KD1w = D[:, :, w], KD1[:, :, w]
-    t1w, hminw, scalew, simw = t1[w], h_min_arr[w], span_scale[w], sim_tol[w]
-    attw = np.zeros(w.size, dtype=np.int64)
-    accw = np.zeros(w.size, dtype=np.int64)
-    lastw = np.full(w.size, -np.inf)
-    burstw = np.zeros(w.size, dtype=np.int64)
-    parkw = np.zeros(w.size, dtype=np.int64)   # iterations parked (0: not parked)
-    any_parked = False
-    pert = None   # BatchRHS.perturbation at (Xw, Dw), when known
 
-    it = 0
-    while w.size:
-        n = w.size
-        it += 1
-        ta = tw
-        if breakpoints.size:
-            # end steps at kinks of the controls (sample times)
-            nxt = np.searchsorted(breakpoints, ta, side="right")
-            bp = breakpoints[np.minimum(nxt, breakpoints.size - 1)]
-            target = np.where((nxt < breakpoints.size) & (bp < t1w), bp, t1w)
+class _Loop:
+    """Algorithm 4.2 over a working set: step -> control -> detect switches
+    -> locate and fire (module doc).  Trajectories that reach t1 leave the
+    working set for the end values."""
+
+    def __init__(self, batch, ws, end, store, rtol, atol, controller, max_steps):
+        self.model, self.rhs = batch.model, batch.rhs
+        self.ws, self.end, self.store = ws, end, store
+        self.rtol, self.atol = rtol, atol
+        self.controller, self.max_steps = controller, max_steps
+        control = batch.control
+        self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
+                                      dtype=float).reshape(-1)
+        self.ctx = SwitchContext(batch.model, batch.rhs, batch.p, batch.rhs.E, batch.scale)
+        self.events = Events()
+        self.iteration = 0
+
+    def run(self):
+        ws = self.ws
+        while ws.n:
+            self.iteration += 1
+            step = self.step()
+            if not self.control(step):
+                continue
+            self.complete(step)
+            crossing = self.detect(step)
+            if crossing is None:
+                leave = self.advance(step)
+            else:
+                leave = self.locate_and_fire(step, crossing)
+            ws.adopt(step)
+            if leave.any():
+                ws.retire(leave, self.end)
+
+    def step(self) -> Step:
+        """An RKF4(5) step of every column towards t1; steps end at kinks of
+        the controls (sample times) and land on the target if it is near."""
+        ws, bp = self.ws, self.breakpoints
+        ta = ws.t
+        if bp.size:
+            nxt = np.searchsorted(bp, ta, side="right")
+            kink = bp[np.minimum(nxt, bp.size - 1)]
+            target = np.where((nxt < bp.size) & (kink < ws.t1), kink, ws.t1)
         else:
-            target = t1w
+            target = ws.t1
         remaining = target - ta
-        land = hw * (1.0 + 1e-6) >= remaining
-        ha = np.where(land, remaining, hw)
-        finish = (land & (target == t1w)) if breakpoints.size else land
-        x5, D5, est, x35, D35 = rk_step(rhs, w, ta, ha, Xw, K1w, Dw, KD1w, sw, pert)
-        err = scaled_error_norm(est, Xw, x5, rtol, atol)
+        land = ws.h * (1.0 + 1e-6) >= remaining
+        ha = np.where(land, remaining, ws.h)
+        finish = (land & (target == ws.t1)) if bp.size else land
+        step = Step(ta, ha, target, land, finish)
+        step.x, step.D, step.est, step.x35, step.D35 = rk_step(
+            self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation)
+        return step
+
+    def control(self, step) -> bool:
+        """Accept or reject, next step sizes; False if every step was
+        rejected."""
+        ws = self.ws
+        err = scaled_error_norm(step.est, ws.x, step.x, self.rtol, self.atol)
         acc = err <= 1.0
         finite = np.isfinite(err)
         if not finite.all():
             acc &= finite
             err = np.where(finite, err, np.inf)
-        fac = controller.factor(err, acc)
-        if any_parked:
-            # a parked trajectory repeats its (already counted) attempt
-            attw += parkw == 0
-        else:
-            attw += 1
-        if it > max_steps:  # no trajectory can have more attempts than iterations
-            over = attw > max_steps
+        fac = self.controller.factor(err, acc)
+        ws.count_attempts()
+        if self.iteration > self.max_steps:  # no column has more attempts than iterations
+            over = ws.attempts > self.max_steps
             if over.any():
                 k = int(np.flatnonzero(over)[0])
-                fail(IntegrationStatus.MAX_STEPS, w[k], ta[k], max_steps=max_steps)
-        h_next = ha * fac
-        rej = None
+                fail(IntegrationStatus.MAX_STEPS, ws.cols[k], ws.t[k], max_steps=self.max_steps)
+        step.h = step.length * fac
+        step.accepted, step.rejected = acc, None
         if not acc.all():
-            rej_mask = ~acc
-            small = rej_mask & (h_next < hminw)
+            small = ~acc & (step.h < ws.h_min)
             if small.any():
                 k = int(np.flatnonzero(small)[0])
-                if not np.isfinite(Xw[:, k]).all() or not finite[k]:
-                    fail(IntegrationStatus.NOT_FINITE, w[k], ta[k])
-                fail(IntegrationStatus.STEP_UNDERFLOW, w[k], ta[k], h=h_next[k],
-                     h_min=hminw[k])
+                if not np.isfinite(ws.x[:, k]).all() or not finite[k]:
+                    fail(IntegrationStatus.NOT_FINITE, ws.cols[k], ws.t[k])
+                fail(IntegrationStatus.STEP_UNDERFLOW, ws.cols[k], ws.t[k], h=step.h[k],
+                     h_min=ws.h_min[k])
             if not acc.any():
-                hw = h_next
-                continue
-            rej = np.flatnonzero(rej_mask)
+                ws.h = step.h
+                return False
+            step.rejected = np.flatnonzero(~acc)
+        return True
 
-        # ---- accepted steps ------------------------------------------------
-        # All working columns go on: the new working arrays are the step's
-        # results, with the old values put back for the columns that do not
-        # advance (rejected now, parked below).  A rejected column's k1 is
-        # its old one, its switching functions are not looked at.
-        tb = np.where(land, target, ta + ha)
+    def complete(self, step):
+        """End time, controls, perturbation and k1 at the end of the steps;
+        a rejected column keeps its start (and its k1)."""
+        ws, rhs, rej = self.ws, self.rhs, step.rejected
+        step.t = np.where(step.land, step.target, step.t_start + step.length)
         if rej is not None:
-            tb[rej] = ta[rej]
-            x5[:, rej] = Xw[:, rej]
-            x35[:, rej] = Xw[:, rej]
-            if nd:
-                D5[:, :, rej] = Dw[:, :, rej]
-        u_b = rhs.controls(tb)
+            step.hold(ws, rej)
+        step.u = rhs.controls(step.t)
         # the perturbation at the new point serves k1 there and the next
         # step's stages (dropped where a switch changes columns in place)
-        pert_next = rhs.perturbation(w, x5, D5) if nd else None
-        k1n, KD1n = rhs(w, tb, x5, D5, sw, u=u_b, perturbation=pert_next)
-        if np.may_share_memory(k1n, x5):
-            k1n = k1n.copy()  # written to below (a model may return its input)
+        step.perturbation = rhs.perturbation(ws.cols, step.x, step.D) if ws.nd else None
+        k1, step.KD1 = rhs(ws.cols, step.t, step.x, step.D, ws.sign, u=step.u,
+                           perturbation=step.perturbation)
+        if np.may_share_memory(k1, step.x):
+            k1 = k1.copy()  # written to below (a model may return its input)
+        step.k1 = k1
         if rej is not None:
-            k1n[:, rej] = K1w[:, rej]
-            if nd:
-                KD1n[:, :, rej] = KD1w[:, :, rej]
-        any_cross = False
-        if nsw:
-            # sign check at the step end and at tau = 3/5, where the dense
-            # output equals eta_3/5 exactly: catches many double crossings
-            tmid = ta + 0.6 * ha
-            pw = rhs.select(w)[0]
-            sig = model.eval_switch(tb, x5, pw, u_b)
-            sig_mid = model.eval_switch(tmid, x35, pw, rhs.controls(tmid))
-            off_mid = sig_mid * sidew < 0
-            cross = (sig * sidew < 0) | off_mid
-            crossing = cross.any(axis=0)
-            if rej is not None:
-                crossing[rej] = False
-            any_cross = bool(crossing.any())
+            step.hold_slopes(ws, rej)
 
-        if any_cross:
-            pert_next = None
-        if not any_cross:
-            # every accepted step is plain
-            if store is not None:
-                store.add(w, ta, ha, sw, Xw, K1w, x5, k1n, x35, Dw, KD1w, D5, KD1n, D35,
-                          None if rej is None else np.flatnonzero(acc))
-            if rej is None:
-                accw += 1
-                leave = finish
-            else:
-                accw += acc
-                leave = finish & acc
+    def detect(self, step):
+        """Mask of the accepted steps in which a switch crossed (None: no
+        crossing); sets the step's sigma, sigma_mid, off_mid and cross."""
+        if not self.model.n_switches:
+            return None
+        ws, model, rhs = self.ws, self.model, self.rhs
+        step.t_mid = step.t_start + 0.6 * step.length
+        pw = rhs.select(ws.cols)[0]
+        step.sigma = model.eval_switch(step.t, step.x, pw, step.u)
+        step.sigma_mid = model.eval_switch(step.t_mid, step.x35, pw, rhs.controls(step.t_mid))
+        step.off_mid = step.sigma_mid * ws.side < 0
+        step.cross = (step.sigma * ws.side < 0) | step.off_mid
+        crossing = step.cross.any(axis=0)
+        if step.rejected is not None:
+            crossing[step.rejected] = False
+        return crossing if crossing.any() else None
+
+    def advance(self, step):
+        """No crossing: store the accepted steps; returns the mask of the
+        columns that reached t1."""
+        ws, rej = self.ws, step.rejected
+        if self.store is not None:
+            self.store.add(ws, step, None if rej is None else np.flatnonzero(step.accepted))
+        if rej is None:
+            ws.accepted += 1
+            return step.finish
+        ws.accepted += step.accepted
+        return step.finish & step.accepted
+
+    def locate_and_fire(self, step, crossing):
+        """Store the plain accepted steps; park the crossing ones, or locate
+        and fire all parked crossings when due.  Returns the mask of the
+        columns that reached t1."""
+        ws = self.ws
+        step.perturbation = None
+        ic = np.flatnonzero(crossing)
+        plain = step.accepted & ~crossing
+        if self.store is not None:
+            self.store.add(ws, step, np.flatnonzero(plain))
+        ws.accepted += plain
+        leave = step.finish & plain
+        if ws.park(ic):
+            step.repeat(ws, ic)   # the old state stays: the step is recomputed as is
         else:
-            ic = np.flatnonzero(crossing)
-            adv = acc & ~crossing
-            if store is not None:
-                store.add(w, ta, ha, sw, Xw, K1w, x5, k1n, x35, Dw, KD1w, D5, KD1n, D35,
-                          np.flatnonzero(adv))
-            accw += adv
-            leave = finish & adv
-            # park (see PARK_FRACTION); a parked trajectory that no longer
-            # crosses cannot happen (same inputs, same step), but would
-            # simply have advanced as a plain step above
-            was = parkw[ic]
-            parkw[:] = 0
-            parkw[ic] = was + 1
-            if (ic.size >= PARK_FRACTION * n or ic.size == n
-                    or int(parkw[ic].max()) >= PARK_AGE):
-                parkw[ic] = 0
-                any_parked = False
-                _cross(model, rhs, ctx, store, ic, ic, w, ta, ha, None, tmid, Xw, K1w,
-                       x5, k1n, x35, sw, Dw, KD1w, D5, KD1n, D35, cross, off_mid, sig,
-                       sig_mid, sidew, scalew, simw, t1w, lastw, burstw, tb, x5, k1n, sw, D5,
-                       KD1n, h_next, h_next, accw, leave, nd, nsw, p, ev_traj, ev_t, ev_sw)
-            else:
-                # parked: the old state stays (the step is recomputed as is)
-                any_parked = True
-                tb[ic] = ta[ic]
-                x5[:, ic] = Xw[:, ic]
-                k1n[:, ic] = K1w[:, ic]
-                h_next[ic] = hw[ic]
-                if nd:
-                    D5[:, :, ic] = Dw[:, :, ic]
-                    KD1n[:, :, ic] = KD1w[:, :, ic]
-        tw, Xw, K1w, hw = tb, x5, k1n, h_next
-        pert = pert_next
-        if nd:
-            Dw, KD1w = D5, KD1n
-
-        if leave.any():
-            done = np.flatnonzero(leave)
-            wd = w[done]
-            X[:, wd] = Xw[:, done]
-            sign[:, wd] = sw[:, done]
-            if nd:
-                D[:, :, wd] = Dw[:, :, done]
-            accepted_steps[wd] = accw[done]
-            attempts[wd] = attw[done]
-            keep = np.flatnonzero(~leave)
-            w = w[keep]
-            tw, hw = tw[keep], hw[keep]
-            Xw, K1w, sw, sidew = Xw[:, keep], K1w[:, keep], sw[:, keep], sidew[:, keep]
-            if nd:
-                Dw, KD1w = Dw[:, :, keep], KD1w[:, :, keep]
-                if pert is not None:
-                    pert = rhs.keep_columns(pert, keep)
-            t1w, hminw, scalew, simw = t1w[keep], hminw[keep], scalew[keep], simw[keep]
-            attw, accw, lastw, burstw = attw[keep], accw[keep], lastw[keep], burstw[keep]
-            parkw = parkw[keep]
-
-    events = []
-    if ev_traj:
-        et, etm, ej = np.concatenate(ev_traj), np.concatenate(ev_t), np.concatenate(ev_sw)
-        order = np.lexsort((ej, etm, et))
-        events = list(zip(et[order].tolist(), etm[order].tolist(), ej[order].tolist()))
-    return Solution(model=model, t0=t0, t1=t1, x0=x0, p=p, control=control, rhs=rhs,
-                    x_end=X, sign_end=sign, D_end=D, nd=nd, sens_params=sens_params,
-                    store=store, events=events, n_steps=int(accepted_steps.sum()),
-                    steps_per_trajectory=accepted_steps, n_attempts=int(attempts.sum()),
-                    n_rhs=rhs.n_calls)
-
-
-def _cross(model, rhs, ctx, store, ic, posc, cols, ta_a, hb, tb, tmid, xa, k1a, x5a, k1n, x35a,
-           sab, Dq, KDq, D5a, KD1n, D35a, cross, off_mid, sig, sig_mid, sidew, scalew, simw,
-           t1w, lastw, burstw, tw, Xw, K1w, sw, Dw, KD1w, hw, hn_a, accw, leave, nd, nsw, p,
-           ev_traj, ev_t, ev_sw):
-    """Steps with a switch: locate, shorten, fire.  ``ic``: their indices
-    among the accepted steps, ``posc``: their positions in the working set
-    (whose arrays are updated in place)."""
-    cc = cols[ic]
-    tc0, hc = ta_a[ic], hb[ic]
-    xc0, k1c0, x5c, k1nc, x35c = xa[:, ic], k1a[:, ic], x5a[:, ic], k1n[:, ic], x35a[:, ic]
-    side_c0 = sidew[:, posc]
-    scale_c = scalew[posc]
-    cross_c = cross[:, ic]
-    pair_sw, pair_k = np.nonzero(cross_c)              # switch index, column in ic
-    V = np.stack([xc0, hc * k1c0, x5c, hc * k1nc, x35c])  # (5, nx, m)
-    pcols = cc[pair_k]
-    p_pair = p[:, pcols]
-    V_pair = V[:, :, pair_k]
-    t0_pair, h_pair = tc0[pair_k], hc[pair_k]
-    npair = pair_k.size
-    ar_pair = np.arange(npair)
-
-    cache = [None, None]  # the last live set (Brent keeps it until some finish)
-
-    def g(tq, live):
-        if live.size == npair:
-            tl = tq
-            Vl, pl, swl, t0l, hl, arl = V_pair, p_pair, pair_sw, t0_pair, h_pair, ar_pair
-        else:
-            tl = tq[live]
-            if cache[0] is not live:
-                cache[0] = live
-                cache[1] = (V_pair[:, :, live], p_pair[:, live], pair_sw[live],
-                            t0_pair[live], h_pair[live], np.arange(live.size))
-            Vl, pl, swl, t0l, hl, arl = cache[1]
-        tau = (tl - t0l) / hl
-        wts = interpolant_weights(tau)
-        xq = np.einsum("im,ixm->xm", wts, Vl)
-        s = model.eval_switch(tl, xq, pl, rhs.controls(tl))
-        return s[swl, arl]
-
-    f0 = model.eval_switch(t0_pair, xc0[:, pair_k], p_pair,
-                           rhs.controls(t0_pair))[pair_sw, ar_pair]
-    f1 = sig[:, ic][pair_sw, pair_k]
-    fm = sig_mid[:, ic][pair_sw, pair_k]
-    ta_pair, tm_pair = t0_pair, tmid[ic][pair_k]
-    tb_pair = ta_pair + h_pair
-    # a step starting at a switch point may see sigma there on the wrong
-    # side of zero (rounding, e.g. the ball just after a bounce); the switch
-    # logic guaranteed sigma is on its side a moment later, so the bracket
-    # starts there.  Bracket: [t_k, t_mid] if sigma is already across at
-    # tau = 3/5, else [t_mid, t_k+1].
-    side_pair = side_c0[pair_sw, pair_k]
-    shift = f0 * side_pair <= 0
-    if shift.any():
-        s_idx = np.flatnonzero(shift)
-        t_shift = ta_pair.copy()
-        t_shift[s_idx] = ta_pair[s_idx] + np.minimum(1e-8 * scale_c[pair_k[s_idx]],
-                                                     0.01 * h_pair[s_idx])
-        f0 = f0.copy()
-        f0[s_idx] = g(t_shift, s_idx)
-        ta_pair = t_shift
-    first_half = off_mid[:, ic][pair_sw, pair_k]
-    lo = np.where(first_half, ta_pair, tm_pair)
-    hi = np.where(first_half, tm_pair, tb_pair)
-    flo = np.where(first_half, f0, fm)
-    fhi = np.where(first_half, fm, f1)
-    xtol = 4 * np.finfo(float).eps * np.maximum(np.abs(tb_pair), scale_c[pair_k])
-    roots = brent_roots(g, lo, hi, flo, fhi, xtol)
-    roots = np.clip(roots, t0_pair, tb_pair)
-    slope_pair = (np.abs(flo) + np.abs(fhi)) / (hi - lo)
-    m = ic.size
-    ts = np.full(m, np.inf)
-    np.minimum.at(ts, pair_k, roots)
-    fire = np.zeros((nsw, m), dtype=bool)
-    fire[pair_sw, pair_k] = roots - ts[pair_k] <= simw[posc][pair_k]
-    slope = np.ones((nsw, m))
-    slope[pair_sw, pair_k] = slope_pair
-    t1c = t1w[posc]
-    at_end = ts >= t1c - simw[posc]
-    ts = np.where(at_end, t1c, ts)
-    hs = ts - tc0
-    # recompute the shortened step (Algorithm 4.2: "compute and perform step
-    # for new step length"); steps hitting the root at their end keep theirs
-    xm, k1m = x5c.copy(), k1nc.copy()
-    x35m = x35c.copy()
-    sabc = sab[:, ic]
-    Dc0 = KDc0 = Dm = KDm = D35m = None
-    if nd:
-        Dc0, KDc0 = Dq[:, :, ic], KDq[:, :, ic]
-        Dm, KDm, D35m = D5a[:, :, ic].copy(), KD1n[:, :, ic].copy(), D35a[:, :, ic].copy()
-    redo = np.flatnonzero((hs < hc) & (hs > 0))
-    zero = hs <= 0
-    if redo.size:
-        r = redo
-        xr, Dr, _, x35r, D35r = rk_step(rhs, cc[r], tc0[r], hs[r], xc0[:, r], k1c0[:, r],
-                                        None if Dc0 is None else Dc0[:, :, r],
-                                        None if KDc0 is None else KDc0[:, :, r],
-                                        sabc[:, r])
-        k1r, KDr = rhs(cc[r], ts[r], xr, Dr, sabc[:, r])
-        xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
-        if nd:
-            Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
-    if zero.any():
-        z = np.flatnonzero(zero)
-        xm[:, z], k1m[:, z] = xc0[:, z], k1c0[:, z]
-        if nd:
-            Dm[:, :, z], KDm[:, :, z] = Dc0[:, :, z], KDc0[:, :, z]
-    if store is not None:
-        hpos = np.maximum(hs, 0.0)
-        store.add(cc, tc0, hpos, sabc, xc0, k1c0, xm, k1m, x35m, Dc0, KDc0, Dm, KDm, D35m)
-
-    # fire switches in index order (simultaneous ones sequentially): round r
-    # fires the r-th switch of every trajectory at once
-    sign_c, side_c = sabc.copy(), side_c0.copy()
-    f_c = k1m
-    remaining_fire = fire.copy()
-    while True:
-        has = remaining_fire.any(axis=0)
-        if not has.any():
-            break
-        sub = np.flatnonzero(has)
-        jj = np.argmax(remaining_fire[:, sub], axis=0)
-        remaining_fire[jj, sub] = False
-        xp, fp, Dp, sp_, sdp = fire_switches(
-            ctx, jj, cc[sub], ts[sub], xm[:, sub], f_c[:, sub],
-            None if Dm is None else Dm[:, :, sub], sign_c[:, sub], side_c[:, sub],
-            slope[jj, sub])
-        xm[:, sub], f_c[:, sub], sign_c[:, sub], side_c[:, sub] = xp, fp, sp_, sdp
-        if nd:
-            Dm[:, :, sub] = Dp
-        ev_traj.append(cc[sub])
-        ev_t.append(ts[sub])
-        ev_sw.append(jj)
-    # k1 (and directions) of the post-switch state for the next step; the
-    # nominal part is the last f_plus of fire_switch (same columns)
-    if nd:
-        k1p, KDp = rhs(cc, ts, xm, Dm, sign_c)
-    else:
-        k1p, KDp = f_c, None
-    gap = ts - lastw[posc]
-    burst_c = np.where(gap <= BURST_WINDOW * scale_c, burstw[posc] + 1, 1)
-    burstw[posc] = burst_c
-    lastw[posc] = ts
-    chat = burst_c > MAX_BURST
-    if chat.any():
-        k = int(np.flatnonzero(chat)[0])
-        j = int(np.flatnonzero(fire[:, k])[0])
-        fail(IntegrationStatus.CHATTERING, cc[k], ts[k], switch=model.switches[j],
-             count=int(burst_c[k]), window=float(BURST_WINDOW * scale_c[k] * burst_c[k]))
-    tw[posc] = ts
-    Xw[:, posc] = xm
-    K1w[:, posc] = k1p
-    sw[:, posc] = sign_c
-    sidew[:, posc] = side_c
-    if nd:
-        Dw[:, :, posc] = Dm
-        KD1w[:, :, posc] = KDp
-    hw[posc] = np.maximum(hn_a[ic], hs)  # the controller's proposal of the long step
-    accw[posc] += (hs > 0)
-    leave[posc] = at_end
-
-
-class Solution:
-    """Result of :func:`integrate`: end values, events and dense output."""
-
-    def __init__(self, model, t0, t1, x0, p, control, rhs, x_end, sign_end, D_end, nd,
-                 sens_params, store, events, n_steps, steps_per_trajectory, n_attempts, n_rhs):
-        self.model = model
-        self.t0, self.t1, self.x0, self.p = t0, t1, x0, p
-        self.control = control
-        self._rhs = rhs
-        self.x_end = x_end
-        self.sign_end = sign_end
-        self.sensitivities = nd > 0
-        self.sens_params = sens_params
-        nx = model.n_states
-        self.Gx_end = D_end[:, :nx, :] if nd else None
-        self.Gp_end = D_end[:, nx:, :] if nd else None
-        self.events = events  # sorted by (trajectory, time, switch) by integrate
-        self.n_steps = n_steps
-        self.steps_per_trajectory = steps_per_trajectory
-        self.n_attempts = n_attempts
-        self.n_rhs = n_rhs
-        self._dense = store is not None
-        if store is not None:
-            self._build_dense(store, t0.shape[0])
-
-    # -- dense output ----------------------------------------------------------
-    def _build_dense(self, store, N):
-        nsw = self.model.n_switches
-        self._store = store
-        self._V = self._VD = None
-        if store.traj:
-            traj = np.concatenate(store.traj)
-            # each trajectory's pieces are stored in time order (one per
-            # iteration at most): a stable sort by trajectory orders by
-            # (trajectory, start time)
-            order = np.argsort(traj.astype(np.int16 if N < 2 ** 15 else np.int64), kind="stable")
-            self._traj = traj.take(order)
-            self._tstart = np.concatenate(store.t).take(order)
-            self._h = np.concatenate(store.h).take(order)
-            # take along axis 1 (fancy indexing [:, order] is several times slower)
-            self._sign = np.concatenate(store.sign, axis=1).take(order, axis=1)
-            # the big coefficient arrays stay in storage order (joined on
-            # first use); queries go through the permutation (gathers only
-            # the pieces asked for)
-            self._perm = order
-        else:
-            self._traj = np.zeros(0, int)
-            self._tstart = self._h = np.zeros(0)
-            self._sign = np.zeros((nsw, 0))
-            self._perm = np.zeros(0, int)
-        counts = np.bincount(self._traj, minlength=N)
-        self._first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        self._count = counts
-
-    def _pieces(self):
-        if self._V is None:
-            self._V, self._VD = self._store.arrays()
-            self._store = None
-        return self._V, self._VD
-
-    def _locate(self, t, traj):
-        """Index of the stored piece holding (t, traj): the last piece that
-        starts at or before t (right piece at a switch), vectorized bisection."""
-        lo = self._first[traj].copy()
-        hi = lo + self._count[traj]
-        if np.any(self._count[traj] == 0):
-            raise ValueError("dense output requested for a trajectory with t0 == t1")
-        while True:
-            open_ = hi - lo > 1
-            if not open_.any():
-                return lo
-            mid = (lo + hi) // 2
-            go = open_ & (self._tstart[np.minimum(mid, self._tstart.size - 1)] <= t)
-            lo = np.where(go, mid, lo)
-            hi = np.where(open_ & ~go, mid, hi)
-
-    def _prepare(self, t, traj):
-        if not self._dense:
-            raise ValueError("integrate(..., dense=False) stored no dense output")
-        t = np.asarray(t, dtype=float).reshape(-1)
-        traj = np.broadcast_to(np.asarray(traj, dtype=np.int64), t.shape)
-        tol = 1e-12 * np.maximum(1.0, np.abs(self.t1[traj]))
-        if np.any(t < self.t0[traj] - tol) or np.any(t > self.t1[traj] + tol):
-            raise ValueError("dense output requested outside [t0, t1] of its trajectory")
-        return t, traj
-
-    def _eval(self, t, traj, sensitivities):
-        idx = self._locate(t, traj)
-        tau = (t - self._tstart[idx]) / self._h[idx]
-        w = interpolant_weights(tau)
-        piece = self._perm[idx]
-        V, VD = self._pieces()
-        x = np.einsum("im,mix->xm", w, V[piece])
-        D = None
-        if sensitivities:
-            D = np.einsum("im,mixd->xdm", w, VD[piece])
-        return idx, x, D
-
-    def states(self, t, traj, sensitivities=None):
-        """x (nx, M) at times t (M,) of trajectories traj (M,); with
-        sensitivities (default: as integrated) returns (x, Gx, Gp)."""
-        sens = self.sensitivities if sensitivities is None else sensitivities
-        t, traj = self._prepare(t, traj)
-        _, x, D = self._eval(t, traj, sens)
-        if not sens:
-            return x
-        nx = self.model.n_states
-        return x, D[:, :nx], D[:, nx:]
-
-    def outputs(self, t, traj, sensitivities=False, time_derivative=False, chunk=200_000):
-        """Model outputs y (ny, M) at (t, traj) from the dense output.
-
-        With ``sensitivities`` also Hx = dy/dx0 (ny, nx, M) and Hp = dy/dp
-        (ny, n_sens_params, M), the total derivative (via the states and the
-        direct dependence of the output on p), by directional differences
-        along the columns of (Gx, Gp).  With ``time_derivative`` also dy/dt
-        (ny, M), a central difference along the rhs.  Returns y alone if
-        neither is asked, else the tuple (y, [Hx, Hp], [dydt])."""
-        t, traj = self._prepare(t, traj)
-        if sensitivities and not self.sensitivities:
-            raise ValueError("output sensitivities need integrate(..., sensitivities=True)")
-        M = t.size
-        VD = self._pieces()[1] if sensitivities else None
-        nd = VD.shape[-1] if VD is not None else 0
-        model, nx = self.model, self.model.n_states
-        ny = model.n_outputs
-        # results are preallocated and filled chunk by chunk (no joining)
-        res = [np.empty((ny, M))]
-        if sensitivities:
-            res += [np.empty((ny, nx, M)), np.empty((ny, nd - nx, M))]
-        if time_derivative:
-            res.append(np.empty((ny, M)))
-        step = max(1, chunk // (1 + nd))
-        for a in range(0, max(M, 1), step):
-            sl = slice(a, min(a + step, M))
-            self._outputs_chunk(t[sl], traj[sl], sensitivities, time_derivative,
-                                [r[..., sl] for r in res])
-        return res[0] if len(res) == 1 else tuple(res)
-
-    def _outputs_chunk(self, t, traj, sensitivities, time_derivative, out):
-        model, rhs = self.model, self._rhs
-        idx, x, D = self._eval(t, traj, sensitivities)
-        sign = self._sign[:, idx].astype(float, copy=False)
-        p = self.p[:, traj]
-        u = rhs.controls(t)
-        y = model.eval_output(t, x, p, u, sign)
-        out[0][...] = y
-        k = 1
-        if sensitivities:
-            ny, nx, M = y.shape[0], x.shape[0], t.size
-            nd = D.shape[1]
-            npar = p.shape[0]
-            p_term = rhs.p_term[:, traj]
-            eps = direction_eps(x, D, p_term)
-            xd = np.empty((nx, nd, M))
-            np.multiply(eps[None], D, out=xd)
-            xd += x[:, None, :]
-            # p + eps e: e is a unit vector (or zero) per direction
-            pd = np.empty((npar, nd, M))
-            pd[:] = p[:, None, :]
-            r, d = rhs._e_rows, rhs._e_dirs
-            if r.size:
-                pd[r, d] = p[r] + eps[d] * rhs._e_vals[:, None]
-            yd = model.eval_output(np.tile(t, nd), xd.reshape(nx, nd * M),
-                                   pd.reshape(npar, nd * M), np.tile(u, (1, nd)),
-                                   np.tile(sign, (1, nd))).reshape(ny, nd, M)
-            for part, lo, hi in ((out[1], 0, nx), (out[2], nx, nd)):
-                np.subtract(yd[:, lo:hi], y[:, None, :], out=part)
-                part /= eps[None, lo:hi]
-            k = 3
-        if time_derivative:
-            f = model.eval_rhs(t, x, p, u, sign)
-            dt = TIME_FD * np.maximum(self.t1[traj] - self.t0[traj], 1e-3 * np.abs(t))
-            dt = np.where(dt > 0, dt, TIME_FD)
-            tt = np.concatenate([t + dt, t - dt])
-            xx = np.concatenate([x + dt * f, x - dt * f], axis=1)
-            yy = model.eval_output(tt, xx, np.tile(p, (1, 2)), rhs.controls(tt),
-                                   np.tile(sign, (1, 2)))
-            M = t.size
-            np.subtract(yy[:, :M], yy[:, M:], out=out[k])
-            out[k] /= 2 * dt
+            leave[ic] = locate_and_fire(self.ctx, self.store, self.events, ws, step, ic)
+        return leave

@@ -157,7 +157,7 @@ def _base_jump():
     return Model.jump
 
 
-def fire_switch(ctx, j, cols, traj_ids, ts, x_minus, f_minus, D_minus, sign, side, slope):
+def fire_switch(ctx, j, cols, ts, x_minus, f_minus, D_minus, sign, side, slope):
     """Fire switch j for trajectories ``cols`` at ts (all arrays for these
     columns).  Returns (x_plus, f_plus, D_plus, sign_plus, side_plus).
     ``slope`` (n,) is the mean |d sigma_j/dt| over the located step, the
@@ -175,7 +175,7 @@ def fire_switch(ctx, j, cols, traj_ids, ts, x_minus, f_minus, D_minus, sign, sid
 
     def stop(status, mask):
         k = int(np.flatnonzero(mask)[0])
-        fail(status, traj_ids[k], ts[k], switch=name)
+        fail(status, cols[k], ts[k], switch=name)
 
     vanish = np.abs(sdot_minus) <= threshold
     if ctx.has_jump:
@@ -248,14 +248,14 @@ def fire_switches(ctx, jj, cols, ts, x_minus, f_minus, D_minus, sign, side, slop
     uj = np.unique(jj)
     if ctx.has_jump or uj.size == 1:
         if uj.size == 1:
-            return fire_switch(ctx, int(uj[0]), cols, cols, ts, x_minus, f_minus, D_minus,
+            return fire_switch(ctx, int(uj[0]), cols, ts, x_minus, f_minus, D_minus,
                                sign, side, slope)
         xp, fp = x_minus.copy(), f_minus.copy()
         sp_, sdp = sign.copy(), side.copy()
         Dp = None if D_minus is None else D_minus.copy()
         for j in uj:
             sub = np.flatnonzero(jj == j)
-            r = fire_switch(ctx, int(j), cols[sub], cols[sub], ts[sub], x_minus[:, sub],
+            r = fire_switch(ctx, int(j), cols[sub], ts[sub], x_minus[:, sub],
                             f_minus[:, sub], None if D_minus is None else D_minus[:, :, sub],
                             sign[:, sub], side[:, sub], slope[sub])
             xp[:, sub], fp[:, sub], sp_[:, sub], sdp[:, sub] = r[0], r[1], r[3], r[4]
