@@ -11,6 +11,7 @@ from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate
 from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.switches import brent_roots
+from qfit.integrate.working import PARK_AGE, PARK_FRACTION, EndValues, WorkingSet
 from qfit.models.base import Model
 from qfit.models.examples import BouncingBall, DeadZoneOscillator, SwitchedChain
 
@@ -407,3 +408,52 @@ def test_parked_crossings_give_the_results_of_single_trajectories(sens):
         assert sol.steps_per_trajectory[j] == one.steps_per_trajectory[0]
         if sens:
             np.testing.assert_array_equal(sol.Gp_end[:, :, j], one.Gp_end[:, :, 0])
+
+
+def _working_set(N=6, cols=(0, 2, 3, 5)):
+    class NominalRHS:
+        nd = 0
+    columns = {name: None for name in WorkingSet.COLUMNS}
+    for name in WorkingSet.COLUMNS:
+        if name not in ("D", "KD1"):
+            rows = (2,) if name in ("x", "k1", "sign", "side") else ()
+            columns[name] = np.arange(float(np.prod(rows) * N)).reshape(rows + (N,)) + 0.5
+    for name in ("attempts", "accepted", "parked", "burst"):
+        columns[name] = np.zeros(N, dtype=np.int64)
+    return WorkingSet(np.array(cols), columns, NominalRHS()), columns
+
+
+def test_working_set_take_keep_and_retire_columns():
+    ws, columns = _working_set()
+    np.testing.assert_array_equal(ws.x, columns["x"][:, [0, 2, 3, 5]])
+    part = ws.take(np.array([1, 3]))
+    np.testing.assert_array_equal(part.cols, [2, 5])
+    np.testing.assert_array_equal(part.t, [2.5, 5.5])
+    part.x[:] = -1.0                      # a copy: the working set is unchanged
+    assert ws.x.min() >= 0
+    ws.accepted[:] = [4, 5, 6, 7]
+    end = EndValues(np.zeros((2, 6)), np.zeros((2, 6)), None)
+    ws.retire(np.array([False, True, False, True]), end)
+    np.testing.assert_array_equal(ws.cols, [0, 3])
+    np.testing.assert_array_equal(ws.t, [0.5, 3.5])
+    np.testing.assert_array_equal(end.x[:, [2, 5]], columns["x"][:, [2, 5]])
+    assert end.x[:, [0, 1, 3, 4]].max() == 0.0
+    np.testing.assert_array_equal(end.accepted, [0, 0, 5, 0, 0, 7])
+
+
+def test_working_set_parks_until_due():
+    ws, _ = _working_set(N=10, cols=range(10))
+    one = np.array([4])
+    for _ in range(PARK_AGE - 1):         # one of ten waits PARK_AGE iterations
+        ws.count_attempts()
+        assert ws.park(one)
+    ws.count_attempts()
+    assert not ws.park(one)
+    assert not ws.parked.any() and not ws.any_parked
+    # a parked column repeats an attempt already counted
+    np.testing.assert_array_equal(ws.attempts, [PARK_AGE] * 4 + [1] + [PARK_AGE] * 5)
+    assert not ws.park(np.arange(int(PARK_FRACTION * 10)))   # enough crossings: due at once
+    assert ws.park(np.array([1, 2]))
+    ws.park(np.array([2]))                # column 1 no longer crosses: its mark is reset
+    np.testing.assert_array_equal(np.flatnonzero(ws.parked), [2])
+    assert ws.parked[2] == 2

@@ -12,7 +12,8 @@ Re-creates RKFSWT (seed chapter 4).  Public API::
 
 from qfit.integrate.control import StepSizeController
 from qfit.integrate.controls import SampledControl
-from qfit.integrate.solve import Solution, integrate
+from qfit.integrate.dense import Solution
+from qfit.integrate.solve import integrate
 from qfit.integrate.status import IntegrationStatus
 from qfit.integrate.tableau import RKF45, ButcherTableau
 

@@ -43,8 +43,6 @@ from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import SwitchContext
 from qfit.integrate.working import Batch, EndValues, Step, WorkingSet
 
-__all__ = ["integrate", "Solution"]
-
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
 
@@ -152,6 +150,7 @@ class _Loop:
 
     def __init__(self, batch, ws, end, store, rtol, atol, controller, max_steps):
         self.model, self.rhs = batch.model, batch.rhs
+        self.nsw = batch.model.n_switches
         self.ws, self.end, self.store = ws, end, store
         self.rtol, self.atol = rtol, atol
         self.controller, self.max_steps = controller, max_steps
@@ -254,7 +253,7 @@ class _Loop:
     def detect(self, step):
         """Mask of the accepted steps in which a switch crossed (None: no
         crossing); sets the step's sigma, sigma_mid, off_mid and cross."""
-        if not self.model.n_switches:
+        if not self.nsw:
             return None
         ws, model, rhs = self.ws, self.model, self.rhs
         step.t_mid = step.t_start + 0.6 * step.length
