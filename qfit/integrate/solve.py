@@ -163,7 +163,7 @@ class _Loop:
 
     def run(self):
         ws = self.ws
-        while ws.n:
+        while ws.cols.size:
             self.iteration += 1
             step = self.step()
             if not self.control(step):
@@ -238,6 +238,7 @@ class _Loop:
         step.t = np.where(step.land, step.target, step.t_start + step.length)
         if rej is not None:
             step.hold(ws, rej)
+            step.x35[:, rej] = ws.x[:, rej]   # detect evaluates sigma there on every column
         step.u = rhs.controls(step.t)
         # the perturbation at the new point serves k1 there and the next
         # step's stages (dropped where a switch changes columns in place)

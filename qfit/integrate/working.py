@@ -26,6 +26,18 @@ PARK_FRACTION = 0.3
 PARK_AGE = 12
 
 
+def columns_of(a, idx):
+    """a[..., idx] (None stays None), spelled out per rank: numpy's fast
+    path for 1-D integer indexing does not take an Ellipsis."""
+    if a is None:
+        return None
+    if a.ndim == 1:
+        return a[idx]
+    if a.ndim == 2:
+        return a[:, idx]
+    return a[..., idx]
+
+
 @dataclass(frozen=True, eq=False)
 class Batch:
     """The checked inputs of one integration: t0, t1, scale = max(t1 - t0,
@@ -86,8 +98,7 @@ class WorkingSet:
 
     def _set(self, columns, idx):
         for name in self.COLUMNS:
-            a = columns[name]
-            setattr(self, name, None if a is None else a[..., idx])
+            setattr(self, name, columns_of(columns[name], idx))
 
     def _arrays(self):
         return {name: getattr(self, name) for name in self.COLUMNS}
@@ -179,15 +190,13 @@ class Step:
         """A step of the columns ``idx`` (copies of the fields in TAKEN)."""
         part = object.__new__(Step)
         for name in self.TAKEN:
-            a = getattr(self, name)
-            setattr(part, name, None if a is None else a[..., idx])
+            setattr(part, name, columns_of(getattr(self, name), idx))
         return part
 
     def hold(self, ws, idx):
         """Columns ``idx`` do not advance: the step ends where it started."""
         self.t[idx] = ws.t[idx]
         self.x[:, idx] = ws.x[:, idx]
-        self.x35[:, idx] = ws.x[:, idx]
         if ws.nd:
             self.D[:, :, idx] = ws.D[:, :, idx]
 
