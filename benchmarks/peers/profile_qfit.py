@@ -62,7 +62,7 @@ def classify(stack):
             continue
         sub = path.split("/qfit/", 1)[1]
         if sub.startswith("integrate/"):
-            if sub == "integrate/solve.py" and func in DENSE:
+            if sub == "integrate/dense.py" and func in DENSE:
                 return "dense output"
             return "integration"
         if sub.startswith("models/"):
