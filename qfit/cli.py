@@ -162,7 +162,7 @@ class _ReaderMayLeave:
         if not self.reader_left:
             try:
                 return self._stream.write(text)
-            except BrokenPipeError:
+            except (OSError, ValueError):  # EPIPE, EBADF, a closed file
                 self._leave()
         return len(text)
 
@@ -170,7 +170,7 @@ class _ReaderMayLeave:
         if not self.reader_left:
             try:
                 self._stream.flush()
-            except BrokenPipeError:
+            except (OSError, ValueError):
                 self._leave()
 
     def _leave(self):
@@ -186,9 +186,18 @@ class _ReaderMayLeave:
         return getattr(self._stream, name)
 
 
+def _console(stream):
+    """``stream`` made safe to write to: a stream Python could not open (the
+    file descriptor was closed when qfit started, ``qfit p.qfp >&-``) is None
+    and becomes the null device."""
+    if stream is None:
+        stream = open(os.devnull, "w", encoding="utf-8")
+    return _ReaderMayLeave(stream)
+
+
 def main(argv: list[str] | None = None) -> int:
     streams = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = _ReaderMayLeave(sys.stdout), _ReaderMayLeave(sys.stderr)
+    sys.stdout, sys.stderr = _console(sys.stdout), _console(sys.stderr)
     try:
         return _main(argv)
     finally:

@@ -508,3 +508,21 @@ def test_a_reader_that_leaves_early_loses_nothing(fitted, tmp_path, command):
         run_qfit("-q", "-o", tmp_path / "whole", folder / "fit.qfp", check=True)
         for name in ("fit.m", "fit.yaml", "fit.plot", "fit.residuals", "fit.restart.json"):
             assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("closed", [1, 2])
+def test_a_closed_console_at_start_loses_nothing(fitted, tmp_path, closed):
+    """``qfit p.qfp >&-`` (or ``2>&-``): Python starts without that stream; the
+    fit still writes every result file and exits with its own status."""
+    import os
+
+    folder, _ = fitted
+    child = subprocess.run([sys.executable, "-m", "qfit", "-o", str(tmp_path / "out"),
+                            str(folder / "fit.qfp")], preexec_fn=lambda: os.close(closed),
+                           stdout=subprocess.DEVNULL if closed == 2 else None,
+                           stderr=subprocess.PIPE if closed == 1 else None, timeout=120)
+    assert child.returncode == 0
+    if closed == 1:
+        assert child.stderr == b""
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "fit.m", "fit.plot", "fit.residuals", "fit.restart.json", "fit.yaml"]

@@ -58,7 +58,7 @@ def build_spec(project_path: Path, model_key: str, tol: float) -> dict:
                              sample_time=row.sample_time))
     scale_of = {(u.kind, u.name): u.scale for u in problem.unknowns}
     outputs = []
-    for rs in problem.residual_sets:
+    for rs in problem.fitted_sets:
         row, geo = project.outputs[rs.output], project.geometry[rs.output]
         index = np.rint(rs.tau / row.sample_time).astype(np.int64)
         outputs.append(dict(
