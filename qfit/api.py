@@ -28,7 +28,8 @@ from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, Trajectory
 from qfit.io.paths import result_paths
 
-__all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "load_problem",
+__all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "bind",
+           "load_problem",
            "fit", "result_paths", "write_results", "simulate", "write_measurements", "eig"]
 
 
@@ -39,19 +40,27 @@ def load_project(path, check_files: bool = True):
     return parse(path, check_files=check_files)
 
 
+def bind(path_or_project, *, force: bool = False, progress=None, simulation: bool = False):
+    """The project bound to its model and measurements
+    (:class:`qfit.bind.BoundProject`); the arguments as for :func:`load_problem`."""
+    from qfit.bind import bind as bind_project
+
+    project = path_or_project
+    if isinstance(project, (str, Path)):
+        project = load_project(project, check_files=not simulation)
+    return bind_project(project, force=force, progress=progress,
+                        outputs_required=not simulation)
+
+
 def load_problem(path_or_project, *, force: bool = False, progress=None,
                  simulation: bool = False) -> Problem:
     """The estimation problem of a project: model and data bound, unknowns
     and residuals laid out.  ``force`` rebuilds the data cache; ``progress``
     is the callback factory of :func:`qfit.bind.bind`.  With ``simulation``
     output data files may be missing (they carry no residuals then)."""
-    from qfit.bind import bind
     from qfit.fit.problem import build_problem
 
-    project = path_or_project
-    if isinstance(project, (str, Path)):
-        project = load_project(project, check_files=not simulation)
-    bound = bind(project, force=force, progress=progress, outputs_required=not simulation)
+    bound = bind(path_or_project, force=force, progress=progress, simulation=simulation)
     return build_problem(bound, require_outputs=not simulation)
 
 

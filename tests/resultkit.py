@@ -71,8 +71,8 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
                OutputNorms("spring_force", "N", False, 401, 100.0, 210.0, 13.0, 2.1, 0.13))
     tau = np.arange(381) * 0.01 + 0.2
     raw = 0.001 * np.sin(37 * tau)
-    residuals = (OutputResiduals("position", "m", True, 100.0, tau, raw, raw / 0.01),
-                 OutputResiduals("spring_force", "N", False, 100.0, tau, 10 * raw, 10 * raw))
+    residuals = (OutputResiduals(0, "position", "m", True, 100.0, tau, raw, raw / 0.01),
+                 OutputResiduals(1, "spring_force", "N", False, 100.0, tau, 10 * raw, 10 * raw))
     traj = None
     if with_trajectory:
         t = np.linspace(0.0, 4.0, n_samples)

@@ -175,7 +175,9 @@ def test_figures_read_only_the_result_types():
 
 
 def test_the_commands_use_the_public_api():
-    """Commands import no numerics: no fitting, integration or analysis module."""
+    """Commands import no numerics and no layer below the API: no project
+    parsing, binding, fitting, integration or analysis module."""
     assert offending(modules("commands"), ["qfit.fit", "qfit.integrate", "qfit.analysis",
-                                           "qfit.simulate"],
+                                           "qfit.simulate", "qfit.bind", "qfit.project",
+                                           "qfit.data", "qfit.models"],
                      allowed={"qfit.fit.result"}) == []

@@ -62,15 +62,29 @@ def test_residual_file_round_trip(tmp_path):
     result = synthetic_result()
     write_residuals(result, tmp_path / "osc.residuals")
     again = read_residuals(tmp_path / "osc.residuals")
-    assert [(r.name, r.unit, r.used, r.sample_rate) for r in again] == \
-        [("position", "m", True, 100.0), ("spring_force", "N", False, 100.0)]
+    assert [(r.output, r.name, r.unit, r.used, r.sample_rate) for r in again] == \
+        [(0, "position", "m", True, 100.0), (1, "spring_force", "N", False, 100.0)]
     for before, after in zip(result.residuals, again):
         for field in ("time", "raw", "weighted"):
             np.testing.assert_allclose(getattr(after, field), getattr(before, field), rtol=1e-11)
-    (tmp_path / "bad.residuals").write_text("# outputs: 0:a[m](used,100.0Hz)\n0 1 2\n")
     from qfit.io.residuals import ResidualFileError
 
-    with pytest.raises(ResidualFileError, match="expected 4 columns, found 3"):
+    header = ('# outputs: [{"output": 0, "name": "a]b", "unit": "N [m]", "used": true, '
+              '"sample_rate": 100.0}]\n')
+    (tmp_path / "odd.residuals").write_text(header + "0 1 2 3\n")
+    (odd,) = read_residuals(tmp_path / "odd.residuals")
+    assert (odd.output, odd.name, odd.unit, list(odd.weighted)) == (0, "a]b", "N [m]", [3.0])
+    (tmp_path / "empty.residuals").write_text(header)
+    assert len(read_residuals(tmp_path / "empty.residuals")[0].time) == 0   # no warning
+    bad = {"0 1 2\n": "expected 4 columns, found 3",
+           "0 1 2 3\n1 1 2 3\n": "rows of output 1, which the header does not describe"}
+    for rows, message in bad.items():
+        (tmp_path / "bad.residuals").write_text(header + rows)
+        with pytest.raises(ResidualFileError) as info:
+            read_residuals(tmp_path / "bad.residuals")
+        assert str(info.value) == f"{tmp_path / 'bad.residuals'}: {message}"
+    (tmp_path / "bad.residuals").write_text(header.replace("100.0", '"x"') + "0 1 2 3\n")
+    with pytest.raises(ResidualFileError, match="cannot read the residual file"):
         read_residuals(tmp_path / "bad.residuals")
 
 
@@ -200,13 +214,17 @@ def test_eigenvalues_older_than_the_fit_are_not_plotted(fitted, capsys):
 
 
 def test_plot_residuals_match_the_fit_norms(fitted):
-    """The residual file holds the residuals the fit's norms were computed from."""
+    """The residual file holds the objective's residuals (their squares sum to
+    chi2) and the ones the norms were computed from."""
     from qfit.io.residuals import read_residuals
     from qfit.io.summary import read_summary
 
     folder = fitted.parent
-    norms = read_summary(folder / "osc.yaml")["outputs"]
+    summary = read_summary(folder / "osc.yaml")
+    norms = summary["outputs"]
     residuals = read_residuals(folder / "osc.residuals")
+    fitted_sum = sum(r.weighted @ r.weighted for r in residuals if r.used)
+    assert fitted_sum == pytest.approx(summary["chi2"], rel=1e-10)   # the objective's residuals
     assert [r.name for r in residuals] == list(norms)
     for res in residuals:
         expected = norms[res.name]

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-from qfit.bind import BoundProject, bind
 from qfit.commands import options
-from qfit.project import load_project
 
 
 HELP = "parse and validate a project, load its data, print a summary"
@@ -23,7 +21,8 @@ def _free_fixed(flags) -> str:
     return f"{sum(1 for f in flags if not f)} free, {sum(1 for f in flags if f)} fixed"
 
 
-def summary(bound: BoundProject) -> str:
+def summary(bound) -> str:
+    """The summary of a :class:`qfit.bind.BoundProject`."""
     project = bound.project
     model = bound.model
     lines = [
@@ -54,7 +53,8 @@ def summary(bound: BoundProject) -> str:
 
 def run(args, progress_factory) -> tuple[int, str]:
     """Exit status and the text to print."""
-    project = load_project(args.project)
-    bound = bind(project, force=args.force,
-                 progress=lambda label: progress_factory(label, not args.quiet))
+    from qfit import api
+
+    bound = api.bind(args.project, force=args.force,
+                     progress=lambda label: progress_factory(label, not args.quiet))
     return 0, summary(bound)

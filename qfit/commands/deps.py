@@ -95,7 +95,7 @@ def _wrap(head: str, words: list[str]) -> str:
 
 
 def rules(project_path, output_dir=None, depfile=None, phony=False) -> str:
-    from qfit.project import load_project
+    from qfit.api import load_project
 
     project_path = Path(project_path)
     project = load_project(project_path, check_files=False)

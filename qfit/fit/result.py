@@ -44,6 +44,7 @@ class OutputResiduals:
     residuals z - xi - o and the weighted ones w (z - xi - o) / sigma (the
     fit's r for an output in the objective)."""
 
+    output: int                  # the output's number in the project's outputs block
     name: str
     unit: str
     used: bool

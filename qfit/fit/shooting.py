@@ -43,16 +43,8 @@ class Shooting:
         self.rtol = rtol
         self.atol = rtol if atol is None else atol
         self.n_intervals = len(problem.nodes) - 1
-        sets = problem.fitted_sets
-        self.res_output = np.concatenate([np.full(len(r.tau), r.output, dtype=np.int64)
-                                          for r in sets]) if sets else np.zeros(0, np.int64)
-        self.res_model_output = np.concatenate([np.full(len(r.tau), r.model_output, np.int64)
-                                                for r in sets]) if sets else np.zeros(0, np.int64)
-        self.res_tau = np.concatenate([r.tau for r in sets]) if sets else np.zeros(0)
-        self.res_observed = np.concatenate([r.observed for r in sets]) if sets else np.zeros(0)
-        self.res_factor = np.concatenate([r.factor for r in sets]) if sets else np.zeros(0)
-        self.res_weight = np.concatenate([r.weight for r in sets]) if sets else np.zeros(0)
-        self.weighted = bool(np.any(self.res_weight != 1.0))
+        self.rows = ResidualRows(problem.fitted_sets)
+        self.weighted = bool(np.any(self.rows.weight != 1.0))
         prior_rows = [i for i, u in enumerate(problem.estimated) if u.has_prior]
         self.prior_index = np.array(prior_rows, dtype=np.int64)
         self.prior_init = np.array([problem.estimated[i].init for i in prior_rows])
@@ -76,11 +68,7 @@ class Shooting:
 
     def residual_times(self, q):
         """Model times of all residuals and the interval each belongs to."""
-        delays = self.problem.delay_values(q)
-        t = self.res_tau + delays[self.res_output]
-        nodes = self.problem.nodes
-        t = np.clip(t, nodes[0], nodes[-1])
-        return t, interval_of(nodes, t)
+        return self.rows.times(self.problem, q)
 
     def _prior(self, s, q):
         y = np.concatenate([s[0, self.problem.s0_free], q])
@@ -104,10 +92,7 @@ class Shooting:
                                   defect=defect)
 
     def _residual(self, y, q, order):
-        cols = np.arange(len(order))
-        z = y[self.res_model_output[order], cols]
-        offsets = self.problem.offset_values(q)[self.res_output[order]]
-        return self.res_factor[order] * (z - self.res_observed[order] - offsets)
+        return self.rows.factor[order] * self.rows.raw(self.problem, y, q, order)
 
     def linearize(self, s, q) -> ShootingLinearization:
         problem = self.problem
@@ -120,14 +105,14 @@ class Shooting:
         y, hx, hp, dydt = sol.outputs(t, k, sensitivities=True, time_derivative=True)
         r = self._residual(y, q, order)
         cols = np.arange(len(order))
-        rows = self.res_model_output[order]
-        factor = self.res_factor[order]
+        rows = self.rows.model_output[order]
+        factor = self.rows.factor[order]
         dr_ds = (hx[rows, :, cols] * factor[:, None])
         nq, npf = problem.nq, len(problem.free_params)
         dr_dq = np.zeros((len(order), nq))
         if npf:
             dr_dq[:, :npf] = hp[rows, :, cols] * factor[:, None]
-        outputs = self.res_output[order]
+        outputs = self.rows.output[order]
         for output, column in problem.delay_column.items():
             mask = outputs == output
             dr_dq[mask, column] = dydt[rows[mask], cols[mask]] * factor[mask]
@@ -149,24 +134,57 @@ class Shooting:
             residuals=self._split(r, k), prior=self._prior(s, q), defect=sol.x_end.T - s[1:],
             dr_ds=self._split(dr_ds, k), dr_dq=self._split(dr_dq, k), G=G, P=P,
             prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:],
-            noise_scale=self._split(self.res_weight[order], k) if self.weighted else None)
+            noise_scale=self._split(self.rows.weight[order], k) if self.weighted else None)
 
     # -- the residuals at the solution ------------------------------------------------
     def output_residuals(self, s, q) -> tuple[OutputResiduals, ...]:
-        """The residuals of every output with data at (s, q), computed as in
-        the objective (the used outputs' weighted residuals are the fit's r)."""
+        """The residuals of every output with data at (s, q), computed by the
+        objective's own rows (:class:`ResidualRows`): the used outputs'
+        weighted residuals are the fit's r."""
         problem = self.problem
-        sol = self.solution_at(s, q)
-        delays, offsets = problem.delay_values(q), problem.offset_values(q)
-        nodes = problem.nodes
-        rows = problem.project.outputs
-        out = []
+        rows = ResidualRows(problem.residual_sets)
+        t, k = rows.times(problem, q)
+        order = np.arange(len(t))
+        y = self.solution_at(s, q).outputs(t, k) if len(t) else np.zeros((0, 0))
+        raw = rows.raw(problem, y, q, order) if len(t) else t
+        weighted = rows.factor * raw
+        out, start = [], 0
         for rs in problem.residual_sets:
-            t = np.clip(rs.tau + delays[rs.output], nodes[0], nodes[-1])
-            z = sol.outputs(t, interval_of(nodes, t))[rs.model_output] if len(t) else t
-            raw = z - rs.observed - offsets[rs.output]
-            row = rows[rs.output]
-            out.append(OutputResiduals(name=row.name, unit=row.unit, used=rs.used,
-                                       sample_rate=1.0 / row.sample_time, time=t, raw=raw,
-                                       weighted=rs.factor * raw))
+            piece = slice(start, start + len(rs.tau))
+            start = piece.stop
+            row = problem.project.outputs[rs.output]
+            out.append(OutputResiduals(output=rs.output, name=row.name, unit=row.unit,
+                                       used=rs.used, sample_rate=1.0 / row.sample_time,
+                                       time=t[piece], raw=raw[piece], weighted=weighted[piece]))
         return tuple(out)
+
+
+class ResidualRows:
+    """The residual rows of some outputs concatenated: where (tau + d) and
+    how (z - xi - o) a residual is formed, in one place for the objective,
+    its Jacobian and the reported residuals."""
+
+    def __init__(self, sets):
+        def joined(values, dtype=float):
+            return np.concatenate(values) if values else np.zeros(0, dtype)
+
+        self.output = joined([np.full(len(r.tau), r.output, np.int64) for r in sets], np.int64)
+        self.model_output = joined([np.full(len(r.tau), r.model_output, np.int64) for r in sets],
+                                   np.int64)
+        self.tau = joined([r.tau for r in sets])
+        self.observed = joined([r.observed for r in sets])
+        self.factor = joined([r.factor for r in sets])
+        self.weight = joined([r.weight for r in sets])
+
+    def times(self, problem: Problem, q):
+        """Model times tau + d (clipped to the horizon) and their intervals."""
+        nodes = problem.nodes
+        t = np.clip(self.tau + problem.delay_values(q)[self.output], nodes[0], nodes[-1])
+        return t, interval_of(nodes, t)
+
+    def raw(self, problem: Problem, y, q, order):
+        """z - xi - o of the rows ``order``, from the model outputs ``y`` at
+        their times (column j of y belongs to row order[j])."""
+        z = y[self.model_output[order], np.arange(len(order))]
+        offsets = problem.offset_values(q)[self.output[order]]
+        return z - self.observed[order] - offsets
