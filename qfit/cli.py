@@ -103,7 +103,9 @@ def unknown_command(argv: list[str]) -> str | None:
     if i == len(argv):
         return None
     word = argv[i]
-    if word in COMMANDS or word.startswith("-") or "." in word or "/" in word or os.sep in word:
+    if word.startswith("-") and word != "--":
+        return _misplaced_command(argv, i)
+    if word in COMMANDS or "." in word or "/" in word or os.sep in word:
         return None
     import difflib
 
@@ -112,6 +114,22 @@ def unknown_command(argv: list[str]) -> str | None:
         return None
     return (f"unknown command '{word}' (did you mean '{close[0]}'?); the commands are "
             f"{', '.join(COMMANDS)}")
+
+
+def _misplaced_command(argv: list[str], first_option: int) -> str | None:
+    """The message for a command word after an option that takes a value
+    ('qfit -t 1e-6 simulate p.qfp'), which would otherwise fit and complain
+    about 'unrecognized arguments'.  A command name right after an option is
+    that option's value ('qfit -o check p.qfp' fits into the folder check)."""
+    for j in range(first_option + 2, len(argv)):
+        word, before = argv[j], argv[j - 1]
+        if before == "--":
+            return None
+        if word in COMMANDS and not before.startswith("-") and not os.path.exists(word):
+            moved = [word, *argv[:j], *argv[j + 1:]]
+            return (f"options other than -q, -v, --debug and -F go after the command word: "
+                    f"qfit {' '.join(moved)}")
+    return None
 
 
 class _StderrFormatter(logging.Formatter):

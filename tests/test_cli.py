@@ -405,6 +405,19 @@ def test_command_word_comes_first_and_fit_is_the_default(argv, expected):
     assert with_command(argv) == expected
 
 
+def test_an_option_with_a_value_before_the_command_word_is_explained(capsys):
+    from qfit.cli import main
+
+    assert main(["-t", "1e-6", "simulate", "p.qfp"]) == 2
+    assert capsys.readouterr().err == (
+        "qfit: error: options other than -q, -v, --debug and -F go after the command word: "
+        "qfit simulate -t 1e-6 p.qfp\n")
+    from qfit.cli import unknown_command
+
+    assert unknown_command(["-o", "check", "p.qfp"]) is None    # -o's value: a fit
+    assert unknown_command(["-i", "5", "p.qfp"]) is None
+
+
 def test_an_option_value_spelt_like_a_command_stays_a_value():
     from qfit.cli import build_parser, with_command
 
@@ -451,7 +464,7 @@ def _help(capsys, *argv) -> str:
 def test_each_command_help_states_its_own_exit_status(capsys):
     from qfit.cli import COMMANDS
 
-    takes_force = {"fit", "check", "simulate", "eig", "plot"}
+    takes_force = {"fit", "check", "simulate", "eig"}   # the commands that load data
     for name in COMMANDS:
         text = _help(capsys, name)
         assert (" -F, --force " in text) == (name in takes_force), name

@@ -76,7 +76,7 @@ def add_plot_options(parser, for_fit: bool = False) -> None:
 
 
 def parents() -> list:
-    return [options.project(), options.force(),
+    return [options.project(),
             options.output_dir("the folder of the fit's results, where the figures go too "
                                "(default: beside the project file)")]
 

@@ -20,7 +20,7 @@ def parents() -> list:
 
 
 def add_arguments(simulate) -> None:
-    simulate.add_argument("--write-measurements", metavar="DIR",
+    simulate.add_argument("--write-measurements", metavar="DIR", type=options.folder_name,
                           help="write synthetic measurement files (named as in the outputs "
                           "block) into DIR")
     simulate.add_argument("--noise", type=float, default=0.0, metavar="REL",

@@ -42,5 +42,5 @@ def read_restart(path, advice: str | None = None) -> dict:
         raise QfitError(f"{path}: not a qfit restart file; {advice or 'run without -c/-w'}")
     data["path"] = str(path)
     if advice:
-        data["advice"] = advice  # for the layout checks that follow (driver._check_restart)
+        data["advice"] = advice  # for the layout checks that follow (qfit.fit.start.restart_point)
     return data
