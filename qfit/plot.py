@@ -11,7 +11,8 @@ Axes-level functions draw into a given ``ax`` (or a new figure's) and return it:
 * :func:`plot_correlation` -- the correlation matrix of the estimated unknowns
   as a heat map with their names;
 * :func:`plot_eigenvalues` -- eigenvalues along the trajectory in the complex
-  plane, coloured by time (from ``qfit eig``'s ``PROJECT.eig.yaml``).
+  plane, coloured by time (from ``qfit eig``'s ``PROJECT.eig.yaml``, read by
+  :func:`qfit.io.eigfile.read_eigenvalues`).
 
 Figure-level functions (``figure_*``) lay those out; :func:`save_figure`
 writes a figure atomically (temporary file, then rename) and
@@ -142,27 +143,6 @@ def plot_correlation(result, ax=None):
     ax.figure.colorbar(image, ax=ax, label="correlation", shrink=0.85)
     ax.set_title("parameter correlation", fontsize="medium")
     return ax
-
-
-def read_eigenvalues(path) -> dict:
-    """``PROJECT.eig.yaml`` (keys times, eigenvalues_real, eigenvalues_imag: one
-    list per time) as arrays ``times`` (M,) and ``eigenvalues`` (M, n) complex."""
-    import yaml
-
-    from qfit.errors import QfitError
-
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-        times = np.asarray(data["times"], dtype=float)
-        real = np.asarray(data["eigenvalues_real"], dtype=float)
-        imag = np.asarray(data["eigenvalues_imag"], dtype=float)
-    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
-        raise QfitError(f"{path}: cannot read the eigenvalues ({type(exc).__name__}: {exc})") \
-            from None
-    if real.shape != imag.shape or real.ndim != 2 or real.shape[0] != times.shape[0]:
-        raise QfitError(f"{path}: eigenvalues_real, eigenvalues_imag and times do not match "
-                        f"in shape")
-    return {"times": times, "eigenvalues": real + 1j * imag}
 
 
 def plot_eigenvalues(eig: dict, ax=None):

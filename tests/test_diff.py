@@ -40,7 +40,7 @@ def test_equal_results_in_both_formats(tmp_path, capsys, base):
     assert out.strip() == "all 30 quantities agree (rtol 1e-06, atol 1e-12)"
     status, out, _ = _diff(capsys, a, a, "-v")  # -v: the whole table
     assert status == 0
-    assert "param k value" in out and "output spring_force unweighted l2" in out
+    assert "k value" in out and "output spring_force unweighted l2" in out
     assert "differs" not in out
 
 
@@ -52,8 +52,8 @@ def test_slightly_different_within_and_beyond_tolerance(tmp_path, capsys, base):
     status, out, _ = _diff(capsys, a, b, "--rtol", "1e-12")
     assert status == 1
     rows = _table_rows(out)
-    assert len(rows) == 1 and rows[0].split()[:3] == ["param", "k", "value"]
-    assert rows[0].split()[3:5] == ["3.99", "3.990000004"]  # 10 significant digits
+    assert len(rows) == 1 and rows[0].split()[:2] == ["k", "value"]
+    assert rows[0].split()[2:4] == ["3.99", "3.990000004"]  # 10 significant digits
     assert out.strip().endswith("1 of 30 quantities differ (rtol 1e-12, atol 1e-12)")
     assert f"A: {a}" in out and f"B: {b}" in out
 
@@ -63,7 +63,7 @@ def test_atol_covers_values_near_zero(tmp_path, capsys, base):
     a, b = _write(tmp_path, "a.yaml", base), _write(tmp_path, "b.yaml", changed)
     assert _diff(capsys, a, b)[0] == 0
     status, out, _ = _diff(capsys, a, b, "--atol", "0")
-    assert status == 1 and _table_rows(out)[0].startswith("state v value")
+    assert status == 1 and _table_rows(out)[0].startswith("v value")
 
 
 def test_very_different_results_list_every_difference(tmp_path, capsys, base):
@@ -73,14 +73,14 @@ def test_very_different_results_list_every_difference(tmp_path, capsys, base):
     a, b = _write(tmp_path, "a.m", base), _write(tmp_path, "b.m", changed)
     status, out, _ = _diff(capsys, a, b)
     assert status == 1
-    labels = [" ".join(row.split()[:4]) for row in _table_rows(out)]
-    assert labels == ["param k value 3.99", "param k std 0.0013",
-                      "offset position fixed free", "offset position std 6e-05",
-                      "output position weighted l2"]
+    labels = [" ".join(row.split()[:3]) for row in _table_rows(out)]
+    assert labels == ["k value 3.99", "k std 0.0013",
+                      "offset(position) fixed free", "offset(position) std 6e-05",
+                      "output position weighted"]
     k_row = _table_rows(out)[0].split()
-    assert k_row[3:7] == ["3.99", "5.5", "1.51", "0.275"]
+    assert k_row[2:6] == ["3.99", "5.5", "1.51", "0.275"]
     std_row = _table_rows(out)[3].split()
-    assert std_row[4] == "(absent)"  # a fixed unknown has no std
+    assert std_row[3] == "(absent)"  # a fixed unknown has no std
     assert "5 of 30 quantities differ" in out
     header = out.splitlines()[2].split()
     assert header == ["quantity", "A", "B", "|A-B|", "rel"]
@@ -96,7 +96,7 @@ def test_missing_estimate_and_changed_status(tmp_path, capsys, base):
     assert status == 1
     rows = _table_rows(out)
     assert rows[0].split()[:3] == ["status", "converged", "max_iterations"]
-    assert any(r.startswith("param k value") and "(absent)" in r for r in rows)
+    assert any(r.startswith("k value") and "(absent)" in r for r in rows)
 
 
 def test_quiet_prints_nothing_but_keeps_the_status(tmp_path, capsys, base):

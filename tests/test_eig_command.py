@@ -11,6 +11,7 @@ import pytest
 
 from qfit import cli
 from qfit.commands import eig
+from qfit.io import eigfile
 from qfit.errors import OptionError, QfitError
 
 # x'' + 2 zeta w0 x' + w0^2 x = 0 and y' = -k y: eigenvalues
@@ -201,8 +202,8 @@ def test_eig_file_is_the_expected_text(tmp_path):
                                   count=np.int64(2))],
                  real=[NS(decay_constant_s=(0.4, np.inf), count=3),
                        NS(decay_constant_s=(-np.inf, np.nan), count=1)])
-    write_yaml(tmp_path / "x.eig.yaml", "qfit eig: h", eig.eig_dict(lin, summary),
-               **eig.EIG_STYLE)
+    write_yaml(tmp_path / "x.eig.yaml", "qfit eig: h", eigfile.eig_dict(lin, summary),
+               **eigfile.EIG_STYLE)
     assert (tmp_path / "x.eig.yaml").read_text() == """\
 # qfit eig: h
 times: [0.000000000e+00, 5.000000000e-01, 9.999888672e-321]
@@ -219,6 +220,6 @@ clusters:
   - {kind: real, decay_min: 4.000000000e-01, decay_max: .inf, count: 3}
   - {kind: real, decay_min: -.inf, decay_max: .nan, count: 1}
 """
-    none = format_yaml("h", eig.eig_dict(lin, NS(oscillations=[], real=[])), **eig.EIG_STYLE)
+    none = format_yaml("h", eigfile.eig_dict(lin, NS(oscillations=[], real=[])), **eigfile.EIG_STYLE)
     assert none.endswith("  - [0.000000000e+00, 0.000000000e+00, 0.000000000e+00]\n"
                          "clusters: []\n")

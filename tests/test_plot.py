@@ -18,6 +18,7 @@ from resultkit import fit, synthetic_result, write_project
 matplotlib = pytest.importorskip("matplotlib")
 
 from qfit import plot  # noqa: E402  (after the skip)
+from qfit.io.eigfile import read_eigenvalues  # noqa: E402
 
 
 def _data_lines(ax):
@@ -123,7 +124,7 @@ def test_eigenvalues_in_the_complex_plane(tmp_path):
     path = tmp_path / "osc.eig.yaml"
     path.write_text(yaml.safe_dump({"times": times, "eigenvalues_real": real,
                                     "eigenvalues_imag": imag, "clusters": []}))
-    eig = plot.read_eigenvalues(path)
+    eig = read_eigenvalues(path)
     fig = plot.figure_eigenvalues(eig, "osc.qfp")
     ax, colorbar = fig.get_axes()
     (points,) = ax.collections
@@ -138,7 +139,7 @@ def test_eigenvalues_in_the_complex_plane(tmp_path):
     path.write_text("times: [0, 1]\neigenvalues_real: [[1]]\neigenvalues_imag: [[1]]\n")
     from qfit.errors import QfitError
     with pytest.raises(QfitError, match="do not match"):
-        plot.read_eigenvalues(path)
+        read_eigenvalues(path)
 
 
 def test_write_figures_atomically_png_and_pdf(tmp_path):

@@ -69,7 +69,10 @@ def agree(a, b, rtol: float, atol: float) -> bool:
 
 
 def quantities(data: dict, where: str = "the result file") -> dict[str, object]:
-    """Label -> value of everything diff compares, in file order."""
+    """Label -> value of everything diff compares, in file order; unknowns by
+    their labels (``k``, ``delay(z_v_wh)``)."""
+    from qfit.fit.result import label_of
+
     out: dict[str, object] = {"status": data.get("status")}
 
     def put(label, value):
@@ -79,7 +82,7 @@ def quantities(data: dict, where: str = "the result file") -> dict[str, object]:
         put(key, data.get(key))
     for kind, group in GROUPS:
         for name, e in (data.get(group) or {}).items():
-            label = f"{kind} {name}"
+            label = label_of(kind, name)
             out[f"{label} fixed"] = "fixed" if e.get("fixed") else "free"
             put(f"{label} value", e.get("value"))
             if not e.get("fixed"):

@@ -12,21 +12,8 @@ eigenfrequency f_e = |Im lambda| / 2 pi and of the damping factor
 D = -Re lambda / |lambda|, per cluster of real eigenvalues the range of the
 decay constant t = -1/lambda (5.53).
 
-``<stem>.eig.yaml`` (beside the project, or in ``-o DIR``) holds::
-
-    times: [t_0, ...]                        # s
-    eigenvalues_real: [[...], ...]           # one list per time, n_states each
-    eigenvalues_imag: [[...], ...]           # (sorted by real, then imaginary part)
-    clusters:
-      - {kind: complex, f_min, f_max, damping_min, damping_max, count}
-      - {kind: real, decay_min, decay_max, count}
-
-:func:`eig_dict` is that content; :mod:`qfit.io.yamlfile` writes it with
-numbers as ``%.9e`` (``.inf``/``-.inf``/``.nan`` for the non-finite decay
-constants of zero or unstable eigenvalues) and the lists indented under
-their keys (``EIG_STYLE``), so the file is deterministic and every value
-parses as a YAML float.  ``count`` is the number of pairs (complex) or
-eigenvalues (real) in the cluster over all times.
+``<stem>.eig.yaml`` (beside the project, or in ``-o DIR``) is described in
+:mod:`qfit.io.eigfile`.
 """
 
 from __future__ import annotations
@@ -68,28 +55,6 @@ def _check_options(args) -> None:
     options.check_integrator_tol(args.tol)
     if not args.gap > 1:
         raise OptionError(f"--gap must be > 1, got {args.gap:g}")
-
-
-# -- the eig file ------------------------------------------------------------
-def eig_dict(lin, summary) -> dict:
-    """The content of ``<stem>.eig.yaml`` (module doc) as plain data."""
-    from qfit.io.numbers import Matrix
-
-    clusters = [{"kind": "complex", "f_min": float(c.frequency_hz[0]),
-                 "f_max": float(c.frequency_hz[1]), "damping_min": float(c.damping[0]),
-                 "damping_max": float(c.damping[1]), "count": int(c.count)}
-                for c in summary.oscillations]
-    clusters += [{"kind": "real", "decay_min": float(c.decay_constant_s[0]),
-                  "decay_max": float(c.decay_constant_s[1]), "count": int(c.count)}
-                 for c in summary.real]
-    return {"times": [float(t) for t in lin.t],
-            "eigenvalues_real": Matrix(row.real.tolist() for row in lin.eigenvalues),
-            "eigenvalues_imag": Matrix(row.imag.tolist() for row in lin.eigenvalues),
-            "clusters": clusters}
-
-
-#: how the eig file writes numbers and lists (module doc)
-EIG_STYLE = {"float_format": "%.9e", "indent_sequences": True}
 
 
 def _g(v: float) -> str:
@@ -140,7 +105,7 @@ def run(args, progress_factory) -> tuple[int, str]:
     import numpy as np
 
     from qfit import api
-    from qfit.io.yamlfile import write_yaml
+    from qfit.io.eigfile import write_eig
 
     _check_options(args)
 
@@ -171,6 +136,6 @@ def run(args, progress_factory) -> tuple[int, str]:
               f"{args.times} time{'s' if args.times != 1 else ''} in 0 .. {horizon:g} s, "
               f"trajectory {source}")
     path = folder / f"{project_path.stem}.eig.yaml"
-    write_yaml(path, header, eig_dict(lin, summary), **EIG_STYLE)
+    write_eig(path, header, lin, summary)
     text = "\n".join([header, "", format_table(summary), "", f"wrote {path}"])
     return 0, text

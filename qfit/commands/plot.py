@@ -93,7 +93,7 @@ def wants_plot(args) -> bool:
 def _eig(folder: Path, stem: str, results: Path):
     """The eigenvalues of ``qfit eig`` if they are not older than the fit
     ``results`` (an older file describes an earlier fit or start)."""
-    from qfit.plot import read_eigenvalues
+    from qfit.io.eigfile import read_eigenvalues
 
     path = folder / f"{stem}.eig.yaml"
     if not path.is_file():

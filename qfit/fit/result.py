@@ -11,7 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qfit.errors import EXIT_NOT_CONVERGED, EXIT_OK
-from qfit.fit.unknowns import Unknown
+from qfit.fit.unknowns import Unknown, label_of
+
+#: what the writers and figures use: the result types, the unknown record and its labels
+__all__ = ["FitResult", "IterationRecord", "OutputNorms", "OutputResiduals", "Trajectory",
+           "Unknown", "label_of"]
 
 
 @dataclass(frozen=True)
