@@ -380,3 +380,25 @@ def test_bound_flags_come_from_the_returned_point(tmp_path, max_iter):
         elif not u.fixed:
             assert 0 < u.std < math.inf and u.ci_lower < u.value < u.ci_upper, u
     assert not result.unknown("c").at_bound   # interior, or (at -i 2) on a bound it leaves
+
+
+def test_a_fitted_output_without_usable_samples_is_an_error_at_its_file(tmp_path):
+    """All samples missing: no residual is left, and the fit must not 'converge'
+    on nothing; the error points at the output's data file."""
+    from qfit import api
+    from qfit.errors import ProjectError
+
+    make_data(tmp_path, oscillator_text())
+    x = tmp_path / "data" / "x.txt"
+    x.write_text("nan\n" * len(x.read_text().splitlines()))
+    with pytest.raises(ProjectError) as info:
+        api.load_problem(tmp_path / "truth.qfp")
+    assert (info.value.line, info.value.col) == (14, 16)
+    assert "output 'position' has no measured sample inside the horizon" in str(info.value)
+    (tmp_path / "unused.qfp").write_text(oscillator_text().replace("n 0.01 0.01 0 y",
+                                                                   "n 0.01 0.01 0 n"))
+    with pytest.raises(ProjectError) as info:        # now no output is fitted at all
+        api.load_problem(tmp_path / "unused.qfp")
+    assert (info.value.line, info.value.col) == (14, 41)
+    assert "no output is fitted (use = n on every output)" in str(info.value)
+    assert api.load_problem(tmp_path / "unused.qfp", simulation=True).n_residuals == 0

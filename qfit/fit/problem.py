@@ -288,10 +288,17 @@ def _residual_sets(bound: BoundProject, require_outputs: bool) -> tuple[Residual
         values = np.asarray(series.values, dtype=float)
         weights = curvature_weights(values, out.curvature)
         index = residual_samples(project, i, series)
+        if require_outputs and out.use and not len(index):
+            raise project.error(out, "file", f"output '{out.name}' has no measured sample "
+                                "inside the horizon for every allowed delay (all missing, or "
+                                "the file too short); fix the data or set use = n")
         sets.append(ResidualSet(
             output=i, model_output=model_outputs.index(out.name), used=out.use,
             tau=index * series.sample_time, observed=values[index],
             factor=weights[index] / out.sigma, weight=weights[index]))
+    if require_outputs and project.outputs and not any(r.used for r in sets):
+        raise project.error(project.outputs[0], "use", "no output is fitted (use = n on every "
+                            "output): there is nothing to estimate from; set use = y on one")
     return tuple(sets)
 
 
