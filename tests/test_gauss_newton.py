@@ -12,7 +12,15 @@ from qfit.errors import IntegrationError
 from qfit.fit.condensing import (ShootingEvaluation, ShootingLinearization,
                                  condense)
 from qfit.fit.descent import GaussNewtonDescent, bounded_least_squares
-from qfit.fit.gauss_newton import solve
+from qfit.fit.gauss_newton import Box, SolveOptions, solve
+
+
+def solve_in_box(evaluate, linearize, s_init, q_init, s0_free, lower, upper, scale_s, scale_q,
+                 on_iteration=None, **options):
+    """solve() with the box spelt out, as these tests state their problems."""
+    return solve(evaluate, linearize, s_init, q_init,
+                 Box(s0_free, lower, upper, scale_s, scale_q), SolveOptions(**options),
+                 on_iteration=on_iteration)
 from qfit.fit.stats import statistics_of
 from qfit.fit.status import FitStatus
 from qfit.fit.termination import KKTMeasure
@@ -142,7 +150,7 @@ def run_decay(problem, s_init, k_start, **options):
     kw = dict(lower=np.array([-np.inf, 0.0]), upper=np.array([np.inf, 10.0]),
               scale_s=np.ones(1), scale_q=np.ones(1), kkt_tol=1e-10)
     kw.update(options)
-    return solve(problem.evaluate, problem.linearize, s_init,
+    return solve_in_box(problem.evaluate, problem.linearize, s_init,
                  np.array([k_start]), np.array([True]), **kw)
 
 
@@ -191,7 +199,7 @@ def test_scaling_does_not_change_the_solution():
 def test_multiple_shooting_converges_where_single_shooting_does_not():
     single, s_single = oscillator_problem(1)
     s_single[1] = expm(single.A_of([1.0]) * 10.0) @ s_single[0]
-    one = solve(single.evaluate, single.linearize, s_single, np.array([1.0, 0.0]),
+    one = solve_in_box(single.evaluate, single.linearize, s_single, np.array([1.0, 0.0]),
                 np.array([True, True]), np.array([-10, -10, 0.1, -5]),
                 np.array([10, 10, 10, 5]), np.ones(2), np.ones(2),
                 kkt_tol=1e-10, max_iter=50)
@@ -202,7 +210,7 @@ def test_multiple_shooting_converges_where_single_shooting_does_not():
     assert one.status in (FitStatus.CONVERGED, FitStatus.LINE_SEARCH_FAILED)
 
     multi, s_multi = oscillator_problem(20)
-    many = solve(multi.evaluate, multi.linearize, s_multi, np.array([1.0, 0.0]),
+    many = solve_in_box(multi.evaluate, multi.linearize, s_multi, np.array([1.0, 0.0]),
                  np.array([True, True]), np.array([-10, -10, 0.1, -5]),
                  np.array([10, 10, 10, 5]), np.ones(2), np.ones(2),
                  kkt_tol=1e-10, max_iter=50)
@@ -215,7 +223,7 @@ def test_multiple_shooting_converges_where_single_shooting_does_not():
 def test_fixed_initial_state_component_keeps_its_value():
     problem, s_init = oscillator_problem(10)
     s_init[0] = [0.8, 0.0]  # velocity known (fixed) and exact, position free
-    result = solve(problem.evaluate, problem.linearize, s_init,
+    result = solve_in_box(problem.evaluate, problem.linearize, s_init,
                    np.array([1.7, 0.0]), np.array([True, False]),
                    np.array([-10, 0.1, -5]), np.array([10, 10, 5]),
                    np.ones(2), np.ones(2), kkt_tol=1e-10)
@@ -548,7 +556,7 @@ def test_integration_error_at_trial_point_shortens_the_step():
     problem = decay_problem()
     failing = FailingCalls(problem, fail_linearize_calls={2})  # the first full step
     seen = []
-    result = solve(failing.evaluate, failing.linearize, decay_start(problem),
+    result = solve_in_box(failing.evaluate, failing.linearize, decay_start(problem),
                    np.array([0.5]), np.array([True]), np.array([-np.inf, 0.0]),
                    np.array([np.inf, 10.0]), np.ones(1), np.ones(1),
                    kkt_tol=1e-10, on_iteration=seen.append)
@@ -564,7 +572,7 @@ def test_integration_error_region_is_avoided():
     failing = FailingCalls(problem, k_max=1.0)
     # Fitting towards k = 1.3 from k = 0.5, while k > 1 cannot be integrated:
     # every step into that region fails, the iterate stays admissible.
-    result = solve(failing.evaluate, failing.linearize, decay_start(problem),
+    result = solve_in_box(failing.evaluate, failing.linearize, decay_start(problem),
                    np.array([0.5]), np.array([True]), np.array([-np.inf, 0.0]),
                    np.array([np.inf, 10.0]), np.ones(1), np.ones(1),
                    kkt_tol=1e-10, max_iter=30)
@@ -577,7 +585,7 @@ def test_integration_error_at_initial_point_propagates():
     problem = decay_problem()
     failing = FailingCalls(problem, fail_linearize_calls={1})
     with pytest.raises(IntegrationError):
-        solve(failing.evaluate, failing.linearize, decay_start(problem),
+        solve_in_box(failing.evaluate, failing.linearize, decay_start(problem),
               np.array([0.5]), np.array([True]), np.array([-np.inf, 0.0]),
               np.array([np.inf, 10.0]), np.ones(1), np.ones(1))
 
@@ -586,7 +594,7 @@ def test_every_trial_failing_reports_integration_failed():
     problem = decay_problem()
     failing = FailingCalls(problem, fail_linearize_calls=set(range(2, 100)),
                            k_max=0.5)  # start sits exactly on the admissible edge
-    result = solve(failing.evaluate, failing.linearize, decay_start(problem),
+    result = solve_in_box(failing.evaluate, failing.linearize, decay_start(problem),
                    np.array([0.5]), np.array([True]), np.array([-np.inf, 0.0]),
                    np.array([np.inf, 10.0]), np.ones(1), np.ones(1))
     assert result.status is FitStatus.INTEGRATION_FAILED
@@ -615,7 +623,7 @@ def kinetics_problem(seed=0):
 
 
 def run_kinetics(problem, s_init):
-    return solve(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
+    return solve_in_box(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
                  np.array([True, False, False]), lower=np.array([0.1, 1e-3, 1e-3]),
                  upper=np.array([5, 20, 20.0]), scale_s=np.ones(3), scale_q=np.ones(2))
 
@@ -646,7 +654,7 @@ def test_watchdog_returns_to_the_watched_point_when_probation_fails():
     step does not pay off, the iteration backtracks from the watched point
     and still converges to the same minimum."""
     problem, s_init = oscillator_problem(1)
-    result = solve(problem.evaluate, problem.linearize, s_init, np.array([1.0, 0.0]),
+    result = solve_in_box(problem.evaluate, problem.linearize, s_init, np.array([1.0, 0.0]),
                    np.array([True, True]), lower=np.array([-10, -10, 0.1, -5.0]),
                    upper=np.array([10, 10, 10, 5.0]), scale_s=np.ones(2), scale_q=np.ones(2),
                    max_iter=60)
@@ -659,7 +667,7 @@ def test_no_relaxed_step_in_the_last_iteration():
     """At the iteration limit the returned point passed the merit test: the
     watchdog does not relax the last step (it could not be checked)."""
     problem, s_init = kinetics_problem()
-    result = solve(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
+    result = solve_in_box(problem.evaluate, problem.linearize, s_init, np.array([2.0, 0.1]),
                    np.array([True, False, False]), lower=np.array([0.1, 1e-3, 1e-3]),
                    upper=np.array([5, 20, 20.0]), scale_s=np.ones(3), scale_q=np.ones(2),
                    max_iter=2)

@@ -9,7 +9,7 @@ from scipy import special, stats as dist
 from scipy.linalg import expm
 
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
-from qfit.fit.gauss_newton import solve
+from qfit.fit.gauss_newton import Box, SolveOptions, solve
 from qfit.fit.stats import fit_statistics, statistics_of
 
 
@@ -65,10 +65,10 @@ class DecayShooting:
 def fit_decay(problem, q_start, kkt_tol=1e-9, lower_q=0.0):
     s = np.interp(problem.nodes, problem.times, problem.data)[:, None].copy()
     nq = len(q_start)
-    return solve(problem.evaluate, problem.linearize, s, np.asarray(q_start, float),
-                 np.array([True]), np.r_[-np.inf, np.full(nq, lower_q)],
-                 np.full(1 + nq, np.inf), np.ones(1), np.ones(nq),
-                 kkt_tol=kkt_tol, max_iter=50)
+    box = Box(np.array([True]), np.r_[-np.inf, np.full(nq, lower_q)], np.full(1 + nq, np.inf),
+              np.ones(1), np.ones(nq))
+    return solve(problem.evaluate, problem.linearize, s, np.asarray(q_start, float), box,
+                 SolveOptions(kkt_tol=kkt_tol, max_iter=50))
 
 
 TIMES = np.linspace(0.0, 3.0, 20)
@@ -143,9 +143,9 @@ def test_solver_covariance_equals_inverse_fisher_of_linear_shooting_problem():
                                      np.zeros((0, 1)))
 
     result = solve(lambda s, q: compute(s, q, False), lambda s, q: compute(s, q, True),
-                   np.zeros((4, 2)), np.zeros(1), np.array([True, True]),
-                   np.full(3, -np.inf), np.full(3, np.inf), np.ones(2), np.ones(1),
-                   kkt_tol=1e-12)
+                   np.zeros((4, 2)), np.zeros(1),
+                   Box(np.array([True, True]), np.full(3, -np.inf), np.full(3, np.inf),
+                       np.ones(2), np.ones(1)), SolveOptions(kkt_tol=1e-12))
     assert result.converged
     design = np.array([np.r_[expm(M * t)[0], 1.0] for t in times]) / sigma
     st = statistics_of(result, ["x1", "x2", "offset"])

@@ -38,7 +38,7 @@ class FitOptions:
 
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
                 on_iteration=None) -> FitResult:
-    from qfit.fit.gauss_newton import solve
+    from qfit.fit.gauss_newton import Box, SolveOptions, solve
     from qfit.fit.start import initial_nodes, restart_point
     from qfit.fit.stats import statistics_of
 
@@ -56,10 +56,12 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         if on_iteration is not None:
             on_iteration(info)
 
-    result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, problem.s0_free,
-                   problem.y_lower, problem.y_upper, problem.s_scale, problem.q_scale,
-                   kkt_tol=options.kkt_tol, max_iter=options.max_iter,
-                   levenberg=options.levenberg, on_iteration=record)
+    box = Box(problem.s0_free, problem.y_lower, problem.y_upper, problem.s_scale,
+              problem.q_scale)
+    search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
+                          levenberg=options.levenberg)
+    result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
+                   on_iteration=record)
     labels = problem.labels
     stats = statistics_of(result, labels)
     keep = np.flatnonzero(stats.identifiable)

@@ -197,26 +197,42 @@ class SolveResult:
         return np.concatenate([self.s[0, self.s0_free], self.q])
 
 
+@dataclass(frozen=True, eq=False)
+class Box:
+    """The bounded unknowns y = (s_0[s0_free], q): which initial states are
+    free, the bounds of y (±inf allowed) and the positive scales of the
+    states and of q."""
+
+    s0_free: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    scale_s: np.ndarray
+    scale_q: np.ndarray
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    kkt_tol: float = 1e-6          # the termination tolerance (module doc)
+    max_iter: int = 100
+    levenberg: float = 0.0         # lambda of the Levenberg–Marquardt term (3.30)
+
+
 def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
           linearize: Callable[[np.ndarray, np.ndarray], ShootingLinearization],
-          s_init: np.ndarray, q_init: np.ndarray, s0_free: np.ndarray,
-          lower: np.ndarray, upper: np.ndarray,
-          scale_s: np.ndarray, scale_q: np.ndarray,
-          kkt_tol: float = 1e-6, max_iter: int = 100, levenberg: float = 0.0,
-          on_iteration: Callable[[IterationInfo], None] | None = None
-          ) -> SolveResult:
+          s_init: np.ndarray, q_init: np.ndarray, box: Box,
+          options: SolveOptions = SolveOptions(),
+          on_iteration: Callable[[IterationInfo], None] | None = None) -> SolveResult:
     """Constrained Gauss–Newton with L1-merit line search (see module doc).
 
-    ``s_init`` (m+1, nx) node states, ``q_init`` (nq,), ``s0_free`` (nx,) mask
-    of the unknown initial-state components, ``lower``/``upper`` bounds of
-    y = (s_0[s0_free], q) (±inf allowed; a start outside is projected onto
-    the box), ``scale_s`` (nx,) and ``scale_q`` (nq,) positive scales.  An
+    ``s_init`` (m+1, nx) node states, ``q_init`` (nq,), the ``box`` of the
+    bounded unknowns (a start outside is projected onto it).  An
     IntegrationError at the initial point propagates; at trial points it
     shortens the step.
     """
-    descent = GaussNewtonDescent(s0_free, lower, upper, scale_s, scale_q, levenberg)
+    descent = GaussNewtonDescent(box.s0_free, box.lower, box.upper, box.scale_s, box.scale_q,
+                                 options.levenberg)
     s, q = descent.start(s_init, q_init)
-    termination = KKTMeasure(descent.scale_s, kkt_tol)
+    termination = KKTMeasure(descent.scale_s, options.kkt_tol)
     examine = partial(descent.iterate, measure=termination.measure)
     search = MeritLineSearch(evaluate, linearize, descent, examine, descent.scale_s)
 
@@ -229,10 +245,10 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         if termination.converged(here.measure):
             status = FitStatus.CONVERGED
             break
-        if iteration >= max_iter:
+        if iteration >= options.max_iter:
             status = FitStatus.MAX_ITER
             break
-        outcome = search.step(here, last_iteration=iteration + 1 >= max_iter)
+        outcome = search.step(here, last_iteration=iteration + 1 >= options.max_iter)
         integration_failures += outcome.failures
         here = outcome.point
         if not outcome.accepted:
