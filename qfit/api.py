@@ -12,7 +12,8 @@ simulated or fitted trajectory (seed 5.5).
     >>> problem = qfit.load_problem("projects/small_powertrain.qfp")
     >>> result = qfit.fit(problem)
     >>> result.unknown("delay(z_v_wh)").value
-    >>> qfit.write_results(result, problem, qfit.result_paths("projects/small_powertrain.qfp", "out"))
+    >>> paths = qfit.result_paths("projects/small_powertrain.qfp", "out")
+    >>> qfit.write_results(result, problem, paths)
 
 The commands in :mod:`qfit.commands` parse arguments, call these functions
 and format what they return; they do no numerics of their own.
@@ -29,8 +30,8 @@ from qfit.fit.result import FitResult, Trajectory
 from qfit.io.paths import result_paths
 
 __all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "bind",
-           "load_problem",
-           "fit", "result_paths", "write_results", "simulate", "write_measurements", "eig"]
+           "load_problem", "fit", "result_paths", "write_results", "simulate",
+           "write_measurements", "eig"]
 
 
 def load_project(path, check_files: bool = True):
