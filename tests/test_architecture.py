@@ -180,4 +180,4 @@ def test_the_commands_use_the_public_api():
     assert offending(modules("commands"), ["qfit.fit", "qfit.integrate", "qfit.analysis",
                                            "qfit.simulate", "qfit.bind", "qfit.project",
                                            "qfit.data", "qfit.models"],
-                     allowed={"qfit.fit.result"}) == []
+                     allowed={"qfit.fit.result", "qfit.fit.unknowns"}) == []

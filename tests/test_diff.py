@@ -159,3 +159,17 @@ def test_an_unreadable_m_file_is_named_with_its_line(tmp_path, capsys, base, tex
     bad = tmp_path / "bad.m"
     bad.write_text(text)
     assert _diff(capsys, good, bad) == (2, "", f"qfit: error: {bad}{message}\n")
+
+
+def test_comparing_yaml_results_imports_no_numpy(tmp_path, base):
+    """qfit diff in CI reads two small text files: it starts without numpy."""
+    import subprocess
+    import sys
+
+    a, b = _write(tmp_path, "a.yaml", base), _write(tmp_path, "b.yaml", base)
+    code = (f"import sys\nfrom qfit.cli import main\n"
+            f"assert main(['diff', '-q', {str(a)!r}, {str(b)!r}]) == 0\n"
+            f"print('numpy' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"

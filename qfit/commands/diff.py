@@ -71,7 +71,7 @@ def agree(a, b, rtol: float, atol: float) -> bool:
 def quantities(data: dict, where: str = "the result file") -> dict[str, object]:
     """Label -> value of everything diff compares, in file order; unknowns by
     their labels (``k``, ``delay(z_v_wh)``)."""
-    from qfit.fit.result import label_of
+    from qfit.fit.unknowns import label_of  # not via qfit.fit.result: no numpy to compare files
 
     out: dict[str, object] = {"status": data.get("status")}
 
