@@ -5,7 +5,8 @@ trajectory ``PROJECT.plot``, the residuals ``PROJECT.residuals`` and the
 summary ``PROJECT.yaml`` (or, if there is none, ``PROJECT.m``), plus
 ``PROJECT.eig.yaml`` when ``qfit eig`` has run since the fit (an older one
 describes an earlier fit: a warning, no figure).  Nothing is recomputed: the
-residual figure shows the residuals the fit computed.  Writes ``PROJECT.outputs.png``, ``PROJECT.residuals.png``,
+residual figure shows the residuals the fit computed.  Writes
+``PROJECT.outputs.png``, ``PROJECT.residuals.png``,
 ``PROJECT.correlation.png`` and ``PROJECT.eig.png`` (see :mod:`qfit.plot`).
 
 The fit's ``--plot`` option uses the same code (:func:`plot_after_fit`).

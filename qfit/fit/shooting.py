@@ -26,7 +26,6 @@ output of that interval gives :math:`z`, :math:`\partial z/\partial s_k`,
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
