@@ -79,7 +79,7 @@ def bind(project: Project, *, force: bool = False,
     long cache builds.  With ``outputs_required=False`` (simulate, which may
     be about to create them) a missing output data file gives ``None``."""
     from qfit.data import load_series
-    from qfit.errors import DataError
+    from qfit.filekind import data_file_problem, not_a_file
 
     model = load_model_for(project)
     horizon = project.horizon
@@ -88,20 +88,20 @@ def bind(project: Project, *, force: bool = False,
         series = []
         for row in rows:
             path = project.resolve(row.file)
-            if block == "output" and not outputs_required and not path.is_file():
+            if block == "output" and not outputs_required and not_a_file(path) == "not found":
                 series.append(None)
                 continue
-            if not path.is_file():
-                what = "is a folder, not a file" if path.is_dir() else "not found"
-                raise project.error(row, "file", f"data file of {block} '{row.name}' {what}: "
-                                    f"{path} (paths are relative to the project file)")
+            problem = data_file_problem(block, row.name, path)
+            if problem:
+                raise project.error(row, "file", problem)
             callback = progress(row.file) if progress else None
             data = load_series(path, row.sample_time, row.smooth, force=force,
                                progress=callback)
             if data.t_end < horizon - END_TOLERANCE_SAMPLES * row.sample_time - 1e-12:
-                raise DataError(path, f"{block} '{row.name}': {data.n_samples} samples at "
-                                f"{row.sample_time:g} s cover 0 .. {data.t_end:g} s, shorter "
-                                f"than the horizon {horizon:g} s of the timing block")
+                raise project.error(row, "file", f"{block} '{row.name}': {path} has "
+                                    f"{data.n_samples} samples at {row.sample_time:g} s, "
+                                    f"covering 0 .. {data.t_end:g} s, shorter than the horizon "
+                                    f"{horizon:g} s of the timing block")
             series.append(data)
         loaded[block] = tuple(series)
     return BoundProject(project, model, loaded["control"], loaded["output"])

@@ -179,7 +179,8 @@ def test_check_summary_and_short_data(tmp_path):
     (tmp_path / "data" / "x.txt").write_text("\n".join(lines[:500]) + "\n")
     out = run_qfit("check", tmp_path / "truth.qfp")
     assert out.returncode == 2
-    assert ("data/x.txt: output 'position': 500 samples at 0.01 s cover 0 .. 4.99 s, shorter "
+    assert ("truth.qfp:14:16: output 'position': " in out.stderr)   # at the project's line
+    assert ("data/x.txt has 500 samples at 0.01 s, covering 0 .. 4.99 s, shorter "
             "than the horizon 10 s of the timing block") in out.stderr
 
 

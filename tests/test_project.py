@@ -387,7 +387,8 @@ def test_data_path_that_is_a_folder(tmp_path):
     (tmp_path / "p.qfp").write_text(MINIMAL)
     with pytest.raises(ProjectError) as info:
         load_project(tmp_path / "p.qfp")
-    assert info.value.detail.startswith("data file of output 'z_c' is a folder, not a file")
+    assert info.value.detail.startswith("data file of output 'z_c' is a directory, not a data "
+                                        "file")
 
 
 # -- lark keeps the built parser in the user cache folder --------------------
@@ -533,6 +534,24 @@ def test_huge_integers_are_too_large_not_malformed(digits):
     assert convert("9" * 18, "int") == 10 ** 18 - 1
 
 
+def test_special_data_files_say_what_they_are(tmp_path):
+    import os
+
+    os.mkfifo(tmp_path / "c.txt")
+    (tmp_path / "p.qfp").write_text(MINIMAL)
+    with pytest.raises(ProjectError) as info:
+        load_project(tmp_path / "p.qfp")
+    assert (info.value.line, info.value.col) == (11, 13)
+    assert info.value.detail == (f"data file of output 'z_c' is a named pipe (FIFO), not a data "
+                                 f"file: {tmp_path / 'c.txt'} (paths are relative to the project "
+                                 f"file)")
+    (tmp_path / "c.txt").unlink()
+    (tmp_path / "c.txt").symlink_to(tmp_path / "gone.txt")
+    with pytest.raises(ProjectError) as info:
+        load_project(tmp_path / "p.qfp")
+    assert "is a symbolic link to a file that does not exist" in info.value.detail
+
+
 def test_special_and_oversized_project_files_say_what_they_are(tmp_path):
     import os
 
@@ -547,7 +566,7 @@ def test_special_and_oversized_project_files_say_what_they_are(tmp_path):
         fifo: "is a named pipe (FIFO), not a project file",
         tmp_path / "null.qfp": "is a device, not a project file",
         tmp_path / "dangling.qfp": f"is a symbolic link to a file that does not exist "
-                                   f"({tmp_path / 'gone.qfp'})",
+                                   f"({tmp_path / 'gone.qfp'}), not a project file",
         big: "is 67108865 bytes; a project file has at most 64 MiB (is this the right file?)",
         tmp_path / "missing.qfp": "project file not found",
         tmp_path: "is a directory, not a project file",

@@ -37,24 +37,15 @@ def _read_project_bytes(path: Path) -> bytes:
     that says which it is (read once, with a size limit, so that a device such
     as /dev/zero cannot fill the memory)."""
     import os
-    import stat
 
-    try:
-        info = os.stat(path)
-    except FileNotFoundError:
-        if os.path.islink(path):
-            raise ProjectError(path, None, None, "is a symbolic link to a file that does not "
-                               f"exist ({os.readlink(path)})") from None
-        raise ProjectError(path, None, None, "project file not found") from None
-    except OSError as exc:
-        raise ProjectError(path, None, None, f"cannot read project file: {exc.strerror}") from None
-    if stat.S_ISDIR(info.st_mode):
-        raise ProjectError(path, None, None, "is a directory, not a project file")
-    if not stat.S_ISREG(info.st_mode):
-        kind = "a named pipe (FIFO)" if stat.S_ISFIFO(info.st_mode) else \
-            "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else \
-            "not a regular file"
+    from qfit.filekind import not_a_file
+
+    kind = not_a_file(path)
+    if kind == "not found":
+        raise ProjectError(path, None, None, "project file not found")
+    if kind is not None:
         raise ProjectError(path, None, None, f"is {kind}, not a project file")
+    info = os.stat(path)
     if info.st_size > MAX_PROJECT_BYTES:
         raise ProjectError(path, None, None, f"is {info.st_size} bytes; a project file has at "
                            f"most {MAX_PROJECT_BYTES // 2**20} MiB (is this the right file?)")

@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+from qfit.filekind import data_file_problem
+
 import math
 
 from qfit.project.types import Project
@@ -94,11 +96,9 @@ def validate(project: Project, check_files: bool = True) -> None:
     if check_files:
         for block, rows in (("control", project.controls), ("output", project.outputs)):
             for row in rows:
-                path = project.resolve(row.file)
-                if not path.is_file():
-                    what = "is a folder, not a file" if path.is_dir() else "not found"
-                    raise err(row, "file", f"data file of {block} '{row.name}' {what}: "
-                              f"{path} (paths are relative to the project file)")
+                problem = data_file_problem(block, row.name, project.resolve(row.file))
+                if problem:
+                    raise err(row, "file", problem)
 
 
 def _check_range(project, row, c_min, c_init, c_max, lo, init, hi, what):
