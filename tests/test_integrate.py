@@ -457,3 +457,24 @@ def test_working_set_parks_until_due():
     ws.park(np.array([2]))                # column 1 no longer crosses: its mark is reset
     np.testing.assert_array_equal(np.flatnonzero(ws.parked), [2])
     assert ws.parked[2] == 2
+
+
+def test_a_rhs_that_turns_nan_fails_at_once_as_not_finite():
+    """NaN for t > 6: the start-step estimate and every step size are NaN
+    there; the trajectory must stop with NOT_FINITE at t = 6 within a few
+    attempts, not run into the step limit."""
+    class NanLate(Model):
+        states, params, controls, outputs = ("c",), ("k",), (), ("z_c",)
+
+        def rhs(self, t, x, p, u):
+            return [np.where(t > 6, np.nan, -p[0] * x[0])]
+
+        def output(self, t, x, p, u):
+            return [x[0]]
+
+    for t0 in (6.0, 0.0):   # starting on the edge, and running into it
+        with pytest.raises(IntegrationError) as info:
+            integrate(NanLate(), np.array([t0]), np.array([8.0]), np.array([[1.0]]),
+                      np.array([[0.5]]), max_steps=200)
+        assert info.value.status is IntegrationStatus.NOT_FINITE
+        assert info.value.time == pytest.approx(6.0, abs=1e-9)

@@ -76,4 +76,7 @@ def initial_step(f0, y0, f1_of, span, rtol, atol, order=5):
     dmax = np.maximum(d1, d2)
     h1 = np.where(dmax <= 1e-15, np.maximum(1e-6, h0 * 1e-3),
                   (0.01 / np.maximum(dmax, 1e-300)) ** (1.0 / order))
-    return np.minimum(np.minimum(100 * h0, h1), np.abs(span))
+    h = np.minimum(np.minimum(100 * h0, h1), np.abs(span))
+    # a rhs that is not finite near y0 gives no estimate: start small and let the
+    # error control shrink the step until it fails with NOT_FINITE at h_min
+    return np.where(np.isfinite(h), h, np.minimum(1e-6, np.abs(span)))

@@ -218,7 +218,7 @@ class _Loop:
         step.h = step.length * fac
         step.accepted, step.rejected = acc, None
         if not acc.all():
-            small = ~acc & (step.h < ws.h_min)
+            small = ~acc & ~(step.h >= ws.h_min)   # a NaN step size is too small too
             if small.any():
                 k = int(np.flatnonzero(small)[0])
                 if not np.isfinite(ws.x[:, k]).all() or not finite[k]:
