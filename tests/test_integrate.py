@@ -478,3 +478,26 @@ def test_a_rhs_that_turns_nan_fails_at_once_as_not_finite():
                       np.array([[0.5]]), max_steps=200)
         assert info.value.status is IntegrationStatus.NOT_FINITE
         assert info.value.time == pytest.approx(6.0, abs=1e-9)
+
+
+def test_a_blow_up_fails_without_numpy_warnings():
+    """x' = x^2 from x(0) = 1 blows up at t = 1: a clear IntegrationError and no
+    RuntimeWarning from the integrator's arithmetic on the way there."""
+    import warnings
+
+    class BlowUp(Model):
+        states, params, controls, outputs = ("x",), ("a",), (), ("z",)
+
+        def rhs(self, t, x, p, u):
+            return [p[0] * x[0] ** 2]
+
+        def output(self, t, x, p, u):
+            return [x[0]]
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(IntegrationError) as info:
+            integrate(BlowUp(), np.array([0.0]), np.array([2.0]), np.array([[1.0]]),
+                      np.array([[1.0]]))
+    assert info.value.time == pytest.approx(1.0, abs=1e-3)
+    assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == []

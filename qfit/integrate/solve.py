@@ -59,14 +59,18 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     Returns a :class:`Solution`; raises IntegrationError on failure.
     """
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
-    ws, end = _start(batch, sign0, rtol, atol, h_min)
-    store = None
-    if dense:
-        unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
-        store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
-                      np.int8 if unit else float)
-    loop = _Loop(batch, ws, end, store, rtol, atol, controller, max_steps)
-    loop.run()
+    # overflow and NaN in a trial step are the error control's business (the step
+    # is rejected, or the trajectory fails as NOT_FINITE): numpy's warnings about
+    # them would only show the user this module's source lines
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        ws, end = _start(batch, sign0, rtol, atol, h_min)
+        store = None
+        if dense:
+            unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
+            store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
+                          np.int8 if unit else float)
+        loop = _Loop(batch, ws, end, store, rtol, atol, controller, max_steps)
+        loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
 
 
