@@ -41,7 +41,7 @@ def test_integrator_knows_nothing_of_projects_data_or_fitting():
 def test_writers_read_only_the_result_types():
     assert offending(modules("io"), ["qfit.project", "qfit.data", "qfit.integrate", "qfit.fit",
                                      "qfit.bind", "qfit.commands", "qfit.cli", "qfit.models"],
-                     allowed={"qfit.fit.result"}) == []
+                     allowed={"qfit.fit.result", "qfit.fit.unknowns"}) == []
 
 
 def test_project_and_data_layers_do_not_reach_downstream():

@@ -39,10 +39,11 @@ import math
 from pathlib import Path
 
 from qfit.errors import QfitError
+from qfit.fit.unknowns import KINDS
 from qfit.io.numbers import Matrix
 
 FORMAT = "qfit-summary-1"
-GROUPS = (("param", "params"), ("state", "states"), ("delay", "delays"), ("offset", "offsets"))
+GROUPS = tuple((kind, f"{kind}s") for kind in KINDS)   # the files' keys: params, states, ...
 NORM_KEYS = ("weighted_l1", "weighted_l2", "unweighted_l1", "unweighted_l2")
 
 
