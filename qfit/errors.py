@@ -26,6 +26,18 @@ class QfitError(Exception):
         return self.message
 
 
+#: characters of an offending token a message quotes
+SHOWN = 40
+
+
+def shown(text: str) -> str:
+    """A token as a message quotes it: in full, or its first SHOWN characters
+    and '...' (a corrupted line can be megabytes long)."""
+    if len(text) > SHOWN:
+        return repr(text[:SHOWN]) + "..."
+    return repr(text)
+
+
 def caret_excerpt(source_line: str, col: int, width: int = 1) -> str:
     """The offending source line and a caret under column ``col`` (1-based)."""
     line = source_line.rstrip("\r\n").expandtabs(1)

@@ -515,7 +515,7 @@ except ProjectError as exc:
 """)
     assert out.strip() == ("p.qfp:9:13: column 'init' of parameter 0 must be a number (C "
                            "syntax, e.g. 1.5, -2e-3, inf), found '1111111111111111111111111111"
-                           "111111111111'... (1000001 characters)")
+                           "111111111111'...")
 
 
 @pytest.mark.parametrize("digits", [19, 5000])

@@ -128,8 +128,8 @@ def run(args, progress_factory) -> int:
     problem = api.load_problem(project, force=args.force,
                                progress=lambda label: progress_factory(label, not args.quiet))
     restart = read_restart(paths["restart"]) if args.continue_ else None
-    options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
-                             levenberg=args.levenberg, rtol=args.tol)
+    fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
+                                 levenberg=args.levenberg, rtol=args.tol)
     out = sys.stdout
 
     def on_iteration(info):
@@ -138,7 +138,7 @@ def run(args, progress_factory) -> int:
         out.write(iteration_line(info, args.verbose) + "\n")
         out.flush()
 
-    result = api.fit(problem, options, restart=restart,
+    result = api.fit(problem, fit_options, restart=restart,
                      on_iteration=None if args.quiet else on_iteration)
     written = api.write_results(result, problem, paths)
     figures = []

@@ -19,7 +19,7 @@ import logging
 from pathlib import Path
 
 from qfit.commands import options
-from qfit.errors import OptionError
+from qfit.errors import OptionError, QfitError
 
 HELP = "draw the figures of the last fit (outputs, zoom windows, residuals, correlation, " \
        "eigenvalues)"
@@ -146,7 +146,6 @@ def run(args, progress_factory):
     if not all(p.is_file() for p in needed):
         raise OptionError(f"no results of a fit in {folder} ({stem}.yaml or {stem}.m, "
                           f"{stem}.plot and {stem}.residuals); run 'qfit {project_path}' first")
-    from qfit.errors import QfitError
     from qfit.plot import read_trajectory, write_figures
 
     trajectory = read_trajectory(paths["plot"])

@@ -34,7 +34,7 @@ from typing import Callable
 
 import numpy as np
 
-from qfit.errors import DataError
+from qfit.errors import DataError, shown
 
 __all__ = ["parse_bytes", "read_bytes"]
 
@@ -50,7 +50,6 @@ _NUMBER = re.compile(
 )
 _INFINITY = re.compile(rb"[+-]?(?:inf|infinity)", re.IGNORECASE)
 _CHUNK = 1 << 18  # lines per progress step
-_SHOW = 40  # characters of an offending line shown in the message
 
 
 def read_bytes(path) -> bytes:
@@ -111,10 +110,7 @@ def _fast_convert(lines, progress) -> np.ndarray | None:
 
 
 def _shown(token: bytes) -> str:
-    text = token.decode("utf-8", "replace")
-    if len(text) > _SHOW:
-        return repr(text[:_SHOW]) + "..."
-    return repr(text)
+    return shown(token.decode("utf-8", "replace"))
 
 
 def _validate(lines, path) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from qfit.errors import ProjectError
+from qfit.errors import ProjectError, shown
 from qfit.project import types as t
 from qfit.project.columns import BLOCKS, BOOL, DOUBLE, INT, KEYS, KIND_DESCRIPTION, STRING, BlockSpec
 from qfit.project.parse import HeaderLine, KeyLine, RowLine, parse_lines
@@ -29,19 +29,10 @@ _INF = re.compile(r"[+-]?inf(inity)?\Z", re.IGNORECASE)
 
 #: digits of the largest integer a project file may hold (counts, numbers, nstop)
 MAX_INT_DIGITS = 18
-#: characters of an offending token shown in a message
-SHOWN = 40
 
 
 class NumberTooLarge(ValueError):
     """An integer token with more than MAX_INT_DIGITS digits."""
-
-
-def shown(text: str) -> str:
-    """The token as a message quotes it: in full if short, else its start and length."""
-    if len(text) <= SHOWN:
-        return repr(text)
-    return f"{text[:SHOWN]!r}... ({len(text)} characters)"
 
 
 #: more objects than this in one block is a typo, not a project
