@@ -98,7 +98,8 @@ def with_command(argv: list[str]) -> list[str]:
 def unknown_command(argv: list[str]) -> str | None:
     """The message for a command word that looks misspelt ('qfit chek p.qfp'):
     close to a command name, no file, and no path or file name suffix (a
-    project file that does not exist is reported as such)."""
+    project file that does not exist is reported as such); or for one that
+    stands after an option with a value (:func:`_misplaced_command`)."""
     i = _first_word(argv)
     if i == len(argv):
         return None
