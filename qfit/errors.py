@@ -9,8 +9,9 @@ adds); ``exit_status`` is the process exit code the CLI uses for it.  Only
 from __future__ import annotations
 
 #: the process exit codes: success (a fit: converged), anything else, bad input,
-#: a fit that did not converge (its results are written all the same)
-EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 1, 2, 3
+#: a fit that did not converge (its results are written all the same), a fit
+#: that converged with warnings under --strict
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_WARNINGS = 0, 1, 2, 3, 4
 
 
 class QfitError(Exception):

@@ -87,7 +87,8 @@ def synthetic_result(n_samples: int = 401, with_trajectory: bool = True):
     return FitResult(
         project="osc.qfp", model="DeadZoneOscillator", version="0.1.0", status="converged",
         message="converged: it's the 'KKT' measure", converged=True, iterations=5,
-        objective=15.1, chi2=30.2, n_residuals=381, n_estimated=4, dof=377,
+        objective=15.1, objective_continuous=15.100000001,
+        warnings=("Q = 0 < 0.001: it's 'wrong'", "k ended at its upper bound"), chi2=30.2, n_residuals=381, n_estimated=4, dof=377,
         variance_factor=None, variance_factor_applied=False, goodness_of_fit=None,
         confidence_level=0.95, unknowns=tuple(est), covariance_names=names, covariance=cov,
         correlation=corr, null_directions=(("k", "c"),), outputs=outputs, trajectory=traj,

@@ -14,7 +14,8 @@ import pytest
 
 from fitkit import copy_models, make_data, oscillator_text, run_qfit
 
-START = dict(k=3.5, c=0.4)
+#: sigma of the position as the data's noise has it (0.001 of its range), so no warning
+START = dict(k=3.5, c=0.4, sigma=0.002)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def test_fit_prints_iterations_estimates_and_norms(fitted):
     lines = out.stdout.splitlines()
     assert lines[0].split() == ["it", "objective", "infeas.", "step", "norm", "alpha", "active"]
     assert lines[1].split()[0] == "0"
-    assert "converged: the KKT measure (predicted objective change" in out.stdout
+    assert "converged: the next Gauss-Newton step would move the estimate" in out.stdout
     table = out.stdout[out.stdout.index("unknown"):]
     assert any(line.startswith("k ") for line in table.splitlines())
     assert "delay(position)" in table and "offset(position)" in table
@@ -40,6 +41,31 @@ def test_fit_prints_iterations_estimates_and_norms(fitted):
     assert out.stderr == ""
     for suffix in (".m", ".plot", ".restart.json"):
         assert (folder / f"fit{suffix}").is_file()
+
+
+def test_strict_turns_warnings_into_exit_4(fitted, tmp_path):
+    """Sigmas 5x the noise: converged, with a variance-factor warning on
+    stderr and in both result files; --strict makes that exit 4."""
+    folder, _ = fitted
+    (tmp_path / "wide.qfp").write_text(oscillator_text(**{**START, "sigma": 0.01},
+                                                       data=str(folder / "data")))
+    plain = run_qfit(tmp_path / "wide.qfp", "-o", tmp_path / "plain")
+    assert plain.returncode == 0
+    warning = [line for line in plain.stderr.splitlines() if line.startswith("qfit: warning: ")]
+    assert len(warning) == 1 and warning[0].startswith("qfit: warning: variance factor 0.0")
+    assert warning[0].endswith(" outside [0.1, 10]: the sigmas do not describe the residuals "
+                               "(the standard deviations are scaled by it)")
+    strict = run_qfit(tmp_path / "wide.qfp", "--strict", "-q", "-o", tmp_path / "strict")
+    assert strict.returncode == 4 and strict.stdout == strict.stderr == ""
+    import yaml
+
+    summary = yaml.safe_load((tmp_path / "strict" / "wide.yaml").read_text())
+    assert summary["converged"] is True
+    assert summary["warnings"] == [warning[0][len("qfit: warning: "):]]
+    text = (tmp_path / "strict" / "wide.m").read_text()
+    assert "qfit.warnings = {'variance factor 0.0" in text
+    quiet_ok = run_qfit(folder / "fit.qfp", "--strict", "-q", "-o", tmp_path / "ok")
+    assert quiet_ok.returncode == 0
 
 
 def test_results_are_byte_identical_across_runs(fitted, tmp_path):

@@ -23,7 +23,7 @@ def solve_in_box(evaluate, linearize, s_init, q_init, s0_free, lower, upper, sca
                  on_iteration=on_iteration)
 from qfit.fit.stats import statistics_of
 from qfit.fit.status import FitStatus
-from qfit.fit.termination import KKTMeasure
+from qfit.fit.termination import Termination
 
 
 class LinearOdeProblem:
@@ -165,7 +165,6 @@ def test_recovers_decay_parameters_from_exact_data():
     assert abs(result.s[0, 0] - 2.0) < 1e-8
     assert result.infeasibility < 1e-10
     assert np.max(np.abs(result.linearization.defect)) < 1e-10
-    assert result.kkt_history[-1] <= 1e-10
     assert len(result.kkt_history) == result.iterations + 1
     # The interior nodes lie on the true trajectory.
     np.testing.assert_allclose(result.s[:, 0], 2.0 * np.exp(-1.3 * problem.nodes),
@@ -242,7 +241,8 @@ def test_iteration_callback_sees_every_iterate():
     assert seen[0].step_length == 0.0
     assert all(0.0 < info.step_length <= 1.0 for info in seen[1:])
     assert seen[-1].objective == pytest.approx(result.objective)
-    assert seen[-1].kkt <= 1e-10 < seen[0].kkt
+    # exact data: converged because the step is below rounding, not statistically
+    assert seen[-1].step_norm < 1e-12 < seen[0].step_norm
     assert all(info.n_active == 0 for info in seen)
     assert seen[0].infeasibility > 0.0  # start data nodes are off the start k's flow
 
@@ -473,7 +473,7 @@ def test_levenberg_term_follows_equation_3_30():
 
 def test_descent_step_carries_slope_and_curvature_of_the_dense_step():
     """The descent's rᵀJΔ and ‖JΔ‖² are those of the full subproblem's step,
-    with and without the Levenberg term; the KKT measure uses the one
+    with and without the Levenberg term; the termination measure uses the one
     without it."""
     rng = np.random.default_rng(7)
     lin = random_linearization(rng)
@@ -493,9 +493,14 @@ def test_descent_step_carries_slope_and_curvature_of_the_dense_step():
     assert lm.slope == pytest.approx(r @ J @ X_lm, rel=1e-10)
     assert lm.curvature == pytest.approx(np.sum((J @ X_lm) ** 2), rel=1e-10)
     assert lm.gn_slope == pytest.approx(gn.slope, rel=1e-10)
-    kkt = KKTMeasure(scale_s, 1e-6).measure(lin, lm)
-    expected = abs(r @ J @ X_gn) + np.max(np.abs(lin.defect / scale_s))
-    assert kkt == pytest.approx(expected, rel=1e-10)
+    y = np.zeros(4)
+    nodes = np.ones((lin.defect.shape[0] + 1, lin.defect.shape[1]))
+    measure = Termination(1e-6, 1e-3, 1e-4, y_scale).measure(nodes, y, lin, lm)
+    dof = r.size - y.size
+    assert measure.stationarity == pytest.approx(abs(r @ J @ X_gn) / (r @ r / dof), rel=1e-10)
+    assert measure.infeasibility == pytest.approx(np.max(np.abs(lin.defect)) / (1e-3 + 1e-4),
+                                                  rel=1e-12)
+    assert measure.value == max(measure.stationarity / 1e-6, measure.infeasibility)
 
 
 def test_trial_points_stay_in_the_box_and_the_full_step_lands_on_its_bounds():
@@ -504,7 +509,7 @@ def test_trial_points_stay_in_the_box_and_the_full_step_lands_on_its_bounds():
     descent = GaussNewtonDescent(np.array([True]), np.array([-np.inf, 0.0]),
                                  np.array([np.inf, 0.6]), np.ones(1), np.ones(1))
     here = descent.iterate(s, np.array([0.5]), problem.linearize(s, np.array([0.5])),
-                           measure=lambda lin, step: 0.0)
+                           measure=lambda s, y, lin, step: None)
     np.testing.assert_array_equal(here.step.side, [0, 1])
     s_full, q_full = descent.trial_point(here, 1.0)
     assert q_full[0] == 0.6
@@ -515,7 +520,7 @@ def test_trial_points_stay_in_the_box_and_the_full_step_lands_on_its_bounds():
 
 def test_levenberg_keeps_the_solution():
     problem = decay_problem()
-    # The KKT measure is quadratic in the step (|r'J dx| >= |J dx|^2 / 2), so
+    # The stationarity measure is quadratic in the step (|r'J dx| >= |J dx|^2 / 2), so
     # 1e-16 here asks for a step of about 1e-8 a-priori standard deviations.
     result = run_decay(problem, decay_start(problem), k_start=0.5, levenberg=1.0,
                        max_iter=200, kkt_tol=1e-16)

@@ -259,7 +259,11 @@ status: converged
 message: 'say "hi": 100% #1'
 converged: true
 iterations: 5
+warnings:
+- 'Q = 0 < 0.001: it''s ''wrong'''
+- k ended at its upper bound
 objective: 1.7976931348623157e+308
+objective_continuous: 15.100000001
 chi2: 2.2250738585072014e-308
 n_residuals: 381
 n_estimated: 4
@@ -367,7 +371,9 @@ qfit.status = 'converged';
 qfit.message = 'say "hi": 100% #1';
 qfit.converged = true;
 qfit.iterations = 5;
+qfit.warnings = {'Q = 0 < 0.001: it''s ''wrong''', 'k ended at its upper bound'};
 qfit.objective = 1.7976931348623157e+308;
+qfit.objective_continuous = 15.100000001;
 qfit.chi2 = 2.2250738585072014e-308;
 qfit.n_residuals = 381;
 qfit.n_estimated = 4;
@@ -515,7 +521,9 @@ def test_the_python_emitter_writes_what_libyaml_writes(fitted, monkeypatch):
     try:
         assert dump_yaml(data) == with_c
         text = (out / "osc.yaml").read_text(encoding="utf-8")
-        assert "# " + dump_yaml(yaml.safe_load(text)) == "# " + text.split("\n", 1)[1]
+        loaded = yaml.safe_load(text)
+        loaded["warnings"] = yamlfile.Lines(loaded["warnings"])   # what the writer keeps as lines
+        assert "# " + dump_yaml(loaded) == "# " + text.split("\n", 1)[1]
     finally:
         yamlfile._dumper.cache_clear()
 

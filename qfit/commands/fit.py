@@ -14,9 +14,9 @@ from qfit.io.paths import result_paths
 HELP = "fit the project (the default command: 'qfit project.qfp')"
 
 EPILOG = options.epilog("""\
-exit status: 0 converged, 3 not converged within the iteration limit (results
-are still written, marked not converged), 2 bad input (project, data, model or
-option), 1 any other failure.
+exit status: 0 converged, 3 not converged (results are still written, marked
+not converged), 4 converged with warnings and --strict was given, 2 bad input
+(project, data, model or option), 1 any other failure.
 """)
 
 
@@ -30,14 +30,18 @@ def add_arguments(fit) -> None:
     fit.add_argument("-R", "--residuals", action="store_true",
                      help="print the l1 and l2 residual norms per output")
     fit.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
-                     help="KKT tolerance: converged when the predicted objective change along the "
-                     "Gauss-Newton step plus the matching-condition violation is below TOL "
+                     help="convergence tolerance: converged when the next Gauss-Newton step "
+                     "would move the estimate by less than sqrt(2 TOL) standard deviations "
+                     "and the matching conditions hold to the integrator tolerance "
                      "(default 1e-6)")
     fit.add_argument("-c", "-w", "--continue", dest="continue_", action="store_true",
                      help="warm start from the previous solution (the restart file beside "
                      "the results)")
     fit.add_argument("-i", "--max-iter", type=int, default=100, metavar="N",
                      help="maximum number of Gauss-Newton iterations (default 100)")
+    fit.add_argument("--strict", action="store_true",
+                     help="exit with status 4 when the fit converged but with warnings "
+                     "(for make and CI)")
     fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
                      help="Levenberg-Marquardt regularisation factor (default 0)")
     from qfit.commands.plot import add_plot_options
@@ -149,17 +153,18 @@ def run(args, progress_factory) -> int:
         vf = ("undefined" if result.variance_factor is None
               else f"{result.variance_factor:.4g}")
         q = "undefined" if result.goodness_of_fit is None else f"{result.goodness_of_fit:.3g}"
-        out.write(f"objective {result.objective:.6e}, chi2 {result.chi2:.6e}, "
+        out.write(f"objective {result.objective:.6e} (continuous trajectory "
+                  f"{result.objective_continuous:.6e}), chi2 {result.chi2:.6e}, "
                   f"{result.n_residuals} residuals, {result.dof} degrees of freedom, "
                   f"variance factor {vf}, Q {q}\n\n")
         out.write(format_estimates(result) + "\n")
-        if result.null_directions:
-            for names in result.null_directions:
-                out.write(f"not identifiable from the data together: {', '.join(names)}\n")
     if args.residuals:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:
         out.write(f"\nwrote {', '.join(str(p) for p in written + figures)}\n")
+    if not args.quiet:   # -q prints errors only; the result files keep the warnings
+        for text in result.warnings:
+            sys.stderr.write(f"qfit: warning: {text}\n")
     if not result.converged:
         sys.stderr.write(f"qfit: {result.message}\n")
-    return result.exit_status
+    return result.exit_status(strict=args.strict)

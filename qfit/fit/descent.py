@@ -21,7 +21,6 @@ import numpy as np
 from qfit.fit.condensing import (CondensedProblem, ShootingLinearization, condense,
                                  linearized_residual_change)
 
-
 def bounded_least_squares(R: np.ndarray, z: np.ndarray, lo: np.ndarray,
                           hi: np.ndarray, levenberg: float = 0.0,
                           rcond: float = 1e-12, max_iter: int | None = None):
@@ -126,7 +125,7 @@ class Iterate:
     y: np.ndarray
     lin: ShootingLinearization
     step: Step
-    measure: float
+    measure: object          # what the termination criterion made of it
 
 
 class GaussNewtonDescent:
@@ -175,11 +174,11 @@ class GaussNewtonDescent:
         return s, y[n0:].copy()
 
     def iterate(self, s: np.ndarray, q: np.ndarray, lin: ShootingLinearization,
-                measure: Callable[[ShootingLinearization, Step], float]) -> Iterate:
-        """The point (s, q) with its step and the ``measure`` of that step."""
+                measure: Callable[..., object]) -> Iterate:
+        """The point (s, q) with its step and ``measure(s, y, lin, step)``."""
         y = np.concatenate([s[0, self.free_index], q])
         step = self.step(lin, y)
-        return Iterate(s, q, y, lin, step, measure(lin, step))
+        return Iterate(s, q, y, lin, step, measure(s, y, lin, step))
 
     def step(self, lin: ShootingLinearization, y: np.ndarray) -> Step:
         cond = condense(lin, self.s0_free, self.scale_s, self.scale_q)

@@ -1,10 +1,13 @@
-"""Run a fit end to end: Problem -> Gauss–Newton -> statistics -> FitResult.
+"""Run a fit end to end: Problem -> Gauss–Newton -> statistics -> checks -> FitResult.
 
 The start (:mod:`qfit.fit.start`) is a forward simulation with the initial
 guesses or, for a warm start, a previous solution.  At the solution the
 unknown records get their estimates and statistics, and the residuals of
 every output with data are evaluated once, as the objective defines them;
-the norms and the result files read those.
+the norms and the result files read those.  Then the whole horizon is
+integrated once from the estimated initial state (:mod:`qfit.fit.checks`):
+its objective is reported beside the fit's, the .plot shows that continuous
+trajectory, and the warnings are collected.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from qfit import __version__
+from qfit.errors import IntegrationError
+from qfit.fit.checks import ContinuityCheck, fit_warnings
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, IterationRecord, Trajectory
 from qfit.fit.shooting import Shooting
@@ -59,23 +64,27 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     box = Box(problem.s0_free, problem.y_lower, problem.y_upper, problem.s_scale,
               problem.q_scale)
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
-                          levenberg=options.levenberg)
+                          levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol)
     result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
-                   on_iteration=record)
+                   on_iteration=record, noise=shooting.objective_noise)
     labels = problem.labels
     stats = statistics_of(result, labels)
     keep = np.flatnonzero(stats.identifiable)
     residuals = shooting.output_residuals(result.s, result.q)
-    trajectory = _trajectory(problem, shooting, result.s, result.q, options.plot_samples)
+    continuity, solution = _continuity(shooting, result, options.kkt_tol)
+    trajectory = _trajectory(problem, solution, result.s, result.q, options.plot_samples)
+    unknowns = _fitted_unknowns(problem, result.y, stats)
+    warnings = fit_warnings(unknowns, stats.variance_factor, stats.goodness_of_fit,
+                            stats.null_names(), continuity)
     return FitResult(
         project=problem.project.path.name, model=problem.project.model, version=__version__,
         status=result.status.name.lower(), message=result.status.message,
         converged=result.converged, iterations=result.iterations, objective=result.objective,
-        chi2=stats.chi2, n_residuals=stats.n_residuals, n_estimated=stats.n_estimated,
+        objective_continuous=continuity.continuous, warnings=warnings, chi2=stats.chi2, n_residuals=stats.n_residuals, n_estimated=stats.n_estimated,
         dof=stats.dof, variance_factor=stats.variance_factor,
         variance_factor_applied=stats.variance_factor_applied,
         goodness_of_fit=stats.goodness_of_fit, confidence_level=stats.confidence_level,
-        unknowns=_fitted_unknowns(problem, result.y, stats),
+        unknowns=unknowns,
         covariance_names=tuple(labels[i] for i in keep),
         covariance=stats.covariance[np.ix_(keep, keep)],
         correlation=stats.correlation[np.ix_(keep, keep)],
@@ -84,6 +93,23 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         trajectory=trajectory, history=tuple(history),
         options={**options.as_dict(), "warm_start": restart is not None},
         nodes=result.s, node_times=problem.nodes, q=result.q)
+
+
+def _continuity(shooting: Shooting, result, tol: float):
+    """The continuous-trajectory check at the solution and the solution the
+    .plot is drawn from (the continuous one unless it cannot be integrated)."""
+    variance = 2.0 * result.objective / max(result.linearization.residual_vector().size
+                                            - result.y.size, 1)
+    try:
+        solution = shooting.continuous_solution(result.s[0], result.q)
+    except IntegrationError as exc:
+        check = ContinuityCheck(result.objective, float("nan"), 0.0, failure=str(exc))
+        return check, shooting.solution_at(result.s, result.q)
+    continuous = shooting.continuous_objective(solution, result.s, result.q)
+    noise = result.noise_level
+    if abs(continuous - result.objective) > tol * variance and noise is None:
+        noise = shooting.objective_noise(result.s, result.q, result.linearization)
+    return ContinuityCheck.of(result.objective, continuous, tol, variance, noise), solution
 
 
 def _fitted_unknowns(problem: Problem, y, stats) -> tuple[Unknown, ...]:
@@ -140,9 +166,9 @@ def trajectory_at(bound, sol, t, traj, delays, offsets) -> Trajectory:
                       output_units=tuple(o.unit for o in project.outputs))
 
 
-def _trajectory(problem: Problem, shooting: Shooting, s, q, per_interval: int) -> Trajectory:
-    """The .plot trajectory of the multiple-shooting solution (s, q)."""
-    sol = shooting.solution_at(s, q)
+def _trajectory(problem: Problem, sol, s, q, per_interval: int) -> Trajectory:
+    """The .plot trajectory of solution ``sol`` (the continuous one, or the
+    multiple-shooting solution at (s, q))."""
     t, k = plot_times(problem.nodes, per_interval)
     return trajectory_at(problem.bound, sol, t, k, problem.delay_values(q),
                          problem.offset_values(q))

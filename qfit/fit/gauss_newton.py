@@ -71,7 +71,7 @@ first :math:`\alpha` with strict decrease and the Armijo condition
 Near the solution of a nonzero-residual problem the predicted decrease falls
 below the rounding level of :math:`\varphi`; then the *full* step is still
 accepted if :math:`\varphi` did not grow by more than :math:`10^{-12}|\varphi|`
-and the step contracts: the KKT measure at the trial point is at most 0.9
+and the step contracts: the termination measure at the trial point is at most 0.9
 times the current one (natural monotonicity, Bock).  Without that test the
 iteration either stalls on rounding or, where the Gauss–Newton contraction
 rate exceeds 1 (large residuals), drifts on accepted noise.
@@ -95,31 +95,16 @@ raises :class:`~qfit.errors.IntegrationError` is a failed trial and shrinks
 (status LINE_SEARCH_FAILED, or INTEGRATION_FAILED if every trial raised).
 Bounds hold at every trial point because the box is convex.
 
-Termination: KKT measure
-------------------------
-As in MUSCOD-II, whose KKT tolerance the seed's ``-a`` sets, the KKT measure
-is the predicted change of the objective along the full Gauss–Newton step
-(without the Levenberg term) plus the infeasibility:
-
-.. math::
-
-    \kappa = |r^\top J\Delta| + \|D_s^{-1} c\|_\infty .
-
-The first term is the directional derivative of :math:`\tfrac12\|r\|^2`;
-because :math:`\Delta` minimizes :math:`\|r + J\Delta\|^2` over a box that
-contains 0, :math:`|r^\top J\Delta| \ge \tfrac12\|J\Delta\|^2`, and
-:math:`\|J\Delta\|^2 = \Delta^\top C^{-1}\Delta` measures the step in units
-of the a-priori standard deviations of the estimate.  So :math:`\kappa \le
-10^{-6}` means the matching conditions hold to 1e-6 (scaled) and the next
-step would move the estimate by less than about 1e-3 standard deviations: the
-estimate is converged statistically, whatever the size of the residuals.  (A
-norm of the step in the user's scales instead stalls on large-residual
-problems at the noise level of the integrator, without any statistical
-meaning.)  :math:`\kappa` vanishes exactly at KKT points: it is zero only if
-:math:`c = 0` and the linearized objective cannot decrease in the box.
-Converged when :math:`\kappa \le` ``kkt_tol``; the returned point is the one
-where that step was computed (the tiny step is not applied, so the returned
-linearization belongs to the returned point).
+Termination
+-----------
+:mod:`qfit.fit.termination`: converged when the next step would move the
+estimate by less than ``tol`` allows in standard deviations estimated with
+the current variance factor (invariant to the scale of the sigmas) and the
+matching conditions hold to the integrator's tolerance; or when the
+predicted decrease is below the integration error of the objective (the
+noise floor), also after a failed line search.  The returned point is the
+one where the last step was computed (the tiny step is not applied, so the
+returned linearization belongs to the returned point).
 """
 
 from __future__ import annotations
@@ -134,7 +119,7 @@ from qfit.fit.condensing import CondensedProblem, ShootingEvaluation, ShootingLi
 from qfit.fit.descent import GaussNewtonDescent, Iterate
 from qfit.fit.linesearch import MeritLineSearch, SearchOutcome
 from qfit.fit.status import FitStatus
-from qfit.fit.termination import KKTMeasure
+from qfit.fit.termination import Termination
 
 __all__ = ["ShootingEvaluation", "ShootingLinearization", "IterationInfo",
            "SolveResult", "solve"]
@@ -146,8 +131,9 @@ class IterationInfo:
 
     ``step_norm`` is the scaled max-norm of the step computed at this iterate,
     ``step_length`` the line-search factor α of the step that led here
-    (0 at iteration 0), ``kkt`` the KKT measure, ``n_active`` the number of
-    bounds active in this iterate's subproblem.
+    (0 at iteration 0), ``kkt`` the termination measure (converged at ≤ 1,
+    :mod:`qfit.fit.termination`), ``n_active`` the number of bounds active in
+    this iterate's subproblem.
     """
 
     iteration: int
@@ -170,8 +156,10 @@ class SolveResult:
     on it; ``active_side`` is -1 (at lower), +1 (at upper) or 0.  A bound the
     step would only reach from an interior point (a fit stopped early) is not
     active.  ``linearization`` and ``condensed``
-    belong to the returned point; ``kkt_history[j]`` is the KKT measure at
-    iterate j (after a watchdog return that includes the abandoned iterate).
+    belong to the returned point; ``kkt_history[j]`` is the termination measure at
+    iterate j (after a watchdog return that includes the abandoned iterate);
+    ``noise_level`` the last estimate of the objective's integration error
+    (None if none was made).
     """
 
     s: np.ndarray
@@ -190,6 +178,7 @@ class SolveResult:
     s0_free: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     relaxed_steps: int = 0          # full steps accepted on probation (watchdog)
     watchdog_returns: int = 0       # of those, undone by returning to the watched point
+    noise_level: float | None = None
 
     @property
     def y(self) -> np.ndarray:
@@ -212,38 +201,44 @@ class Box:
 
 @dataclass(frozen=True)
 class SolveOptions:
-    kkt_tol: float = 1e-6          # the termination tolerance (module doc)
+    kkt_tol: float = 1e-6          # the termination tolerance (qfit.fit.termination)
     max_iter: int = 100
     levenberg: float = 0.0         # lambda of the Levenberg–Marquardt term (3.30)
+    rtol: float = 1e-8             # the integrator's tolerances, which bound the
+    atol: float = 1e-8             # matching conditions at convergence
 
 
 def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
           linearize: Callable[[np.ndarray, np.ndarray], ShootingLinearization],
           s_init: np.ndarray, q_init: np.ndarray, box: Box,
           options: SolveOptions = SolveOptions(),
-          on_iteration: Callable[[IterationInfo], None] | None = None) -> SolveResult:
+          on_iteration: Callable[[IterationInfo], None] | None = None,
+          noise: Callable[[np.ndarray, np.ndarray, ShootingLinearization], float]
+          | None = None) -> SolveResult:
     """Constrained Gauss–Newton with L1-merit line search (see module doc).
 
     ``s_init`` (m+1, nx) node states, ``q_init`` (nq,), the ``box`` of the
     bounded unknowns (a start outside is projected onto it).  An
     IntegrationError at the initial point propagates; at trial points it
-    shortens the step.
+    shortens the step.  ``noise(s, q, lin)`` estimates the integration error
+    of the objective (:class:`~qfit.fit.termination.Termination`).
     """
     descent = GaussNewtonDescent(box.s0_free, box.lower, box.upper, box.scale_s, box.scale_q,
                                  options.levenberg)
     s, q = descent.start(s_init, q_init)
-    termination = KKTMeasure(descent.scale_s, options.kkt_tol)
+    termination = Termination(options.kkt_tol, options.rtol, options.atol, descent.scale_y,
+                              noise)
     examine = partial(descent.iterate, measure=termination.measure)
     search = MeritLineSearch(evaluate, linearize, descent, examine, descent.scale_s)
 
     here = examine(s, q, linearize(s, q))
     iteration, outcome, history, integration_failures = 0, None, [], 0
     while True:
-        history.append(here.measure)
+        history.append(here.measure.value)
         if on_iteration is not None:
             on_iteration(_info(iteration, here, outcome, search.mu))
-        if termination.converged(here.measure):
-            status = FitStatus.CONVERGED
+        status = termination.verdict(here)
+        if status is not None:
             break
         if iteration >= options.max_iter:
             status = FitStatus.MAX_ITER
@@ -253,6 +248,8 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         here = outcome.point
         if not outcome.accepted:
             status = outcome.status
+            if status is FitStatus.LINE_SEARCH_FAILED:
+                status = termination.after_failed_search(here)
             break
         iteration += 1
     active_side = _bounds_held(here, descent)
@@ -263,7 +260,8 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         condensed=here.step.condensed, active_bounds=active_side != 0,
         active_side=active_side, kkt_history=np.asarray(history),
         integration_failures=integration_failures, s0_free=descent.s0_free.copy(),
-        relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns)
+        relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns,
+        noise_level=termination.noise_made_at(here))
 
 
 def _bounds_held(here: Iterate, descent: GaussNewtonDescent) -> np.ndarray:
@@ -282,5 +280,5 @@ def _info(iteration: int, here: Iterate, reached_by: SearchOutcome | None,
         iteration=iteration, objective=here.lin.objective(),
         infeasibility=here.lin.infeasibility(), step_norm=here.step.step_norm,
         step_length=0.0 if reached_by is None else reached_by.step_length,
-        n_active=here.step.n_active, kkt=here.measure, merit_weight=mu,
+        n_active=here.step.n_active, kkt=here.measure.value, merit_weight=mu,
         failed_trials=0 if reached_by is None else reached_by.failures)

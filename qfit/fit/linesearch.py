@@ -87,7 +87,7 @@ class _Test:
     """What trial points of one backtracking run are judged against."""
 
     merit: _Merit
-    measure: float          # termination measure at the start point
+    measure: float          # termination measure (its value) at the start point
     relax: bool             # a failing full step may be accepted on probation
     probation: _Watch | None
 
@@ -160,7 +160,7 @@ class MeritLineSearch:
         probation, self._watch = self._watch, None
         relax = (probation is None and self.relaxed_steps < _MAX_RELAXED
                  and not last_iteration)
-        run = self._backtrack(here, 1.0, _Test(merit, here.measure, relax, probation))
+        run = self._backtrack(here, 1.0, _Test(merit, here.measure.value, relax, probation))
         if run.trial is None and probation is not None:
             return self._return_to(probation, run)
         if run.trial is not None and run.trial.relaxed:
@@ -187,7 +187,7 @@ class MeritLineSearch:
         merit = self._merit(back)
         full_merit = watch.full_objective + self.mu * watch.full_c1
         alpha = _next_alpha(full_merit - merit.value - merit.derivative, merit.derivative, 1.0)
-        run = self._backtrack(back, alpha, _Test(merit, back.measure, False, None))
+        run = self._backtrack(back, alpha, _Test(merit, back.measure.value, False, None))
         return self._finish(back, run, failed.failures + run.failures,
                             failed.trials + run.trials)
 
@@ -245,7 +245,7 @@ class MeritLineSearch:
             # the decrease is lost in rounding: accept if the step contracts
             evaluation = self._linearized(evaluation, s, q)
             successor = self.examine(s, q, evaluation)
-            accepted = successor.measure <= _CONTRACTION * test.measure
+            accepted = successor.measure.value <= _CONTRACTION * test.measure
         accepted = accepted and beats_watch
         relaxed = not accepted and test.relax and finite and alpha == 1.0
         if accepted or relaxed:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qfit.errors import EXIT_NOT_CONVERGED, EXIT_OK
+from qfit.errors import EXIT_NOT_CONVERGED, EXIT_OK, EXIT_WARNINGS
 from qfit.fit.unknowns import Unknown, label_of
 
 #: what the writers and figures use: the result types, the unknown record and its labels
@@ -122,6 +122,10 @@ class FitResult:
     node_times: np.ndarray | None = None     # (m+1,)
     q: np.ndarray | None = None              # final global unknowns
     residuals: tuple[OutputResiduals, ...] = ()   # per output with data, at the solution
+    #: 1/2 ||r||^2 along the continuous trajectory from the estimated initial state
+    #: (NaN if it could not be integrated; qfit.fit.checks)
+    objective_continuous: float = float("nan")
+    warnings: tuple[str, ...] = ()   # qfit.fit.checks
 
     def unknown(self, label: str) -> Unknown:
         for u in self.unknowns:
@@ -129,6 +133,8 @@ class FitResult:
                 return u
         raise KeyError(label)
 
-    @property
-    def exit_status(self) -> int:
-        return EXIT_OK if self.converged else EXIT_NOT_CONVERGED
+    def exit_status(self, strict: bool = False) -> int:
+        """0 converged, 3 not converged; 4 converged with warnings when ``strict``."""
+        if not self.converged:
+            return EXIT_NOT_CONVERGED
+        return EXIT_WARNINGS if strict and self.warnings else EXIT_OK

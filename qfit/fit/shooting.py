@@ -28,10 +28,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from qfit.errors import IntegrationError
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem
 from qfit.fit.result import OutputResiduals
-from qfit.fit.simulation import integrate_intervals, interval_of
+from qfit.fit.simulation import integrate_intervals, interval_of, simulate_horizon
+
+#: the noise estimate integrates once more with tolerances this much tighter
+NOISE_TIGHTENING = 100.0
+#: but never tighter than the integrator accepts
+TIGHTEST_TOL = 1e-14
 
 
 class Shooting:
@@ -50,6 +56,7 @@ class Shooting:
         self.prior_sigma = np.array([problem.estimated[i].sigma for i in prior_rows])
         self.last_solution = None
         self._last_point = None
+        self._precise: Shooting | None = None
 
     # -- integration ----------------------------------------------------------
     def _integrate(self, s, q, sensitivities: bool):
@@ -124,6 +131,10 @@ class Shooting:
         P = np.zeros((m, nx, nq))
         if npf:
             P[:, :, :npf] = np.moveaxis(sol.Gp_end, 2, 0)
+        if not (np.isfinite(dr_ds).all() and np.isfinite(dr_dq).all()
+                and np.isfinite(G).all() and np.isfinite(P).all()):
+            # a trial point like any the integrator cannot handle: the search shortens the step
+            raise IntegrationError("the sensitivities of the model are not finite here")
         n0 = problem.n_s0_free
         prior_y = np.zeros((len(self.prior_index), n0 + nq))
         prior_y[np.arange(len(self.prior_index)), self.prior_index] = 1.0 / self.prior_sigma
@@ -134,6 +145,45 @@ class Shooting:
             dr_ds=self._split(dr_ds, k), dr_dq=self._split(dr_dq, k), G=G, P=P,
             prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:],
             noise_scale=self._split(self.rows.weight[order], k) if self.weighted else None)
+
+    def objective_noise(self, s, q, lin: ShootingEvaluation) -> float:
+        """The integration error η of ½‖r‖² at (s, q) (:mod:`qfit.fit.termination`):
+        the residuals integrated again with tighter tolerances against ``lin``'s.
+        0 if that integration fails (no noise floor is claimed then)."""
+        if self._precise is None:
+            self._precise = Shooting(self.problem,
+                                     rtol=max(self.rtol / NOISE_TIGHTENING, TIGHTEST_TOL),
+                                     atol=max(self.atol / NOISE_TIGHTENING, TIGHTEST_TOL))
+        try:
+            precise = self._precise.evaluate(s, q).residual_vector()
+        except IntegrationError:
+            return 0.0
+        r = lin.residual_vector()
+        change = precise - r
+        if not np.isfinite(change).all():
+            return 0.0
+        first_order = max(abs(float(r @ change)),
+                          float(np.linalg.norm(r) * np.linalg.norm(change)) / np.sqrt(max(r.size, 1)))
+        return first_order + 0.5 * float(change @ change)
+
+    # -- the continuous trajectory at the solution ------------------------------------
+    def continuous_solution(self, s0, q):
+        """One trajectory from ``s0`` over the whole horizon (single shooting) at
+        the fit's tolerances, as a solution whose every interval is that
+        trajectory.  Raises IntegrationError."""
+        sol = simulate_horizon(self.problem, s0, self.problem.params(q), rtol=self.rtol,
+                               atol=self.atol)
+        return _WholeHorizon(sol)
+
+    def continuous_objective(self, solution, s, q) -> float:
+        """½‖r‖² (priors included) of the residuals along ``solution``."""
+        rows = self.rows
+        t, _ = rows.times(self.problem, q)
+        order = np.arange(len(t))
+        r = (rows.factor * rows.raw(self.problem, solution.outputs(t, np.zeros(len(t), np.int64)),
+                                    q, order)) if len(t) else t
+        prior = self._prior(s, q)
+        return 0.5 * float(r @ r + prior @ prior)
 
     # -- the residuals at the solution ------------------------------------------------
     def output_residuals(self, s, q) -> tuple[OutputResiduals, ...]:
@@ -156,6 +206,20 @@ class Shooting:
                                        used=rs.used, sample_rate=1.0 / row.sample_time,
                                        time=t[piece], raw=raw[piece], weighted=weighted[piece]))
         return tuple(out)
+
+
+class _WholeHorizon:
+    """A single-shooting solution read like a multiple-shooting one: every
+    interval index means the one trajectory."""
+
+    def __init__(self, solution):
+        self.solution = solution
+
+    def outputs(self, t, k, **options):
+        return self.solution.outputs(t, np.zeros(len(t), np.int64), **options)
+
+    def states(self, t, k, **options):
+        return self.solution.states(t, np.zeros(len(t), np.int64), **options)
 
 
 class ResidualRows:

@@ -13,18 +13,24 @@ from enum import Enum
 
 class FitStatus(Enum):
     CONVERGED = (
-        "converged: the KKT measure (predicted objective change along the "
-        "Gauss-Newton step plus infeasibility) fell below the tolerance"
+        "converged: the next Gauss-Newton step would move the estimate by less "
+        "than the tolerance allows (in standard deviations), and the matching "
+        "conditions hold to the integrator's tolerance"
+    )
+    CONVERGED_AT_NOISE = (
+        "converged to the integrator's accuracy: the decrease the next "
+        "Gauss-Newton step predicts is below the objective's integration error "
+        "(tighten -t to go further)"
     )
     MAX_ITER = (
         "not converged: the iteration limit was reached; raise the limit or "
         "improve the initial values (more shooting nodes, values from the data)"
     )
     LINE_SEARCH_FAILED = (
-        "not converged: no step length decreased the merit function; the "
-        "iterate may already be optimal to working precision (loosen the "
-        "tolerance) or the derivatives are inaccurate (tighten the integrator "
-        "tolerances)"
+        "not converged: no step length decreased the merit function, although "
+        "the predicted decrease is well above the objective's integration error; "
+        "the derivatives may be inaccurate (tighten -t) or the start far from "
+        "the solution (better initial values, more shooting nodes, --start data)"
     )
     INTEGRATION_FAILED = (
         "not converged: the integration failed at every trial point of the "
@@ -38,7 +44,7 @@ class FitStatus(Enum):
 
     @property
     def converged(self) -> bool:
-        return self is FitStatus.CONVERGED
+        return self in (FitStatus.CONVERGED, FitStatus.CONVERGED_AT_NOISE)
 
     def __str__(self) -> str:
         return self.value

@@ -8,7 +8,8 @@ fields a result file holds::
 
     project, model, version          # project file name (no folders), model spec, qfit version
     status, message, converged, iterations
-    objective, chi2, n_residuals, n_estimated, dof
+    warnings: [...]                  # qfit.fit.checks; empty when the fit looks right
+    objective, objective_continuous, chi2, n_residuals, n_estimated, dof
     variance_factor, variance_factor_applied, goodness_of_fit, confidence_level
     options: {integrator_tol, kkt_tol, levenberg, max_iter, ...}   # sorted
     params / states / delays / offsets:  # keyed by the project's name (delay/offset: the output's)
@@ -41,6 +42,7 @@ from pathlib import Path
 from qfit.errors import QfitError
 from qfit.fit.unknowns import KINDS
 from qfit.io.numbers import Matrix
+from qfit.io.yamlfile import Lines
 
 FORMAT = "qfit-summary-1"
 GROUPS = tuple((kind, f"{kind}s") for kind in KINDS)   # the files' keys: params, states, ...
@@ -57,7 +59,8 @@ def _number(value):
 # PAIRS, which hold two attributes as [lo, hi].
 TOP = (("project", str, ""), ("model", str, ""), ("version", str, ""), ("status", str, ""),
        ("message", str, ""), ("converged", bool, False), ("iterations", int, 0),
-       ("objective", _number, math.nan), ("chi2", _number, math.nan),
+       ("objective", _number, math.nan), ("objective_continuous", _number, math.nan),
+       ("chi2", _number, math.nan),
        ("n_residuals", int, 0), ("n_estimated", int, 0), ("dof", int, 0),
        ("variance_factor", _number, None), ("variance_factor_applied", bool, False),
        ("goodness_of_fit", _number, None), ("confidence_level", _number, math.nan))
@@ -69,6 +72,8 @@ OUTPUT = (("unit", str, "-"), ("used", bool, True), ("n", int, 0),
           ("sample_rate", _number, math.nan))
 NORMS = tuple((key, _number, math.nan) for key in NORM_KEYS)   # each with KEY_per_sample
 PAIRS = {"bounds": ("lower", "upper"), "ci": ("ci_lower", "ci_upper")}
+#: keys result files of earlier versions lack (read with their defaults)
+ADDED_KEYS = ("objective_continuous", "warnings")
 
 
 class SummaryError(QfitError):
@@ -99,7 +104,12 @@ def summary_dict(result) -> dict:
     """The summary of a :class:`qfit.fit.result.FitResult` as plain Python data."""
     from qfit.fit.result import OutputNorms
 
-    data = _fields(result, TOP)
+    top = _fields(result, TOP)
+    data = {}
+    for key, value in top.items():
+        data[key] = value
+        if key == "iterations":
+            data["warnings"] = Lines(str(w) for w in result.warnings)
     data["options"] = {key: value if isinstance(value, (bool, int, str)) else _number(value)
                        for key, value in sorted(result.options.items())}
     for kind, group in GROUPS:
@@ -176,7 +186,8 @@ def _parse_matlab(text: str, path) -> dict:
         data = parse_struct(text, path)
     except StructSyntaxError as exc:
         raise SummaryError(str(exc)) from None
-    required = [key for key, _, _ in TOP] + [group for _, group in GROUPS] + ["outputs"]
+    required = [key for key, _, _ in TOP if key not in ADDED_KEYS] + \
+        [group for _, group in GROUPS] + ["outputs"]
     missing = [key for key in required if key not in data]
     if missing:
         named = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
@@ -219,5 +230,5 @@ def _result_from_summary(data: dict, trajectory=None):
         **_attributes(data, TOP), unknowns=unknowns, covariance_names=names,
         covariance=matrix("covariance"), correlation=matrix("correlation"),
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),
-        outputs=outputs, trajectory=trajectory, history=(),
+        warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs, trajectory=trajectory, history=(),
         options=dict(data.get("options") or {}))

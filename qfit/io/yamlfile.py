@@ -4,7 +4,7 @@ The documents hold dicts, lists (:class:`qfit.io.numbers.Matrix` too), str,
 bool, int, float and None.  Mappings are written in block style, except a
 mapping that is a list item, which is one flow line (``- {kind: real, ...}``);
 a list is one flow line (``[a, b]``) unless an item is a list or a mapping,
-then a block of items.  Keys keep their order, nothing is folded however long
+or it is a :class:`Lines` (sentences such as warnings), then a block of items.  Keys keep their order, nothing is folded however long
 the line, unicode is written as is, no anchors.  Floats are PyYAML's
 ``SafeRepresenter`` text, the shortest that reads back to the same double
 (``repr``; ``1.0e-08`` with the ``.0`` the YAML 1.1 float needs; ``.inf``,
@@ -29,6 +29,10 @@ from qfit.io.numbers import Matrix
 _NEVER_FOLD = 2 ** 31 - 1   # the largest width libyaml takes (a C int)
 
 
+class Lines(list):
+    """A list of sentences: written one item per line, readable in a diff."""
+
+
 @functools.lru_cache(maxsize=None)
 def _dumper(float_format: str | None, indent_sequences: bool):
     import yaml
@@ -47,7 +51,7 @@ def _dumper(float_format: str | None, indent_sequences: bool):
                 return super().increase_indent(flow, False)
 
     def represent_list(dumper, data):
-        flow = not any(isinstance(v, (list, dict)) for v in data)
+        flow = not isinstance(data, Lines) and not any(isinstance(v, (list, dict)) for v in data)
         node = dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
         for item in node.value:
             if isinstance(item, yaml.MappingNode):
@@ -59,6 +63,7 @@ def _dumper(float_format: str | None, indent_sequences: bool):
 
     Dumper.add_representer(list, represent_list)
     Dumper.add_representer(Matrix, represent_list)
+    Dumper.add_representer(Lines, represent_list)
     Dumper.add_representer(dict, represent_dict)
     if float_format is not None:
         def represent_float(dumper, value):
