@@ -35,6 +35,7 @@ class FitOptions:
     levenberg: float = 0.0
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
+    search: str = "levenberg-marquardt"
 
     def as_dict(self) -> dict:
         return {"kkt_tol": self.kkt_tol, "max_iter": self.max_iter,
@@ -64,7 +65,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     box = Box(problem.s0_free, problem.y_lower, problem.y_upper, problem.s_scale,
               problem.q_scale)
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
-                          levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol)
+                          levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol,
+                          search=options.search)
     result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
                    on_iteration=record, noise=shooting.objective_noise)
     labels = problem.labels
