@@ -27,11 +27,12 @@ from pathlib import Path
 from qfit.fit.driver import FitOptions
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, Trajectory
+from qfit.fit.start import START_CHOICES
 from qfit.io.paths import result_paths
 
-__all__ = ["FitOptions", "Problem", "FitResult", "Simulation", "load_project", "bind",
-           "load_problem", "fit", "result_paths", "write_results", "simulate",
-           "write_measurements", "eig"]
+__all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
+           "load_project", "bind", "load_problem", "fit", "observed_states", "result_paths",
+           "write_results", "simulate", "write_measurements", "eig"]
 
 
 def load_project(path, check_files: bool = True):
@@ -69,11 +70,27 @@ def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | 
         on_iteration=None) -> FitResult:
     """Fit the problem from its initial guesses, or from ``restart`` (the dict
     of :func:`qfit.io.restart.read_restart`).  ``on_iteration(info)`` is
-    called after every Gauss–Newton iteration."""
+    called after every Gauss–Newton iteration.  ``options.start`` chooses
+    the start nodes without a restart (:data:`START_CHOICES`)."""
     from qfit.fit.driver import fit_problem
 
     return fit_problem(problem, options or FitOptions(), restart=restart,
                        on_iteration=on_iteration)
+
+
+def observed_states(problem: Problem, options: FitOptions | None = None) -> dict[str, str]:
+    """Output name -> the state it observes, for the outputs with data that
+    ``FitOptions(start="data")`` starts nodes from: declared by the model's
+    ``observes`` or detected as affine in one state (:mod:`qfit.fit.start`)."""
+    from qfit.fit.start import initial_nodes, observing_outputs
+
+    options = options or FitOptions()
+    q = problem.q_init
+    reference = initial_nodes(problem, q, options.rtol, options.rtol)
+    observing = observing_outputs(problem, q, reference)
+    model = problem.model
+    return {model.outputs[rs.model_output]: model.states[observing[rs.model_output]]
+            for rs in problem.residual_sets if rs.model_output in observing}
 
 
 def write_results(result: FitResult, problem: Problem, paths: dict[str, Path]) -> list[Path]:

@@ -3,7 +3,8 @@
 This is the step between the project file and everything that computes:
 ``check``, ``simulate`` and ``fit`` all start from a :class:`BoundProject`.
 It loads the model named by the ``model`` key, checks that the project's
-names match the model's, and loads (through the HDF5 cache) every control
+names match the model's (and that the model's ``observes`` names its own
+outputs and states), and loads (through the HDF5 cache) every control
 and output data file, checking that each covers the horizon.
 """
 
@@ -49,7 +50,7 @@ def _order(model_names, rows) -> list[int]:
 
 def load_model_for(project: Project):
     """The project's model, with its names checked against the project's."""
-    from qfit.models.registry import check_model_names, load_model
+    from qfit.models.registry import check_model_names, check_observes, load_model
 
     try:
         model = load_model(project.model, project.base_dir)
@@ -62,6 +63,10 @@ def load_model_for(project: Project):
             check_model_names(model, kind, [row.name for row in rows])
         except ModelError as exc:
             raise project.error_at(spans.get(kind, project.model_span), str(exc)) from None
+    try:
+        check_observes(model)
+    except ModelError as exc:
+        raise project.error_at(project.model_span, str(exc)) from None
     # A project may fit a subset of the model's outputs (not every signal is
     # measured), but every output it names must exist.
     for row in project.outputs:

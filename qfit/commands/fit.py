@@ -11,6 +11,9 @@ from qfit.errors import OptionError
 from qfit.io.paths import result_paths
 
 
+#: the values of --start (qfit.api.START_CHOICES; the numerics are not imported here)
+START_CHOICES = ("simulation", "data")
+
 HELP = "fit the project (the default command: 'qfit project.qfp')"
 
 EPILOG = options.epilog("""\
@@ -38,6 +41,11 @@ def add_arguments(fit) -> None:
                      "the results)")
     fit.add_argument("-i", "--max-iter", type=int, default=100, metavar="N",
                      help="maximum number of Gauss-Newton iterations (default 100)")
+    fit.add_argument("--start", choices=START_CHOICES, default="simulation",
+                     help="where the shooting nodes start: 'simulation' (a forward simulation "
+                     "with the initial guesses) or 'data' (states that an output observes "
+                     "from its smoothed measurements, the others simulated; default "
+                     "simulation); a warm start (-c) takes the restart file's nodes")
     fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
                      help="Levenberg-Marquardt regularisation factor (default 0)")
     from qfit.commands.plot import add_plot_options
@@ -129,7 +137,8 @@ def run(args, progress_factory) -> int:
                                progress=lambda label: progress_factory(label, not args.quiet))
     restart = read_restart(paths["restart"]) if args.continue_ else None
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
-                                 levenberg=args.levenberg, rtol=args.tol)
+                                 levenberg=args.levenberg, rtol=args.tol,
+                                 start=args.start)
     out = sys.stdout
 
     def on_iteration(info):

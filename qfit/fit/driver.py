@@ -30,16 +30,19 @@ class FitOptions:
     levenberg: float = 0.0
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
+    #: the start nodes without a restart: "simulation" or "data" (qfit.fit.start)
+    start: str = "simulation"
 
     def as_dict(self) -> dict:
         return {"kkt_tol": self.kkt_tol, "max_iter": self.max_iter,
-                "levenberg": self.levenberg, "integrator_tol": self.rtol}
+                "levenberg": self.levenberg, "integrator_tol": self.rtol,
+                "start": self.start}
 
 
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
                 on_iteration=None) -> FitResult:
     from qfit.fit.gauss_newton import Box, SolveOptions, solve
-    from qfit.fit.start import initial_nodes, restart_point
+    from qfit.fit.start import restart_point, start_nodes
     from qfit.fit.stats import statistics_of
 
     shooting = Shooting(problem, rtol=options.rtol)
@@ -47,7 +50,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         s_init, q_init = restart_point(problem, restart)
     else:
         q_init = problem.q_init
-        s_init = initial_nodes(problem, q_init, shooting.rtol, shooting.atol)
+        s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, options.start)
     history = []
 
     def record(info):

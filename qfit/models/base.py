@@ -26,6 +26,14 @@ sigma (n_switches, N), and take an extra argument ``sign`` (n_switches, N) of
 model never re-derives it from the state.  ``jump(index, t, x, p, u, sign)``
 may return new states after switch ``index`` fired (default: no jump); there
 ``sign`` is already the mode *after* the switch.
+
+A model may declare which outputs observe a state directly or through a gain
+and offset, ``observes = {"z_w1": "w1"}`` (output name -> state name): the
+output is then taken as ``z = a x_i + b`` with ``a != 0``, and
+``qfit --start data`` starts that state's shooting nodes from the output's
+measurements (:mod:`qfit.fit.start`, which also detects such outputs when a
+model does not declare them).  The names are checked when the model is
+loaded (:func:`qfit.models.registry.check_observes`).
 """
 
 from __future__ import annotations
@@ -45,6 +53,9 @@ class Model:
     switches: tuple[str, ...] = ()
     #: optional units, name -> unit string, used for plot labels
     units: dict[str, str] = {}
+    #: optional, output name -> the state it observes (z = a x + b, a != 0);
+    #: outputs not named here are detected by evaluating output()
+    observes: dict[str, str] = {}
 
     @property
     def n_states(self) -> int:

@@ -142,6 +142,29 @@ def check_model_names(model: Model, kind: str, given_names) -> None:
                      f"({', '.join(expected) or 'none'}); " + "; ".join(parts))
 
 
+def check_observes(model: Model) -> None:
+    """Raise a ModelError unless the model's ``observes`` maps names of its
+    outputs to names of its states (see :class:`qfit.models.base.Model`)."""
+    observes = getattr(model, "observes", None) or {}
+    if not isinstance(observes, dict):
+        raise ModelError(f"model {model.name}: observes must be a dict of output name -> "
+                         f"state name, e.g. {{'z_x': 'x'}}; got {type(observes).__name__}")
+    for output, state in observes.items():
+        if output not in model.outputs:
+            raise ModelError(f"model {model.name}: observes: {output!r} is not an output of "
+                             f"the model{_hint(output, model.outputs)} "
+                             f"(outputs: {', '.join(model.outputs) or 'none'})")
+        if state not in model.states:
+            raise ModelError(f"model {model.name}: observes[{output!r}]: {state!r} is not a "
+                             f"state of the model{_hint(state, model.states)} "
+                             f"(states: {', '.join(model.states) or 'none'})")
+
+
+def _hint(name, choices) -> str:
+    close = _close_matches(str(name), list(choices), n=1, cutoff=0.5)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 def _close_matches(word, choices, **options):
     import difflib  # only for error messages
 
