@@ -177,6 +177,28 @@ def test_nodes_from_noiseless_polynomial_data_are_exact(tmp_path, sample_time, x
     np.testing.assert_allclose(nodes[1:, 1], y_of_t(t[1:]), rtol=0, atol=1e-10)
 
 
+def test_nodes_beyond_the_data_are_extrapolated_by_a_line(tmp_path):
+    """A free delay in [-0.3, 0.3] leaves model times before 0.3 s and after
+    3.7 s without data: nodes 0 and 4 come from a line through the samples
+    within one interval (std about 0.2 sigma here), not from a quadratic
+    through the 7 nearest samples (which multiplies the noise by 100)."""
+    from qfit import api
+    from qfit.fit.start import start_nodes
+
+    path = _probe_project(tmp_path, T=4.0)
+    path.write_text(path.read_text().replace("0 0.05 0.05 0.05 y", "0 -0.3 0 0.3 n"))
+    line = lambda t: 1.5 - 0.2 * t                                   # noqa: E731
+    _write_samples(tmp_path, 0.01, 4.0, line, line, 0.0, 0.2)
+    gain = np.loadtxt(tmp_path / "gain.txt")
+    rng = np.random.default_rng(3)
+    np.savetxt(tmp_path / "gain.txt", gain + 0.02 * rng.standard_normal(gain.size))
+    problem = api.load_problem(path)
+    nodes = start_nodes(problem, problem.q_init, 1e-8, 1e-8, "data")
+    error = nodes[:, 0] - line(problem.nodes)       # sigma of x: 0.01
+    assert abs(error[0]) < 0.005 and abs(error[-1]) < 0.005, error
+    assert np.max(np.abs(error)) < 0.01, error
+
+
 def test_free_initial_state_from_data_is_clipped_fixed_one_kept(tmp_path):
     """x(0) = 1.5 from the data lies above x's max 1.2: node 0 starts at 1.2,
     interior nodes are not clipped (the bounds are those of s_0); y_0, fixed,
@@ -193,10 +215,10 @@ def test_free_initial_state_from_data_is_clipped_fixed_one_kept(tmp_path):
     np.testing.assert_allclose(nodes[1:, 1], 0.2, rtol=1e-12)
 
 
-def test_free_initial_state_starts_from_data_and_unobserved_states_resimulate(tmp_path):
-    """With y_0 free and no output of the project observing y, x starts
-    from the data and y from a simulation from the new s_0 (x_0 = 1.5 from
-    the data, not the project's 1)."""
+def test_unobserved_states_keep_the_simulated_nodes(tmp_path):
+    """With y_0 free and no output of the project observing y, x starts from
+    the data (x_0 = 1.5, not the project's 1) and y keeps the forward
+    simulation's nodes, bitwise."""
     from qfit import api
     from qfit.fit.start import initial_nodes, start_nodes
 
@@ -208,14 +230,11 @@ def test_free_initial_state_starts_from_data_and_unobserved_states_resimulate(tm
                    0.05, 0.2)
     problem = api.load_problem(path)
     nodes = start_nodes(problem, problem.q_init, 1e-8, 1e-8, "data")
-    s0 = np.array([nodes[0, 0], 0.5])
     # the delay leaves model times before 0.05 s without data: a quadratic extrapolates there
-    assert abs(s0[0] - 1.5) < 1e-4
-    resimulated = initial_nodes(problem, problem.q_init, 1e-8, 1e-8, s0=s0)
-    np.testing.assert_array_equal(nodes[:, 1], resimulated[:, 1])
-    plain = initial_nodes(problem, problem.q_init, 1e-8, 1e-8)
-    assert np.all(np.abs(nodes[1:, 1] - plain[1:, 1]) > 0.1)   # y' = k x: x_0 matters
+    assert abs(nodes[0, 0] - 1.5) < 1e-4
     np.testing.assert_allclose(nodes[1:, 0], 1.5 * np.exp(-0.7 * problem.nodes[1:]), atol=1e-5)
+    simulated = initial_nodes(problem, problem.q_init, 1e-8, 1e-8)
+    np.testing.assert_array_equal(nodes[:, 1], simulated[:, 1])
 
 
 def _probe():

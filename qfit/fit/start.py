@@ -27,10 +27,10 @@ fixed t, u and p,
 A model may declare it (``Model.observes``, output -> state); the other
 outputs are tested (:func:`affine_outputs`): in groups at
 :data:`DETECTION_TIMES` node times spread over the horizon, each with the
-start p and with p perturbed by factors :math:`e^{0.1 N(0,1)}`, the output function is evaluated
-at :data:`DETECTION_POINTS` states :math:`x_\text{ref} + 0.1\,(|x_\text{ref}| +
-\text{sca})\,N(0,1)` around the start simulation (switched models: modes at
-random).  :math:`z_j` observes :math:`x_i` if for exactly one i, in every
+start p and with p perturbed by factors :math:`e^{0.1 N(0,1)}`, the output
+function is evaluated at :data:`DETECTION_POINTS` states
+:math:`x_\text{ref} + 0.1\,(|x_\text{ref}| + \text{sca})\,N(0,1)` around the
+start simulation (switched models: modes at random).  :math:`z_j` observes :math:`x_i` if for exactly one i, in every
 group, the straight-line fit of :math:`z_j` against :math:`x_i` leaves
 residuals below :data:`AFFINE_RTOL` :math:`\max|z_j|` and the fitted line
 changes by more than :data:`GAIN_RTOL` :math:`\max|z_j|` over the points.
@@ -73,7 +73,12 @@ median spacing of the output's samples.  A window with fewer than
 never beyond :math:`h_k` (the neighbouring nodes).  The polynomial is
 quadratic with at least :data:`MIN_SAMPLES` samples, linear with two sample
 times or more, constant with one; the node value is the fit at :math:`t_k`,
-so noiseless data of such a polynomial give its exact value.  The weights are
+so noiseless data of such a polynomial give its exact value.  Where the node
+lies beyond the chosen samples by more than their span (data that begin
+after :math:`t_0`, as when a free delay's range excludes the first samples),
+every sample within :math:`h_k` is used, with a line if their span is at
+least that distance, else a constant: a polynomial of a short window
+extrapolated far multiplies the noise.  The weights are
 :math:`(a/\sigma)^2`, the inverse variance of v, so the fit's variance at
 :math:`t_k` is :math:`[(X^T W X)^{-1}]_{00}`.  Why these: a quadratic over at
 most half an interval follows a state that changes a lot per interval, the
@@ -90,9 +95,9 @@ are not clipped: the state block bounds :math:`s_0` only
 (:mod:`qfit.fit.problem`), and a state such as a vehicle speed leaves the
 range of its initial value during a drive.
 
-*Unobserved states* keep the start simulation's nodes.  If the data moved
-:math:`s_0` and some state is observed by no output, the simulation is
-repeated from the new :math:`s_0` for those states.
+*Unobserved states* keep the start simulation's nodes (from the project's
+:math:`s_0`: a second simulation from the data's :math:`s_0` would double the
+cost of the start, which on a long drive is that of an iteration or more).
 
 Warm start (:func:`restart_point`)
 ----------------------------------
@@ -140,9 +145,8 @@ def start_nodes(problem: Problem, q, rtol: float, atol: float,
     raise QfitError(f"unknown start {start!r}; choose one of {', '.join(START_CHOICES)}")
 
 
-def initial_nodes(problem: Problem, q, rtol: float, atol: float, s0=None) -> np.ndarray:
-    """Nodes (m+1, nx) from a forward simulation with the initial guesses,
-    from ``s0`` (default: the project's initial states)."""
+def initial_nodes(problem: Problem, q, rtol: float, atol: float) -> np.ndarray:
+    """Nodes (m+1, nx) from a forward simulation with the initial guesses."""
     from qfit.integrate import integrate
 
     nodes = problem.nodes
@@ -151,7 +155,7 @@ def initial_nodes(problem: Problem, q, rtol: float, atol: float, s0=None) -> np.
     # only the relative tolerance is loosened: the absolute one keeps small states accurate
     rtol = max(rtol, INITIAL_TOL)
     s = np.empty((len(nodes), problem.model.n_states))
-    s[0] = problem.s0_init if s0 is None else s0
+    s[0] = problem.s0_init
     try:
         sol = simulate_horizon(problem, s[0], p, rtol=rtol, atol=atol, max_steps=100_000 * m)
         s[1:-1] = sol.states(nodes[1:-1], np.zeros(len(nodes) - 2, dtype=np.int64)).T
@@ -185,10 +189,6 @@ def data_nodes(problem: Problem, q, rtol: float, atol: float) -> np.ndarray:
         have = np.isfinite(values)
         s[have, state] = values[have]
     s[0] = _first_node(problem, s[0])
-    unobserved = [i for i in range(problem.model.n_states) if i not in estimates]
-    if unobserved and not np.array_equal(s[0], simulated[0]):
-        again = initial_nodes(problem, q, rtol, atol, s0=s[0])
-        s[1:, unobserved] = again[1:, unobserved]
     return s
 
 
@@ -218,7 +218,8 @@ def observing_outputs(problem: Problem, q, reference) -> dict[int, int]:
     return found
 
 
-def affine_outputs(model, times, x_ref, p, control=None, scale=None, seed: int = 0) -> dict[int, int]:
+def affine_outputs(model, times, x_ref, p, control=None, scale=None,
+                   seed: int = 0) -> dict[int, int]:
     """Model output index -> the one state the output depends on, affinely
     with a gain != 0 (the test of the module doc), around the states
     ``x_ref`` (nx, len(times)) at ``times`` with parameters ``p`` (np,)."""
@@ -337,18 +338,33 @@ def local_fit(t, v, weight, t_k: float, half_width: float, reach: float):
     """(value, variance) at ``t_k`` of the weighted local polynomial fit of
     v(t) (t sorted) over the window of the module doc, or None without samples."""
     lo, hi = np.searchsorted(t, t_k - reach, "left"), np.searchsorted(t, t_k + reach, "right")
-    distance = np.abs(t[lo:hi] - t_k)
-    chosen = np.flatnonzero(distance <= half_width)
-    if len(chosen) < MIN_SAMPLES:
-        chosen = np.argsort(distance, kind="stable")[:MIN_SAMPLES]
-    if not len(chosen):
+    if lo == hi:
         return None
-    chosen = lo + np.sort(chosen)
-    dt, values, w = t[chosen] - t_k, v[chosen], weight[chosen]
-    n_times = len(np.unique(dt))
+    dt = t[lo:hi] - t_k
+    chosen = np.flatnonzero(np.abs(dt) <= half_width)
+    if len(chosen) < MIN_SAMPLES:
+        chosen = np.sort(np.argsort(np.abs(dt), kind="stable")[:MIN_SAMPLES])
+    if _beyond(dt[chosen]) > np.ptp(dt[chosen]):
+        # the node lies beyond the samples by more than their span: extrapolate
+        # from every sample within reach, by a line only over at most its span
+        chosen = np.arange(hi - lo)
+        if _beyond(dt) > 0:
+            degree = 1 if np.ptp(dt) >= _beyond(dt) else 0
+            return _polynomial_at_zero(dt, v[lo:hi], weight[lo:hi], degree)
+    n_times = len(np.unique(dt[chosen]))
     degree = 2 if len(chosen) >= MIN_SAMPLES and n_times >= 3 else min(n_times - 1, 1)
+    return _polynomial_at_zero(dt[chosen], v[lo:hi][chosen], weight[lo:hi][chosen], degree)
+
+
+def _beyond(dt) -> float:
+    """How far 0 lies outside the sorted times dt (0 if within)."""
+    return max(dt[0], -dt[-1], 0.0)
+
+
+def _polynomial_at_zero(dt, values, weight, degree: int):
+    """(value, variance) at dt = 0 of the weighted least-squares polynomial."""
     width = np.max(np.abs(dt)) or 1.0
-    root = np.sqrt(w)
+    root = np.sqrt(weight)
     design = np.vander(dt / width, degree + 1, increasing=True) * root[:, None]
     orthogonal, r = np.linalg.qr(design)
     coef = np.linalg.solve(r, orthogonal.T @ (values * root))
