@@ -32,8 +32,9 @@ function is evaluated at :data:`DETECTION_POINTS` states
 :math:`x_\text{ref} + 0.1\,(|x_\text{ref}| + \text{sca})\,N(0,1)` around the
 start simulation (switched models: modes at random).  :math:`z_j` observes
 :math:`x_i` if for exactly one i, in every group, the straight-line fit of
-:math:`z_j` against :math:`x_i` leaves residuals below :data:`AFFINE_RTOL` :math:`\max|z_j|` and the fitted line
-changes by more than :data:`GAIN_RTOL` :math:`\max|z_j|` over the points.
+:math:`z_j` against :math:`x_i` leaves residuals below :data:`AFFINE_RTOL`
+:math:`\max|z_j|` and the fitted line changes by more than :data:`GAIN_RTOL`
+:math:`\max|z_j|` over the points.
 All states vary at once, so an output that also depends on another state, or
 on x_i nonlinearly, or on the mode, fails the line fit.  Declared entries win
 over detection.
