@@ -1,7 +1,8 @@
 """Run a fit end to end: Problem -> Gauss–Newton -> statistics -> checks -> FitResult.
 
-The start (:mod:`qfit.fit.start`) is a forward simulation with the initial
-guesses or, for a warm start, a previous solution.  At the solution the
+The start nodes (:mod:`qfit.fit.start`) come from a forward simulation with
+the initial guesses or from the smoothed data (``FitOptions.start``), or for
+a warm start from a previous solution.  At the solution the
 unknown records get their estimates and statistics, and the residuals of
 every output with data are evaluated once, as the objective defines them;
 the norms and the result files read those.  Then the whole horizon is
@@ -36,16 +37,19 @@ class FitOptions:
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
     search: str = "levenberg-marquardt"
+    #: the start nodes without a restart: "simulation" or "data" (qfit.fit.start)
+    start: str = "simulation"
 
     def as_dict(self) -> dict:
         return {"kkt_tol": self.kkt_tol, "max_iter": self.max_iter,
-                "levenberg": self.levenberg, "integrator_tol": self.rtol}
+                "levenberg": self.levenberg, "integrator_tol": self.rtol,
+                "start": self.start, "search": self.search}
 
 
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
                 on_iteration=None) -> FitResult:
     from qfit.fit.gauss_newton import Box, SolveOptions, solve
-    from qfit.fit.start import initial_nodes, restart_point
+    from qfit.fit.start import restart_point, start_nodes
     from qfit.fit.stats import statistics_of
 
     shooting = Shooting(problem, rtol=options.rtol)
@@ -53,7 +57,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         s_init, q_init = restart_point(problem, restart)
     else:
         q_init = problem.q_init
-        s_init = initial_nodes(problem, q_init, shooting.rtol, shooting.atol)
+        s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, options.start)
     history = []
 
     def record(info):
