@@ -60,8 +60,7 @@ def test_fit_writes_yaml_beside_m(fitted):
     l2 = data["outputs"]["position"]["weighted_l2"]
     assert data["outputs"]["position"]["weighted_l2_per_sample"] == pytest.approx(l2 / n ** 0.5)
     assert data["options"] == {"integrator_tol": 1e-8, "kkt_tol": 1e-6, "levenberg": 0.0,
-                               "max_iter": 100, "warm_start": False, "start": "simulation",
-                               "search": "levenberg-marquardt"}
+                               "max_iter": 100, "warm_start": False, "start": "simulation"}
     names = data["covariance_names"]
     assert names == ["x", "k", "c", "delay(position)", "offset(position)"]
     assert len(data["correlation"]) == len(names)

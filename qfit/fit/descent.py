@@ -181,28 +181,14 @@ class GaussNewtonDescent:
         return Iterate(s, q, y, lin, step, measure(s, y, lin, step))
 
     def step(self, lin: ShootingLinearization, y: np.ndarray) -> Step:
-        """The step at y with the descent's own Levenberg term."""
         cond = condense(lin, self.s0_free, self.scale_s, self.scale_q)
-        return self._step(cond, lin, y, self.levenberg, None)
-
-    def damped(self, here: Iterate, levenberg: float) -> Step:
-        """The step at ``here`` with ``levenberg`` added to the descent's own
-        term, from the same condensed subproblem; its ``gn_*`` stay those of
-        ``here.step``."""
-        return self._step(here.step.condensed, here.lin, here.y, self.levenberg + levenberg,
-                          here.step)
-
-    def _step(self, cond: CondensedProblem, lin: ShootingLinearization, y: np.ndarray,
-              levenberg: float, undamped: Step | None) -> Step:
         lo = (self.lower - y) / self.scale_y
         hi = (self.upper - y) / self.scale_y
-        dy, side = bounded_least_squares(cond.R, cond.z, lo, hi, levenberg)
+        dy, side = bounded_least_squares(cond.R, cond.z, lo, hi, self.levenberg)
         ds, dq = cond.expand(dy)
         jd = linearized_residual_change(lin, ds, dq)
         slope = float(lin.residual_vector() @ jd)
-        if undamped is not None:
-            gn_dy, gn_slope = undamped.gn_dy, undamped.gn_slope
-        elif levenberg > 0.0:
+        if self.levenberg > 0.0:
             gn_dy = bounded_least_squares(cond.R, cond.z, lo, hi, 0.0)[0]
             gn_slope = float(lin.residual_vector()
                              @ linearized_residual_change(lin, *cond.expand(gn_dy)))
@@ -211,10 +197,9 @@ class GaussNewtonDescent:
         return Step(cond, dy, side, ds, dq, slope, float(jd @ jd),
                     _full_step_norm(cond, dy), gn_dy, gn_slope)
 
-    def trial_point(self, here: Iterate, alpha: float, step: Step | None = None):
-        """Nodes and globals at ``here`` + α·``step`` (default: the iterate's
-        own step), inside the box (it is convex)."""
-        step, n0 = (here.step if step is None else step), self.free_index.size
+    def trial_point(self, here: Iterate, alpha: float):
+        """Nodes and globals at ``here`` + α·step, inside the box (it is convex)."""
+        step, n0 = here.step, self.free_index.size
         y_new = np.clip(here.y + alpha * step.dy * self.scale_y, self.lower, self.upper)
         if alpha == 1.0:  # land exactly on the bounds the subproblem activated
             y_new[step.side == -1] = self.lower[step.side == -1]

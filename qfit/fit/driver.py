@@ -36,14 +36,13 @@ class FitOptions:
     levenberg: float = 0.0
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
-    search: str = "levenberg-marquardt"
     #: the start nodes without a restart: "simulation" or "data" (qfit.fit.start)
     start: str = "simulation"
 
     def as_dict(self) -> dict:
         return {"kkt_tol": self.kkt_tol, "max_iter": self.max_iter,
                 "levenberg": self.levenberg, "integrator_tol": self.rtol,
-                "start": self.start, "search": self.search}
+                "start": self.start}
 
 
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
@@ -69,8 +68,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     box = Box(problem.s0_free, problem.y_lower, problem.y_upper, problem.s_scale,
               problem.q_scale)
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
-                          levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol,
-                          search=options.search)
+                          levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol)
     result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
                    on_iteration=record, noise=shooting.objective_noise)
     labels = problem.labels

@@ -120,10 +120,6 @@ from qfit.fit.descent import GaussNewtonDescent, Iterate
 from qfit.fit.linesearch import MeritLineSearch, SearchOutcome
 from qfit.fit.status import FitStatus
 from qfit.fit.termination import Termination
-from qfit.fit.trustregion import LevenbergMarquardtSearch
-
-#: the globalisations: qfit.fit.trustregion and qfit.fit.linesearch
-SEARCHES = {"levenberg-marquardt": LevenbergMarquardtSearch, "line-search": MeritLineSearch}
 
 __all__ = ["ShootingEvaluation", "ShootingLinearization", "IterationInfo",
            "SolveResult", "solve"]
@@ -210,7 +206,6 @@ class SolveOptions:
     levenberg: float = 0.0         # lambda of the Levenberg–Marquardt term (3.30)
     rtol: float = 1e-8             # the integrator's tolerances, which bound the
     atol: float = 1e-8             # matching conditions at convergence
-    search: str = "levenberg-marquardt"   # or "line-search" (SEARCHES)
 
 
 def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
@@ -234,7 +229,7 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
     termination = Termination(options.kkt_tol, options.rtol, options.atol, descent.scale_y,
                               noise)
     examine = partial(descent.iterate, measure=termination.measure)
-    search = SEARCHES[options.search](evaluate, linearize, descent, examine, descent.scale_s)
+    search = MeritLineSearch(evaluate, linearize, descent, examine, descent.scale_s)
 
     here = examine(s, q, linearize(s, q))
     iteration, outcome, history, integration_failures = 0, None, [], 0
