@@ -55,8 +55,20 @@ def duffing_out(t, x, p, u):
     return np.array([x[0]])
 
 
+def twomass_rhs(t, x, p, u):
+    x1, v1, x2, v2 = x
+    k1, k2, c, b, F, vs = p
+    coupling = k2 * (x2 - x1) + c * (v2 - v1)
+    return [v1, b * u[0] - k1 * x1 + coupling, v2, -coupling - F * np.tanh(v2 / vs)]
+
+
+def twomass_out(t, x, p, u):
+    return np.array([x[0], x[3], p[1] * (x[2] - x[0])])
+
+
 SMOOTH = {"consecutive": (consecutive_rhs, consecutive_out),
-          "duffing": (duffing_rhs, duffing_out)}
+          "duffing": (duffing_rhs, duffing_out),
+          "twomass": (twomass_rhs, twomass_out)}
 
 
 class Controls:

@@ -1,6 +1,6 @@
 """Peer benchmark (issue 7): qfit against scipy and CasADi on the same fits.
 
-    python benchmarks/peers/run.py [--problems small,large,powertrain] [--repeat 3]
+    python benchmarks/peers/run.py [--problems small,large,twomass,powertrain] [--repeat 3]
                                    [--tools qfit,scipy,casadi] [--timeout 1800]
 
 For every problem, the same model is fitted to the same data from the same
@@ -99,6 +99,23 @@ def multisine(path: Path, T=35.0, dt=0.01, seed=7):
     path.write_text("".join(f"{float(v)!r}\n" for v in u))
 
 
+def drive(path: Path, T=30.0, dt=0.01, seed=11):
+    """The twomass problem's input u: tip-in/tip-out ramps (0.3 s) between
+    14 random levels at random times, plus six sines 0.17-3.4 Hz."""
+    rng = np.random.Generator(np.random.PCG64(seed))
+    t = np.arange(int(round(T / dt)) + 1) * dt
+    times = np.sort(rng.uniform(0.5, T - 0.5, 14))
+    levels = rng.uniform(-1, 1, times.size)
+    u = np.zeros_like(t)
+    for start, step in zip(times, np.diff(levels, prepend=0.0)):
+        u += step * np.clip((t - start) / 0.3, 0, 1)
+    freqs = np.array([0.17, 0.41, 0.73, 1.3, 2.1, 3.4])
+    phases = rng.uniform(0, 2 * np.pi, freqs.size)
+    u += sum(np.sin(2 * np.pi * f * t + ph) for f, ph in zip(freqs, phases)) / 3
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(f"{float(v)!r}\n" for v in u))
+
+
 def make_data(truth: str, noise: float, seed: int, before=None):
     if before:
         before()
@@ -119,8 +136,19 @@ PROBLEMS = {
                   tools=("qfit", "scipy", "casadi"),
                   truth={"x": 0.5, "v": 0.0, "k": 4.0, "c": 0.3, "a": 1.0, "b": 2.0,
                          "delay(z_x)": -0.03, "offset(z_x)": 0.05}),
+    "twomass": dict(project=HERE / "twomass.qfp", model="twomass",
+                    data=lambda: make_data("twomass_truth.qfp", 0.01, 3,
+                                           before=lambda: drive(DATA / "twomass" / "u.txt")),
+                    tools=("qfit", "scipy"),
+                    skip={"casadi": "peer_casadi.py integrates in observation time with "
+                                    "one delay shared by all outputs; here only v2 has one"},
+                    truth={"k1": 40.0, "k2": 120.0, "c": 0.8, "b": 10.0, "F": 3.0, "vs": 0.5,
+                           "delay(z_v2)": -0.02, "offset(z_f)": 0.8}),
     "powertrain": dict(project=ROOT / "projects" / "small_powertrain.qfp", model="powertrain",
-                       data=None, tools=("qfit", "scipy"), truth={}),
+                       data=None, tools=("qfit", "scipy"), truth={},
+                       skip={"casadi": "CasADi's integrators cannot integrate across implicit "
+                                       "switches (and smoothing the model would make it a "
+                                       "different fit)"}),
 }
 
 
@@ -174,9 +202,7 @@ def bench_problem(problem, tools, repeat, timeout, single_above):
     active = []
     for tool in tools:
         if tool not in cfg["tools"]:
-            why = ("CasADi's integrators cannot integrate across implicit switches (and "
-                   "smoothing the model would make it a different fit)"
-                   if tool == "casadi" else "not applicable")
+            why = cfg.get("skip", {}).get(tool, "not applicable")
             rows[tool] = dict(skipped=why)
             print(f"[{problem}] {tool}: skipped ({why})")
             continue
@@ -319,7 +345,7 @@ def machine() -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problems", default="small,large,powertrain")
+    ap.add_argument("--problems", default="small,large,twomass,powertrain")
     ap.add_argument("--tools", default="qfit,scipy,casadi")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
