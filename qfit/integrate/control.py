@@ -46,15 +46,16 @@ class StepSizeController:
     factor_max: float = 5.0
     exponent: float = 1.0 / 5.0
 
-    def factor(self, err: np.ndarray, accepted: np.ndarray) -> np.ndarray:
-        """Factor for the next step size from the error norms err (N,)."""
+    def factor(self, err: np.ndarray, accepted: np.ndarray, all_accepted=None) -> np.ndarray:
+        """Factor for the next step size from the error norms err (N,);
+        ``all_accepted``: accepted.all() if the caller knows it."""
         # err > 0 after the where (no division by zero; inf ** -a is 0)
         raw = np.power(np.where(err > 0, err, 1e-300), -self.exponent)
         raw *= self.safety
         # np.minimum/np.maximum, not np.clip: the same result without its
         # Python wrapper, which costs more than the arithmetic on small batches
         fac = np.minimum(np.maximum(raw, self.factor_min, out=raw), self.factor_max, out=raw)
-        if accepted.all():
+        if accepted.all() if all_accepted is None else all_accepted:
             return fac
         return np.where(accepted, fac, np.minimum(fac, self.safety))
 

@@ -176,6 +176,9 @@ class Solution:
         counts = np.bincount(self._traj, minlength=N)
         self._first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         self._count = counts
+        # start times that increase across trajectories too (shooting
+        # intervals, one trajectory) allow one search over all pieces
+        self._sorted = bool(np.all(self._tstart[1:] >= self._tstart[:-1]))
 
     def _pieces(self):
         if self._V is None:
@@ -184,12 +187,22 @@ class Solution:
         return self._V, self._VD
 
     def _locate(self, t, traj):
-        """Index of the stored piece holding (t, traj): the last piece that
-        starts at or before t (right piece at a switch), vectorized bisection."""
-        lo = self._first[traj].copy()
-        hi = lo + self._count[traj]
-        if np.any(self._count[traj] == 0):
+        """Index of the stored piece holding (t, traj): the last piece of
+        traj that starts at or before t (right piece at a switch; its first
+        piece if none does).  One binary search over all pieces when their
+        start times are sorted overall, clipped to the pieces of traj (the
+        same index), else a vectorized bisection per trajectory."""
+        lo = self._first[traj]
+        count = self._count[traj]
+        if np.any(count == 0):
             raise ValueError("dense output requested for a trajectory with t0 == t1")
+        if self._sorted and not np.isnan(t).any():
+            idx = np.searchsorted(self._tstart, t, side="right")
+            idx -= 1
+            np.maximum(idx, lo, out=idx)
+            return np.minimum(idx, lo + count - 1, out=idx)
+        lo = lo.copy()
+        hi = lo + count
         while True:
             open_ = hi - lo > 1
             if not open_.any():

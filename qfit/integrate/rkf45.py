@@ -245,6 +245,18 @@ def _accumulate(plan, A, T, j, kj):
             A[lo:hi] += t
 
 
+_ALPHA_INNER = ALPHA[1:, None]
+
+
+def stage_inputs(rhs, t, h):
+    """Times (5, n) and controls (n_controls, 5, n) of the stages 2..6 of
+    steps of length h (n,) from t (n,), in one control call: t + alpha_i h
+    elementwise as a stage at a time would form it."""
+    ts = _ALPHA_INNER * h
+    ts += t
+    return ts, rhs.controls(ts.reshape(-1)).reshape(-1, 5, t.shape[0])
+
+
 def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     """One RKF4(5) step of length h (n,) for the trajectories ``cols``;
     ``perturbation``: :meth:`BatchRHS.perturbation` at (x, D) if the caller
@@ -258,12 +270,13 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     nx, n = x.shape
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
+    ts, us = stage_inputs(rhs, t, h)
     _accumulate(_PLAN, A, T, 0, k1)
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
         xi += x
-        ki, _ = rhs(cols, t + ALPHA[i] * h, xi, None, sign)
+        ki, _ = rhs(cols, ts[i - 1], xi, None, sign, u=us[:, i - 1])
         _accumulate(_PLAN, A, T, i, ki)
     out = A[5:8]
     out *= h
@@ -306,14 +319,15 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
     TA = np.empty((3, nx, n))
     _accumulate(_PLAN_STAGES, S, TS, 0, K[0])
     _accumulate(_PLAN_OUTPUTS, A, TA, 0, k1)
+    ts, us = stage_inputs(rhs, t, h)
+    ts, us = ts[:, rep], us[:, :, rep]
     model = rhs.model
     for i in range(1, 6):
         Xi = S[i - 1]
         Xi *= h_wide
         Xi += X
-        ti = t + ALPHA[i] * h
         rhs.n_calls += 1
-        Ki = model.eval_rhs(ti[rep], Xi, pp, rhs.controls(ti)[:, rep], sign_wide)
+        Ki = model.eval_rhs(ts[i - 1], Xi, pp, us[:, i - 1], sign_wide)
         K[i] = Ki
         if i < 5:
             _accumulate(_PLAN_STAGES, S, TS, i, K[i])

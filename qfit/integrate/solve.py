@@ -161,6 +161,8 @@ class _Loop:
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
+        # the kink after each breakpoint's position, +inf past the last one
+        self._next_kink = np.append(self.breakpoints, np.inf)
         self.ctx = SwitchContext(batch.model, batch.rhs, batch.p, batch.rhs.E, batch.scale)
         self.events = Events()
         self.iteration = 0
@@ -188,9 +190,8 @@ class _Loop:
         ws, bp = self.ws, self.breakpoints
         ta = ws.t
         if bp.size:
-            nxt = np.searchsorted(bp, ta, side="right")
-            kink = bp[np.minimum(nxt, bp.size - 1)]
-            target = np.where((nxt < bp.size) & (kink < ws.t1), kink, ws.t1)
+            kink = self._next_kink[np.searchsorted(bp, ta, side="right")]
+            target = np.minimum(kink, ws.t1)
         else:
             target = ws.t1
         remaining = target - ta
@@ -207,12 +208,12 @@ class _Loop:
         rejected."""
         ws = self.ws
         err = scaled_error_norm(step.est, ws.x, step.x, self.rtol, self.atol)
-        acc = err <= 1.0
-        finite = np.isfinite(err)
-        if not finite.all():
-            acc &= finite
+        acc = err <= 1.0              # False for NaN too
+        all_accepted = bool(acc.all())
+        if not all_accepted:
+            finite = np.isfinite(err)
             err = np.where(finite, err, np.inf)
-        fac = self.controller.factor(err, acc)
+        fac = self.controller.factor(err, acc, all_accepted)
         ws.count_attempts()
         if self.iteration > self.max_steps:  # no column has more attempts than iterations
             over = ws.attempts > self.max_steps
@@ -221,7 +222,7 @@ class _Loop:
                 fail(IntegrationStatus.MAX_STEPS, ws.cols[k], ws.t[k], max_steps=self.max_steps)
         step.h = step.length * fac
         step.accepted, step.rejected = acc, None
-        if not acc.all():
+        if not all_accepted:
             small = ~acc & ~(step.h >= ws.h_min)   # a NaN step size is too small too
             if small.any():
                 k = int(np.flatnonzero(small)[0])
