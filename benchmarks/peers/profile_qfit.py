@@ -1,7 +1,7 @@
 """Where qfit's time goes on a peer problem (default: large), by pyinstrument.
 
     pip install pyinstrument      # a tool for you, not a dependency of qfit
-    python benchmarks/peers/profile_qfit.py [small|large] [--html out.html]
+    python benchmarks/peers/profile_qfit.py [small|large|twomass|powertrain] [--html out.html]
 
 Runs the CLI in-process (``qfit -q -o TMP project.qfp``, the data cache
 warmed first), samples the stack every 0.5 ms and attributes every sample to
@@ -20,8 +20,13 @@ statistics         qfit.fit.stats
 results            driver's trajectory/norms, writers (qfit.io)
 start-up           imports, parsing, binding, data loading, problem layout
 
-Prints the categories with percentages, the top functions by own time, and
-per-call counts of the integrator (evaluate / linearize).
+Prints the categories with percentages, the top functions by own time,
+per-call counts of the integrator (evaluate / linearize), and a table of the
+integrator calls by kind (the start's one trajectory over the horizon, the
+m shooting intervals with or without sensitivity directions): calls, time,
+steps per trajectory, and the time per batched step (all trajectories of a
+call advance together, so a call costs about its longest trajectory's steps
+times the cost of one batched step), and the dense-output evaluations.
 """
 
 from __future__ import annotations
@@ -120,6 +125,8 @@ def main(argv=None):
             return r
         setattr(shooting.Shooting, name, wrapped)
 
+    calls = record_integrator_calls()
+
     from qfit.cli import main as qfit_main
 
     profiler = Profiler(interval=0.0005)
@@ -151,8 +158,76 @@ def main(argv=None):
     print("\n| innermost qfit function (own + numpy below it) | s | % |\n|---|---|---|")
     for name, t in own.most_common(15):
         print(f"| {name} | {t:.2f} | {100 * t / total:.1f} |")
+    print_integrator_calls(calls)
     if args.html:
         Path(args.html).write_text(profiler.output_html())
+
+
+def record_integrator_calls():
+    """Wrap qfit.integrate.integrate, Solution.outputs and the start's
+    initial_nodes to record what each call did and how long it took."""
+    import numpy as np
+
+    import qfit.fit.start as start
+    import qfit.integrate as integ
+    from qfit.integrate.dense import Solution
+
+    calls = collections.defaultdict(list)
+    original = integ.integrate
+
+    def integrate(model, t0, *a, sensitivities=False, **k):
+        t_start = time.perf_counter()
+        sol = original(model, t0, *a, sensitivities=sensitivities, **k)
+        wall = time.perf_counter() - t_start
+        n = len(t0)
+        kind = ("horizon, 1 trajectory" if n == 1 else f"{n} intervals") + \
+            (f", {sol.Gx_end.shape[1] + sol.Gp_end.shape[1]} directions" if sensitivities else "")
+        steps = sol.steps_per_trajectory
+        calls[kind].append((wall, float(steps.mean()), int(steps.max()), sol.n_attempts / n))
+        return sol
+    integ.integrate = integrate
+
+    outputs = Solution.outputs
+
+    def timed_outputs(self, t, traj, sensitivities=False, time_derivative=False, **k):
+        t_start = time.perf_counter()
+        r = outputs(self, t, traj, sensitivities=sensitivities, time_derivative=time_derivative, **k)
+        kind = "dense output" + (" + sensitivities" if sensitivities else "") + \
+            (" + d/dt" if time_derivative else "")
+        calls[kind].append((time.perf_counter() - t_start, np.size(t)))
+        return r
+    Solution.outputs = timed_outputs
+
+    initial = start.initial_nodes
+
+    def initial_nodes(*a, **k):
+        t_start = time.perf_counter()
+        r = initial(*a, **k)
+        calls["start nodes (initial_nodes)"].append((time.perf_counter() - t_start,))
+        return r
+    start.initial_nodes = initial_nodes
+    return calls
+
+
+def print_integrator_calls(calls):
+    import numpy as np
+
+    print("\n| integrator call | calls | s | ms/call | steps/trajectory (max) | attempts/trajectory "
+          "| µs per batched step |\n|---|---|---|---|---|---|---|")
+    for kind, rows in calls.items():
+        if kind.startswith(("dense", "start")):
+            continue
+        walls, mean_steps, max_steps, attempts = (np.array(c, float) for c in zip(*rows))
+        print(f"| {kind} | {len(rows)} | {walls.sum():.2f} | {1e3 * walls.mean():.1f} | "
+              f"{mean_steps.mean():.0f} ({max_steps.max():.0f}) | {attempts.mean():.0f} | "
+              f"{1e6 * walls.sum() / max_steps.sum():.0f} |")
+    for kind, rows in calls.items():
+        if kind.startswith("dense"):
+            walls, points = (np.array(c, float) for c in zip(*rows))
+            print(f"| {kind} | {len(rows)} | {walls.sum():.2f} | {1e3 * walls.mean():.1f} | "
+                  f"{points.mean():.0f} points per call | | |")
+        elif kind.startswith("start"):
+            print(f"| {kind} | {len(rows)} | {rows[0][0]:.2f} | {1e3 * rows[0][0]:.0f} | | | |")
 
 
 if __name__ == "__main__":

@@ -48,10 +48,25 @@ ALPHA, B, C4, C5, W35 = RKF45.as_float()   # W35: Horn's eta_3/5 weights
 C_ERR = C5 - C4
 
 
+#: directions with more elements than this are sized state by state
+_ROW_BY_ROW_ABOVE = 1 << 16
+
+
 def direction_eps(x, D, p_term):
     """eps (nd, n) for directions D (nx, nd, n) at nominal x (nx, n);
     ``p_term`` (nd, n) = max_j |e_j|/(1+|p_j|) of each direction."""
-    if D.shape[0]:
+    if D.size > _ROW_BY_ROW_ABOVE:
+        # large (dense output at many times): state by state, so that no
+        # temporary of D's size is made (the same maximum)
+        size = np.abs(D[0])
+        size /= 1.0 + np.abs(x[0])
+        row = np.empty_like(size)
+        for i in range(1, D.shape[0]):
+            np.abs(D[i], out=row)
+            row /= 1.0 + np.abs(x[i])
+            np.maximum(size, row, out=size)
+        np.maximum(size, p_term, out=size)
+    elif D.shape[0]:
         # ufunc methods, not np.max: its Python wrapper costs more than the
         # arithmetic on the small batches of a small problem
         size = np.abs(D)
