@@ -48,10 +48,25 @@ ALPHA, B, C4, C5, W35 = RKF45.as_float()   # W35: Horn's eta_3/5 weights
 C_ERR = C5 - C4
 
 
+#: directions with more elements than this are sized state by state
+_ROW_BY_ROW_ABOVE = 1 << 16
+
+
 def direction_eps(x, D, p_term):
     """eps (nd, n) for directions D (nx, nd, n) at nominal x (nx, n);
     ``p_term`` (nd, n) = max_j |e_j|/(1+|p_j|) of each direction."""
-    if D.shape[0]:
+    if D.size > _ROW_BY_ROW_ABOVE:
+        # large (dense output at many times): state by state, so that no
+        # temporary of D's size is made (the same maximum)
+        size = np.abs(D[0])
+        size /= 1.0 + np.abs(x[0])
+        row = np.empty_like(size)
+        for i in range(1, D.shape[0]):
+            np.abs(D[i], out=row)
+            row /= 1.0 + np.abs(x[i])
+            np.maximum(size, row, out=size)
+        np.maximum(size, p_term, out=size)
+    elif D.shape[0]:
         # ufunc methods, not np.max: its Python wrapper costs more than the
         # arithmetic on the small batches of a small problem
         size = np.abs(D)
@@ -245,6 +260,18 @@ def _accumulate(plan, A, T, j, kj):
             A[lo:hi] += t
 
 
+_ALPHA_INNER = ALPHA[1:, None]
+
+
+def stage_inputs(rhs, t, h):
+    """Times (5, n) and controls (n_controls, 5, n) of the stages 2..6 of
+    steps of length h (n,) from t (n,), in one control call: t + alpha_i h
+    elementwise as a stage at a time would form it."""
+    ts = _ALPHA_INNER * h
+    ts += t
+    return ts, rhs.controls(ts.reshape(-1)).reshape(-1, 5, t.shape[0])
+
+
 def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     """One RKF4(5) step of length h (n,) for the trajectories ``cols``;
     ``perturbation``: :meth:`BatchRHS.perturbation` at (x, D) if the caller
@@ -258,12 +285,13 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     nx, n = x.shape
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
+    ts, us = stage_inputs(rhs, t, h)
     _accumulate(_PLAN, A, T, 0, k1)
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
         xi += x
-        ki, _ = rhs(cols, t + ALPHA[i] * h, xi, None, sign)
+        ki, _ = rhs(cols, ts[i - 1], xi, None, sign, u=us[:, i - 1])
         _accumulate(_PLAN, A, T, i, ki)
     out = A[5:8]
     out *= h
@@ -306,14 +334,15 @@ def _rk_step_with_directions(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation)
     TA = np.empty((3, nx, n))
     _accumulate(_PLAN_STAGES, S, TS, 0, K[0])
     _accumulate(_PLAN_OUTPUTS, A, TA, 0, k1)
+    ts, us = stage_inputs(rhs, t, h)
+    ts, us = ts[:, rep], us[:, :, rep]
     model = rhs.model
     for i in range(1, 6):
         Xi = S[i - 1]
         Xi *= h_wide
         Xi += X
-        ti = t + ALPHA[i] * h
         rhs.n_calls += 1
-        Ki = model.eval_rhs(ti[rep], Xi, pp, rhs.controls(ti)[:, rep], sign_wide)
+        Ki = model.eval_rhs(ts[i - 1], Xi, pp, us[:, i - 1], sign_wide)
         K[i] = Ki
         if i < 5:
             _accumulate(_PLAN_STAGES, S, TS, i, K[i])
