@@ -62,10 +62,11 @@ def make_data(folder: Path, text: str, noise=0.0, seed=0, name="truth.qfp"):
     return folder / name
 
 
-def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None):
+def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None, start="data"):
     from qfit import api
 
-    options = api.FitOptions(kkt_tol=kkt_tol, rtol=rtol, max_iter=max_iter, plot_samples=10)
+    options = api.FitOptions(kkt_tol=kkt_tol, rtol=rtol, max_iter=max_iter, plot_samples=10,
+                             start=start)
     return api.fit(api.load_problem(path), options, restart=restart)
 
 

@@ -78,7 +78,7 @@ def test_the_continuous_objective_is_the_single_shooting_objective(data_folder):
     single = fit_with(data_folder, "single", n=1, k=values["k"], c=values["c"], d=values["d"],
                       x0=values["x"], delay=values["delay(position)"],
                       offset=values["offset(position)"])
-    at_start = fit_project(single, max_iter=0)
+    at_start = fit_project(single, max_iter=0, start="simulation")
     assert at_start.objective == pytest.approx(result.objective_continuous, rel=1e-12)
     assert result.objective_continuous == pytest.approx(result.objective, rel=1e-7)
     assert result.objective_continuous != result.objective   # computed, not copied

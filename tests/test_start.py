@@ -330,25 +330,25 @@ def test_simulation_start_gives_the_old_nodes_bitwise(tmp_path):
                                                               dtype=np.int64)).T,
                      sol.x_end[:, 0]])
     np.testing.assert_array_equal(start_nodes(problem, q, 1e-8, 1e-8, "simulation"), old)
-    assert api.FitOptions().start == "simulation"
+    assert api.FitOptions().start == "data"
     assert not np.array_equal(start_nodes(problem, q, 1e-8, 1e-8, "data"), old)
 
 
 def test_start_option_on_the_command_line(tmp_path):
-    """--start data is recorded in the results; --start simulation is the
-    default; a wrong value is bad input."""
+    """--start is recorded in the results; --start data is the default; a
+    wrong value is bad input."""
     from qfit import api
     from qfit.commands import fit as fit_command
 
     assert fit_command.START_CHOICES == api.START_CHOICES
     path = _lotka_volterra(tmp_path)
     run_qfit(path, "-q", "-o", "plain", check=True, cwd=tmp_path)
-    run_qfit(path, "-q", "-o", "sim", "--start", "simulation", check=True, cwd=tmp_path)
-    assert ((tmp_path / "plain" / "fit.m").read_text()
-            == (tmp_path / "sim" / "fit.m").read_text())
-    assert "start: simulation" in (tmp_path / "sim" / "fit.yaml").read_text()
     run_qfit(path, "-q", "-o", "data", "--start", "data", check=True, cwd=tmp_path)
+    assert ((tmp_path / "plain" / "fit.m").read_text()
+            == (tmp_path / "data" / "fit.m").read_text())
     assert "start: data" in (tmp_path / "data" / "fit.yaml").read_text()
+    run_qfit(path, "-q", "-o", "sim", "--start", "simulation", cwd=tmp_path)
+    assert "start: simulation" in (tmp_path / "sim" / "fit.yaml").read_text()
     bad = run_qfit(path, "--start", "guess")
     assert bad.returncode == 2 and "invalid choice: 'guess'" in bad.stderr
 

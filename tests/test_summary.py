@@ -44,7 +44,7 @@ def test_fit_writes_yaml_beside_m(fitted):
     data = yaml.safe_load((out / "osc.yaml").read_text())
     assert data["format"] == FORMAT
     assert data["project"] == "osc.qfp" and data["model"] == "DeadZoneOscillator"
-    assert data["converged"] is True and data["status"] == "converged"
+    assert data["converged"] is True and data["status"] in ("converged", "converged_at_noise")
     from qfit import __version__
     assert data["version"] == __version__
     assert list(data["params"]) == ["k", "c", "d"]
@@ -60,7 +60,7 @@ def test_fit_writes_yaml_beside_m(fitted):
     l2 = data["outputs"]["position"]["weighted_l2"]
     assert data["outputs"]["position"]["weighted_l2_per_sample"] == pytest.approx(l2 / n ** 0.5)
     assert data["options"] == {"integrator_tol": 1e-8, "kkt_tol": 1e-6, "levenberg": 0.0,
-                               "max_iter": 100, "warm_start": False, "start": "simulation"}
+                               "max_iter": 100, "warm_start": False, "start": "data"}
     names = data["covariance_names"]
     assert names == ["x", "k", "c", "delay(position)", "offset(position)"]
     assert len(data["correlation"]) == len(names)

@@ -45,11 +45,12 @@ def add_arguments(fit) -> None:
     fit.add_argument("--strict", action="store_true",
                      help="exit with status 4 when the fit converged but with warnings "
                      "(for make and CI)")
-    fit.add_argument("--start", choices=START_CHOICES, default="simulation",
-                     help="where the shooting nodes start: 'simulation' (a forward simulation "
-                     "with the initial guesses) or 'data' (states that an output observes "
-                     "from its smoothed measurements, the others simulated; default "
-                     "simulation); a warm start (-c) takes the restart file's nodes")
+    fit.add_argument("--start", choices=START_CHOICES, default="data",
+                     help="where the shooting nodes start: 'data' (states that an output "
+                     "observes from its smoothed measurements, the others from a forward "
+                     "simulation; the default) or 'simulation' (all from a forward simulation "
+                     "with the initial guesses); a warm start (-c) takes the restart file's "
+                     "nodes")
     fit.add_argument("-l", "--levenberg", type=float, default=0.0, metavar="LAMBDA",
                      help="Levenberg-Marquardt regularisation factor (default 0)")
     from qfit.commands.plot import add_plot_options

@@ -36,8 +36,9 @@ class FitOptions:
     levenberg: float = 0.0
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
-    #: the start nodes without a restart: "simulation" or "data" (qfit.fit.start)
-    start: str = "simulation"
+    #: the start nodes without a restart: "data" or "simulation" (qfit.fit.start);
+    #: data, because the robustness benchmark (benchmarks/robustness) says so
+    start: str = "data"
 
     def as_dict(self) -> dict:
         return {"kkt_tol": self.kkt_tol, "max_iter": self.max_iter,
