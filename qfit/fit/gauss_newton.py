@@ -159,7 +159,7 @@ class SolveResult:
     belong to the returned point; ``kkt_history[j]`` is the termination measure at
     iterate j (after a watchdog return that includes the abandoned iterate);
     ``noise_level`` the last estimate of the objective's integration error
-    (None if none was made).
+    (None if none was made), near the returned point.
     """
 
     s: np.ndarray
@@ -261,7 +261,7 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         active_side=active_side, kkt_history=np.asarray(history),
         integration_failures=integration_failures, s0_free=descent.s0_free.copy(),
         relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns,
-        noise_level=termination.noise_made_at(here))
+        noise_level=termination.noise_level)
 
 
 def _bounds_held(here: Iterate, descent: GaussNewtonDescent) -> np.ndarray:

@@ -65,9 +65,10 @@ the first-order change of :math:`\tfrac12\|r\|^2` and, in case that cancels
 by chance, its size for residual errors of random sign.  A feasible iterate
 whose predicted decrease is at most :math:`\eta` has *converged to the
 integrator's accuracy* (status ``CONVERGED_AT_NOISE``).  The estimate costs
-one integration without sensitivities; it is made only near the solution
-(:math:`\sigma \le 1`: the step is within about one standard deviation), and
-when a line search fails, where a decrease up to :math:`10\eta` counts as
+one integration without sensitivities; it is made once, at the first iterate
+near the solution (:math:`\sigma \le 1`: the step is within about one
+standard deviation), whose neighbours share its integration error, and again
+where a line search fails, where a decrease up to :math:`10\eta` counts as
 lost in the noise.
 """
 
@@ -145,7 +146,7 @@ class Termination:
         if m.value <= 1.0 or (m.infeasibility <= 1.0 and m.relative_step <= NEGLIGIBLE_STEP):
             return FitStatus.CONVERGED
         if m.infeasibility <= 1.0 and m.stationarity <= NEAR_SOLUTION \
-                and m.slope <= self._noise_at(here):
+                and m.slope <= self._noise_near(here):
             return FitStatus.CONVERGED_AT_NOISE
         return None
 
@@ -156,9 +157,11 @@ class Termination:
             return FitStatus.CONVERGED_AT_NOISE
         return FitStatus.LINE_SEARCH_FAILED
 
-    def noise_made_at(self, here: Iterate) -> float | None:
-        """η if it was estimated at ``here``, else None."""
-        return self.noise_level if self._noise_point is here else None
+    def _noise_near(self, here: Iterate) -> float:
+        """η, estimated at ``here`` unless an estimate was made before."""
+        if self.noise_level is None:
+            return self._noise_at(here)
+        return self.noise_level
 
     def _noise_at(self, here: Iterate) -> float:
         """η at ``here``, estimated once per point (0 without a noise callback)."""
