@@ -135,3 +135,30 @@ def test_each_warning_and_its_threshold():
     assert fit_warnings([replace(moved, fixed=True)], 1.0, None, (), None) == ()
     assert fit_warnings([], None, None, (("k", "c"),), None) == (
         "not identifiable from the data together: k, c",)
+
+
+def test_sensitivities_that_are_not_finite_make_a_failed_trial(data_folder, monkeypatch):
+    """A point where the integration succeeds but its sensitivities are not
+    finite is a trial the search shortens the step from, not a crash in the
+    linear algebra of the next step."""
+    from qfit import api
+    from qfit.errors import IntegrationError
+    from qfit.fit import shooting as shooting_module
+    from qfit.fit.shooting import Shooting
+
+    problem = api.load_problem(fit_with(data_folder, "nan"))
+    shooting = Shooting(problem)
+    s = np.tile(problem.s0_init, (len(problem.nodes), 1))
+    honest = shooting_module.integrate_intervals
+
+    def poisoned(*args, **options):
+        solution = honest(*args, **options)
+        if options.get("sensitivities"):
+            solution.Gx_end[0, 0, -1] = np.nan
+        return solution
+
+    monkeypatch.setattr(shooting_module, "integrate_intervals", poisoned)
+    with pytest.raises(IntegrationError, match="^the sensitivities of the model are not "
+                                               "finite here$"):
+        shooting.linearize(s, problem.q_init)
+    assert np.isfinite(shooting.evaluate(s, problem.q_init).objective())
