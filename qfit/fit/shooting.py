@@ -34,6 +34,13 @@ from qfit.fit.problem import Problem
 from qfit.fit.result import OutputResiduals
 from qfit.fit.simulation import integrate_intervals, interval_of, simulate_horizon
 
+#: a point may cost this many times the steps per interval of the last
+#: linearization (at least MIN_STEP_BUDGET, at most the integrator's own limit):
+#: a trial that needs more lies where the model is far stiffer or wilder than
+#: where the iteration stands, and failing it fast shortens the step at once
+STEP_BUDGET_FACTOR = 50
+MIN_STEP_BUDGET = 10_000
+MAX_STEP_BUDGET = 100_000
 #: the noise estimate integrates once more with tolerances this much tighter
 NOISE_TIGHTENING = 100.0
 #: but never tighter than the integrator accepts
@@ -57,11 +64,13 @@ class Shooting:
         self.last_solution = None
         self._last_point = None
         self._precise: Shooting | None = None
+        self.step_budget = MAX_STEP_BUDGET
 
     # -- integration ----------------------------------------------------------
     def _integrate(self, s, q, sensitivities: bool):
         return integrate_intervals(self.problem, s, self.problem.params(q), rtol=self.rtol,
-                                   atol=self.atol, sensitivities=sensitivities)
+                                   atol=self.atol, sensitivities=sensitivities,
+                                   max_steps=self.step_budget)
 
     def solution_at(self, s, q):
         """The integration at (s, q): the last linearization's if it was made
@@ -103,6 +112,9 @@ class Shooting:
     def linearize(self, s, q) -> ShootingLinearization:
         problem = self.problem
         sol = self._integrate(s, q, sensitivities=True)
+        steps = int(np.max(sol.steps_per_trajectory, initial=0))
+        self.step_budget = int(np.clip(STEP_BUDGET_FACTOR * steps, MIN_STEP_BUDGET,
+                                       MAX_STEP_BUDGET))
         self.last_solution = sol
         self._last_point = (np.array(s, dtype=float), np.array(q, dtype=float))
         t, k = self.residual_times(q)

@@ -28,8 +28,10 @@ def simulate_horizon(problem, s0, p, *, rtol: float, atol: float, **options):
                      atol=atol, **options)
 
 
-def integrate_intervals(problem, s, p, *, rtol: float, atol: float, sensitivities: bool = False):
-    """All shooting intervals from the nodes ``s`` (m+1, nx) with parameters ``p`` (np,)."""
+def integrate_intervals(problem, s, p, *, rtol: float, atol: float, sensitivities: bool = False,
+                        max_steps: int = 100_000):
+    """All shooting intervals from the nodes ``s`` (m+1, nx) with parameters ``p``
+    (np,), at most ``max_steps`` steps per interval."""
     from qfit.integrate import integrate
 
     nodes = problem.nodes
@@ -37,7 +39,8 @@ def integrate_intervals(problem, s, p, *, rtol: float, atol: float, sensitivitie
     return integrate(problem.model, nodes[:-1], nodes[1:], np.ascontiguousarray(s[:-1].T),
                      np.repeat(p[:, None], m, axis=1), control=problem.control,
                      rtol=rtol, atol=atol, sensitivities=sensitivities,
-                     sens_params=problem.free_params if sensitivities else None)
+                     sens_params=problem.free_params if sensitivities else None,
+                     max_steps=max_steps)
 
 
 def interval_of(nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
