@@ -162,3 +162,24 @@ def test_sensitivities_that_are_not_finite_make_a_failed_trial(data_folder, monk
                                                "finite here$"):
         shooting.linearize(s, problem.q_init)
     assert np.isfinite(shooting.evaluate(s, problem.q_init).objective())
+
+
+def test_a_trial_far_costlier_than_the_iterate_fails_fast(data_folder):
+    """After a linearization, a point may cost 50 times its steps per interval
+    (at least 10,000): a stiff trial (k = 1e11) fails instead of grinding."""
+    from qfit import api
+    from qfit.errors import IntegrationError
+    from qfit.fit.shooting import MIN_STEP_BUDGET, STEP_BUDGET_FACTOR, Shooting
+
+    problem = api.load_problem(fit_with(data_folder, "budget"))
+    shooting = Shooting(problem)
+    s = np.tile(problem.s0_init, (len(problem.nodes), 1))
+    shooting.linearize(s, problem.q_init)
+    solution = shooting.last_solution
+    steps = int(solution.steps_per_trajectory.max())
+    assert shooting.step_budget == max(MIN_STEP_BUDGET, STEP_BUDGET_FACTOR * steps)
+    stiff = problem.q_init.copy()
+    stiff[problem.labels.index("k") - problem.n_s0_free] = 1e11
+    with pytest.raises(IntegrationError,
+                       match=f"more than max_steps = {shooting.step_budget} steps"):
+        shooting.evaluate(s, stiff)
