@@ -31,7 +31,7 @@ from qfit.fit.start import START_CHOICES
 from qfit.io.paths import result_paths
 
 __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
-           "load_project", "bind", "load_problem", "fit", "observed_states", "result_paths",
+           "load_project", "bind", "check_model", "load_problem", "fit", "observed_states", "result_paths",
            "write_results", "simulate", "write_measurements", "eig"]
 
 
@@ -52,6 +52,15 @@ def bind(path_or_project, *, force: bool = False, progress=None, simulation: boo
         project = load_project(project, check_files=not simulation)
     return bind_project(project, force=force, progress=progress,
                         outputs_required=not simulation)
+
+
+def check_model(bound) -> None:
+    """Evaluate the bound project's model once at its initial values
+    (:func:`qfit.fit.simulation.try_model`); raises ModelError."""
+    from qfit.fit.problem import build_problem
+    from qfit.fit.simulation import try_model
+
+    try_model(build_problem(bound, require_outputs=False))
 
 
 def load_problem(path_or_project, *, force: bool = False, progress=None,

@@ -274,6 +274,37 @@ def _main(argv: list[str] | None) -> int:
             # folder should be, permissions, a full disk): their input, exit 2
             sys.stderr.write(f"qfit: error: {exc.filename}: {exc.strerror or exc}\n")
             return EXIT_BAD_INPUT
+        culprit = user_code_frame(exc)
+        if culprit is not None:
+            # the user's model raised: their code, their input (exit 2), and the
+            # place to look is their line, not qfit's internals
+            sys.stderr.write(f"qfit: error: the model code raised {type(exc).__name__}: {exc}\n"
+                             f"  {culprit.filename}:{culprit.lineno} in {culprit.name}: "
+                             f"{(culprit.line or '').strip()}\n")
+            return EXIT_BAD_INPUT
         sys.stderr.write(f"qfit: internal error: {type(exc).__name__}: {exc}\n"
                          f"qfit: run again with --debug for a traceback to report\n")
         return EXIT_FAILURE
+
+
+def user_code_frame(exc: BaseException):
+    """The innermost traceback frame in code that is neither qfit's, the
+    standard library's nor an installed package's: a model file the project
+    names (None if the exception did not pass through one)."""
+    import sysconfig
+    import traceback
+    from pathlib import Path
+
+    import qfit
+
+    ours = str(Path(qfit.__file__).resolve().parent)
+    libraries = {str(Path(sysconfig.get_paths()[key]).resolve())
+                 for key in ("stdlib", "platstdlib", "purelib", "platlib")}
+    for frame in reversed(traceback.extract_tb(exc.__traceback__)):
+        where = str(Path(frame.filename).resolve())
+        if frame.filename.startswith("<") or where.startswith(ours):
+            continue
+        if any(where.startswith(folder) for folder in libraries):
+            continue
+        return frame
+    return None

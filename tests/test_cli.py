@@ -210,7 +210,7 @@ def test_check_summary_and_short_data(tmp_path):
             "than the horizon 10 s of the timing block") in out.stderr
 
 
-def test_internal_failure_exits_1_without_traceback(tmp_path):
+def test_an_exception_in_a_model_is_reported_at_the_model_line(tmp_path):
     copy_models(tmp_path)
     (tmp_path / "z.txt").write_text("1\n" * 11)
     (tmp_path / "p.qfp").write_text("""\
@@ -227,9 +227,26 @@ outputs: 1
   0 z_c - z.txt n 0.1 1 0 y
 """)
     out = run_qfit(tmp_path / "p.qfp")
-    assert out.returncode == 1
-    assert "deliberately broken model" in out.stderr
+    assert out.returncode == 2
+    first, where = out.stderr.splitlines()
+    assert first == "qfit: error: the model code raised RuntimeError: deliberately broken model"
+    assert where.startswith(f"  {tmp_path / 'models' / 'decay.py'}:")
     assert "Traceback" not in out.stderr
+
+
+def test_internal_failure_exits_1_without_traceback(tmp_path, monkeypatch, capsys):
+    """A failure inside qfit itself (here: a threshold of the fit's checks
+    made unusable) is an internal error, exit 1, with the hint to rerun with
+    --debug."""
+    from qfit.cli import main
+    from qfit.fit import checks
+
+    make_data(tmp_path, oscillator_text(), noise=0.001, seed=1)
+    monkeypatch.setattr(checks, "MIN_Q", "a string")
+    assert main([str(tmp_path / "truth.qfp"), "-q"]) == 1
+    assert capsys.readouterr().err == (
+        "qfit: internal error: TypeError: '<' not supported between instances of 'float' and "
+        "'str'\nqfit: run again with --debug for a traceback to report\n")
     assert "Traceback" in run_qfit(tmp_path / "p.qfp", "--debug").stderr
 
 
@@ -566,3 +583,72 @@ def test_a_closed_console_at_start_loses_nothing(fitted, tmp_path, closed):
         assert child.stderr == b""
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
         "fit.m", "fit.plot", "fit.residuals", "fit.restart.json", "fit.yaml"]
+
+
+BAD_MODELS = '''\
+import numpy as np
+from qfit import Model
+
+
+class Short(Model):
+    states = ("c", "d")
+    params = ("k",)
+    outputs = ("z_c",)
+
+    def rhs(self, t, x, p, u):
+        return [-p[0] * x[0]]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
+
+
+class Raises(Short):
+    def rhs(self, t, x, p, u):
+        if np.any(x[0] < 2):
+            raise ValueError("c below 2")
+        return [-p[0] * x[0], x[1]]
+
+
+class Undefined(Short):
+    def rhs(self, t, x, p, u):
+        return [np.sqrt(-p[0]) * x[0], x[1]]
+'''
+
+BAD_PROJECT = """\
+model = models/bad.py:{model}
+timing: 1
+  0 0.5 2
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 2
+  0 c - 0 1 2 inf 1 y
+  1 d - 0 1 2 inf 1 y
+params: 1
+  0 k - 0.1 1 10 inf 1 n
+outputs: 1
+  0 z_c - c.txt n 0.1 0.01 0 y
+geometry: 1
+  0 0 0 0 y 0 0 0 y
+"""
+
+
+@pytest.mark.parametrize("command", [["check"], []])
+def test_errors_in_the_model_code_point_at_the_model(tmp_path, command):
+    """A wrong rhs shape, an exception in the model's own code and a model
+    that is not finite at the start: exit 2 from check and fit alike, the
+    message names the model (and the user's line), no 'internal error'."""
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "bad.py").write_text(BAD_MODELS)
+    (tmp_path / "c.txt").write_text("1\n0.9\n0.8\n0.7\n0.6\n0.5\n")
+    expected = {
+        "Short": "qfit: error: model Short: rhs() returned 1 rows, expected 2\n",
+        "Raises": ("qfit: error: the model code raised ValueError: c below 2\n  "
+                   + str(tmp_path / "models" / "bad.py")
+                   + ':20 in rhs: raise ValueError("c below 2")\n'),
+        "Undefined": ("qfit: error: model Undefined: rhs() is not finite at the start "
+                      "(t = 0, the initial values) in c\n"),
+    }
+    for model, message in expected.items():
+        (tmp_path / f"{model}.qfp").write_text(BAD_PROJECT.format(model=model))
+        out = run_qfit(*command, tmp_path / f"{model}.qfp", "-q", cwd=tmp_path)
+        assert (out.returncode, out.stderr) == (2, message), model

@@ -57,4 +57,5 @@ def run(args, progress_factory) -> tuple[int, str]:
 
     bound = api.bind(args.project, force=args.force,
                      progress=lambda label: progress_factory(label, not args.quiet))
+    api.check_model(bound)
     return 0, summary(bound)

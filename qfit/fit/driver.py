@@ -50,8 +50,10 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
                 on_iteration=None) -> FitResult:
     from qfit.fit.gauss_newton import Box, SolveOptions, solve
     from qfit.fit.start import restart_point, start_nodes
+    from qfit.fit.simulation import try_model
     from qfit.fit.stats import statistics_of
 
+    try_model(problem)
     shooting = Shooting(problem, rtol=options.rtol)
     if restart is not None:
         s_init, q_init = restart_point(problem, restart)

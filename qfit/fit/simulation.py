@@ -43,6 +43,31 @@ def integrate_intervals(problem, s, p, *, rtol: float, atol: float, sensitivitie
                      max_steps=max_steps)
 
 
+def try_model(problem) -> None:
+    """Evaluate the model's rhs() and output() once, at the start of the
+    horizon with the initial values, so that a model of the wrong shape or
+    one that is not finite there fails before any work.  Raises ModelError;
+    an exception from the model's own code propagates."""
+    from qfit.errors import ModelError
+
+    model = problem.model
+    t = problem.nodes[:1]
+    x = np.asarray(problem.s0_init, dtype=float)[:, None]
+    p = problem.params(problem.q_init)[:, None]
+    u = problem.control(t) if problem.control is not None else np.zeros((0, 1))
+    sign = None
+    if model.n_switches:   # the modes the integrator starts in
+        sign = np.where(model.eval_switch(t, x, p, u) < 0.0, -1.0, 1.0)
+    with np.errstate(all="ignore"):   # what is not finite is reported below, by name
+        values = (("rhs", model.states, model.eval_rhs(t, x, p, u, sign)),
+                  ("output", model.outputs, model.eval_output(t, x, p, u, sign)))
+    for what, names, value in values:
+        bad = [name for name, v in zip(names, value[:, 0]) if not np.isfinite(v)]
+        if bad:
+            raise ModelError(f"model {model.name}: {what}() is not finite at the start "
+                             f"(t = {t[0]:g}, the initial values) in {', '.join(bad)}")
+
+
 def interval_of(nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
     """The shooting interval k with t_k <= t < t_{k+1} of each time (clipped)."""
     return np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(nodes) - 2)
