@@ -31,8 +31,8 @@ from qfit.fit.start import START_CHOICES
 from qfit.io.paths import result_paths
 
 __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
-           "load_project", "bind", "check_model", "load_problem", "fit", "observed_states", "result_paths",
-           "write_results", "simulate", "write_measurements", "eig"]
+           "load_project", "bind", "check_model", "load_problem", "fit", "observed_states",
+           "result_paths", "write_results", "simulate", "write_measurements", "eig"]
 
 
 def load_project(path, check_files: bool = True):

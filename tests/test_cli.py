@@ -56,7 +56,8 @@ def test_strict_turns_warnings_into_exit_4(fitted, tmp_path):
     assert warning[0].endswith(" outside [0.1, 10]: the sigmas do not describe the residuals "
                                "(the standard deviations are scaled by it)")
     strict = run_qfit(tmp_path / "wide.qfp", "--strict", "-q", "-o", tmp_path / "strict")
-    assert strict.returncode == 4 and strict.stdout == strict.stderr == ""
+    # -q silences the console, but warnings that fail the run are its errors
+    assert strict.returncode == 4 and strict.stdout == "" and strict.stderr == warning[0] + "\n"
     import yaml
 
     summary = yaml.safe_load((tmp_path / "strict" / "wide.yaml").read_text())
@@ -83,11 +84,11 @@ def test_quiet_prints_nothing(fitted, tmp_path):
     assert out.returncode == 0 and out.stdout == "" and out.stderr == ""
 
 
-def test_verbose_adds_kkt_columns(fitted, tmp_path):
+def test_verbose_adds_the_termination_measure_columns(fitted, tmp_path):
     folder, _ = fitted
     out = run_qfit(folder / "fit.qfp", "-v", "-o", tmp_path, check=True)
     header, first = out.stdout.splitlines()[:2]
-    assert header.split()[-4:] == ["kkt", "merit", "wt.", "failed"]
+    assert header.split()[-4:] == ["measure", "merit", "wt.", "failed"]
     assert len(first.split()) == 9
 
 

@@ -62,7 +62,7 @@ def test_a_loose_integrator_tolerance_ends_converged_at_its_noise_floor(data_fol
     tight = fit_project(path, rtol=1e-10)
     loose = fit_project(path, rtol=1e-5)
     assert loose.status == "converged_at_noise" and loose.converged
-    assert loose.exit_status() == 0
+    assert loose.exit_status == 0
     assert loose.message.startswith("converged to the integrator's accuracy")
     std = np.array([u.std for u in tight.unknowns if not u.fixed])
     assert np.all(np.abs(estimates(loose) - estimates(tight)) < 0.5 * std)
@@ -89,7 +89,7 @@ def test_open_matching_conditions_are_warned_about(data_folder):
     """Stopped after one step from a coarse start, the nodes are not on one
     trajectory: the continuous objective differs and the fit says so."""
     result = fit_project(fit_with(data_folder, "coarse", k=2.0, c=1.5), max_iter=1)
-    assert not result.converged and result.exit_status() == 3
+    assert not result.converged and result.exit_status == 3
     assert math.isfinite(result.objective_continuous)
     text = [w for w in result.warnings if w.startswith("the continuous trajectory")]
     assert len(text) == 1

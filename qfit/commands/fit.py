@@ -87,7 +87,7 @@ def iteration_line(info, verbose: bool = False) -> str:
 
 
 ITERATION_HEADER = " it     objective      infeas.   step norm    alpha  active"
-VERBOSE_HEADER = "         kkt  merit wt.  failed"
+VERBOSE_HEADER = "     measure  merit wt.  failed"
 
 
 def format_estimates(result) -> str:
@@ -172,9 +172,10 @@ def run(args, progress_factory) -> int:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:
         out.write(f"\nwrote {', '.join(str(p) for p in written + figures)}\n")
-    if not args.quiet:   # -q prints errors only; the result files keep the warnings
+    failing = args.strict and result.exit_status_for(True) != result.exit_status
+    if not args.quiet or failing:   # -q prints errors only, and then they are errors
         for text in result.warnings:
             sys.stderr.write(f"qfit: warning: {text}\n")
     if not result.converged:
         sys.stderr.write(f"qfit: {result.message}\n")
-    return result.exit_status(strict=args.strict)
+    return result.exit_status_for(args.strict)

@@ -35,7 +35,11 @@ A fit may converge to a point that is not a good estimate.  It warns when
 * a free unknown ends at a bound it did not start at,
 * the data do not determine some directions (non-identifiable unknowns),
 * the continuous-trajectory check fails, or the continuous trajectory cannot
-  be integrated.
+  be integrated,
+* the integration error :math:`\eta` of the objective exceeds
+  :data:`MAX_NOISE` :math:`\hat s^2`: a change of the estimate by
+  :math:`\sqrt{2\eta/\hat s^2}` standard deviations is then hidden in it, so the
+  integrator's tolerance, not the data, limits the estimate.
 
 The warnings go to the console and into the result files; they do not change
 the exit status unless ``--strict`` is given.
@@ -48,6 +52,7 @@ from dataclasses import dataclass
 
 MIN_Q = 1e-3
 VARIANCE_FACTOR_RANGE = (0.1, 10.0)
+MAX_NOISE = 0.1      # η / ŝ²: the estimate is then uncertain to ~0.45 standard deviations
 
 
 @dataclass(frozen=True)
@@ -85,8 +90,10 @@ class ContinuityCheck:
 
 
 def fit_warnings(unknowns, variance_factor: float | None, goodness_of_fit: float | None,
-                 null_directions, continuity: ContinuityCheck | None) -> tuple[str, ...]:
-    """The warnings of a fit (module doc), in a fixed order."""
+                 null_directions, continuity: ContinuityCheck | None,
+                 noise: float | None = None) -> tuple[str, ...]:
+    """The warnings of a fit (module doc), in a fixed order; ``noise`` is
+    η / ŝ² (None when it was not estimated)."""
     out = []
     if goodness_of_fit is not None and goodness_of_fit < MIN_Q:
         out.append(f"goodness of fit Q = {goodness_of_fit:.3g} < {MIN_Q:g}: the residuals are "
@@ -110,4 +117,7 @@ def fit_warnings(unknowns, variance_factor: float | None, goodness_of_fit: float
         text = continuity.warning()
         if text:
             out.append(text)
+    if noise is not None and noise > MAX_NOISE:
+        out.append(f"the integration error of the objective hides changes of the estimate up "
+                   f"to {math.sqrt(2.0 * noise):.2g} standard deviations: tighten -t")
     return tuple(out)

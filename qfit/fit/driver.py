@@ -37,7 +37,7 @@ class FitOptions:
     rtol: float = 1e-8
     plot_samples: int = PLOT_SAMPLES_PER_INTERVAL
     #: the start nodes without a restart: "data" or "simulation" (qfit.fit.start);
-    #: data, because the robustness benchmark (benchmarks/robustness) says so
+    #: data, as the robustness benchmark measured (README, Robustness)
     start: str = "data"
 
     def as_dict(self) -> dict:
@@ -72,8 +72,18 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
               problem.q_scale)
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
                           levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol)
-    result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
-                   on_iteration=record, noise=shooting.objective_noise)
+    try:
+        result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
+                       on_iteration=record, noise=shooting.objective_noise)
+    except IntegrationError:
+        if restart is not None or options.start != "data":
+            raise
+        # nodes smoothed from noisy data may leave the region where the model is
+        # defined (a concentration below 0); the simulated start does not
+        history.clear()
+        s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation")
+        result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
+                       on_iteration=record, noise=shooting.objective_noise)
     labels = problem.labels
     stats = statistics_of(result, labels)
     keep = np.flatnonzero(stats.identifiable)
@@ -82,12 +92,13 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     trajectory = _trajectory(problem, solution, result.s, result.q, options.plot_samples)
     unknowns = _fitted_unknowns(problem, result.y, stats)
     warnings = fit_warnings(unknowns, stats.variance_factor, stats.goodness_of_fit,
-                            stats.null_names(), continuity)
+                            stats.null_names(), continuity, _noise_in_variances(result))
     return FitResult(
         project=problem.project.path.name, model=problem.project.model, version=__version__,
         status=result.status.name.lower(), message=result.status.message,
         converged=result.converged, iterations=result.iterations, objective=result.objective,
-        objective_continuous=continuity.continuous, warnings=warnings, chi2=stats.chi2, n_residuals=stats.n_residuals, n_estimated=stats.n_estimated,
+        objective_continuous=continuity.continuous, warnings=warnings, chi2=stats.chi2,
+        n_residuals=stats.n_residuals, n_estimated=stats.n_estimated,
         dof=stats.dof, variance_factor=stats.variance_factor,
         variance_factor_applied=stats.variance_factor_applied,
         goodness_of_fit=stats.goodness_of_fit, confidence_level=stats.confidence_level,
@@ -117,6 +128,16 @@ def _continuity(shooting: Shooting, result, tol: float):
     if abs(continuous - result.objective) > tol * variance and noise is None:
         noise = shooting.objective_noise(result.s, result.q, result.linearization)
     return ContinuityCheck.of(result.objective, continuous, tol, variance, noise), solution
+
+
+def _noise_in_variances(result) -> float | None:
+    """η / ŝ² at the solution: the integration error of the objective in units
+    of the variance factor (None without an estimate)."""
+    if result.noise_level is None:
+        return None
+    dof = max(result.linearization.residual_vector().size - result.y.size, 1)
+    variance = 2.0 * result.objective / dof
+    return result.noise_level / variance if variance > 0.0 else None
 
 
 def _fitted_unknowns(problem: Problem, y, stats) -> tuple[Unknown, ...]:

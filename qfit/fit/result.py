@@ -133,8 +133,13 @@ class FitResult:
                 return u
         raise KeyError(label)
 
-    def exit_status(self, strict: bool = False) -> int:
-        """0 converged, 3 not converged; 4 converged with warnings when ``strict``."""
-        if not self.converged:
-            return EXIT_NOT_CONVERGED
-        return EXIT_WARNINGS if strict and self.warnings else EXIT_OK
+    @property
+    def exit_status(self) -> int:
+        """0 converged, 3 not converged."""
+        return EXIT_OK if self.converged else EXIT_NOT_CONVERGED
+
+    def exit_status_for(self, strict: bool) -> int:
+        """As :attr:`exit_status`, and 4 for a converged fit with warnings when ``strict``."""
+        if strict and self.converged and self.warnings:
+            return EXIT_WARNINGS
+        return self.exit_status

@@ -174,8 +174,8 @@ class Shooting:
         change = precise - r
         if not np.isfinite(change).all():
             return 0.0
-        first_order = max(abs(float(r @ change)),
-                          float(np.linalg.norm(r) * np.linalg.norm(change)) / np.sqrt(max(r.size, 1)))
+        random_signs = float(np.linalg.norm(r) * np.linalg.norm(change)) / np.sqrt(max(r.size, 1))
+        first_order = max(abs(float(r @ change)), random_signs)
         return first_order + 0.5 * float(change @ change)
 
     # -- the continuous trajectory at the solution ------------------------------------
@@ -184,7 +184,7 @@ class Shooting:
         the fit's tolerances, as a solution whose every interval is that
         trajectory.  Raises IntegrationError."""
         sol = simulate_horizon(self.problem, s0, self.problem.params(q), rtol=self.rtol,
-                               atol=self.atol)
+                               atol=self.atol, max_steps=MAX_STEP_BUDGET * self.n_intervals)
         return _WholeHorizon(sol)
 
     def continuous_objective(self, solution, s, q) -> float:

@@ -136,8 +136,7 @@ WINDOW_SAMPLES = 10
 MIN_SAMPLES = 7
 
 
-def start_nodes(problem: Problem, q, rtol: float, atol: float,
-                start: str = "simulation") -> np.ndarray:
+def start_nodes(problem: Problem, q, rtol: float, atol: float, start: str) -> np.ndarray:
     """Nodes (m+1, nx) to start a fit from the initial guesses (module doc)."""
     if start == "simulation":
         return initial_nodes(problem, q, rtol, atol)

@@ -19,7 +19,7 @@ without the Levenberg term),
 :math:`|r^\top J\Delta| \ge \tfrac12\|J\Delta\|^2`, so :math:`\sigma \le`
 ``tol`` means the next step would move the estimate by less than
 :math:`\sqrt{2\,\text{tol}}` of its standard deviations (1.4e-3 at the
-default 1e-6).  Multiplying every sigma (or the data and the sigmas) by a
+default 1e-6).  Multiplying every sigma (the priors' included) by a
 constant multiplies :math:`r^\top J\Delta` and :math:`\hat s^2` by the same
 factor and leaves :math:`\Delta` unchanged: :math:`\sigma` is invariant.  It
 vanishes exactly at the KKT points of the bounded problem.
@@ -66,8 +66,8 @@ by chance, its size for residual errors of random sign.  A feasible iterate
 whose predicted decrease is at most :math:`\eta` has *converged to the
 integrator's accuracy* (status ``CONVERGED_AT_NOISE``).  The estimate costs
 one integration without sensitivities; it is made once, at the first iterate
-near the solution (:math:`\sigma \le 1`: the step is within about one
-standard deviation), whose neighbours share its integration error, and again
+near the solution (:math:`\sigma \le 10^{-2}`: the step is within about 0.14
+standard deviations), whose neighbours share its integration error, and again
 where a line search fails, where a decrease up to :math:`10\eta` counts as
 lost in the noise.
 """
@@ -85,8 +85,8 @@ from qfit.fit.status import FitStatus
 
 #: a Gauss-Newton step this small (relative to the unknowns) changes no digit that matters
 NEGLIGIBLE_STEP = 1e-10
-#: the noise estimate is made only where the step is within ~1 standard deviation
-NEAR_SOLUTION = 1.0
+#: the noise floor is recognised only where the step is within ~0.14 standard deviations
+NEAR_SOLUTION = 1e-2
 #: after a failed line search, a predicted decrease up to this many times the
 #: noise estimate counts as lost in the noise
 FAILED_SEARCH_NOISE = 10.0
