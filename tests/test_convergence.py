@@ -183,3 +183,60 @@ def test_a_trial_far_costlier_than_the_iterate_fails_fast(data_folder):
     with pytest.raises(IntegrationError,
                        match=f"more than max_steps = {shooting.step_budget} steps"):
         shooting.evaluate(s, stiff)
+
+
+ROOT_DECAY = '''\
+import numpy as np
+from qfit import Model
+
+
+class RootDecay(Model):
+    """c' = -k c^1.5: not defined (NaN) for c < 0."""
+    states = ("c",)
+    params = ("k",)
+    outputs = ("z_c",)
+
+    def rhs(self, t, x, p, u):
+        return [-p[0] * np.power(x[0], 1.5)]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
+'''
+
+ROOT_PROJECT = """\
+model = models/root.py:RootDecay
+timing: 1
+  0 40 20
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c - 0 1 2 inf 1 y
+params: 1
+  0 k - 0.01 {k} 10 inf 1 n
+outputs: 1
+  0 z_c - data/c.txt n 0.1 0.02 0 y
+geometry: 1
+  0 0 0 0 y 0 0 0 y
+"""
+
+
+def test_a_data_start_the_model_cannot_integrate_falls_back_to_the_simulation(tmp_path):
+    """Nodes smoothed from noisy data near 0 go negative, where c^1.5 is NaN:
+    the fit starts again from the simulated nodes and converges."""
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "root.py").write_text(ROOT_DECAY)
+    make_data(tmp_path, ROOT_PROJECT.format(k=1.0), noise=0.02, seed=4)
+    (tmp_path / "fit.qfp").write_text(ROOT_PROJECT.format(k=0.5))
+    from qfit import api
+    from qfit.errors import IntegrationError
+    from qfit.fit.shooting import Shooting
+    from qfit.fit.start import start_nodes
+
+    problem = api.load_problem(tmp_path / "fit.qfp")
+    nodes = start_nodes(problem, problem.q_init, 1e-8, 1e-8, "data")
+    assert nodes[:, 0].min() < 0.0          # the case: the data start leaves c >= 0
+    with pytest.raises(IntegrationError):
+        Shooting(problem).linearize(nodes, problem.q_init)
+    result = fit_project(tmp_path / "fit.qfp")
+    assert result.converged
+    assert result.unknown("k").value == pytest.approx(1.0, abs=3 * result.unknown("k").std)
