@@ -55,7 +55,9 @@ class StepSizeController:
         # np.minimum/np.maximum, not np.clip: the same result without its
         # Python wrapper, which costs more than the arithmetic on small batches
         fac = np.minimum(np.maximum(raw, self.factor_min, out=raw), self.factor_max, out=raw)
-        if accepted.all() if all_accepted is None else all_accepted:
+        if all_accepted is None:
+            all_accepted = bool(accepted.all())
+        if all_accepted:
             return fac
         return np.where(accepted, fac, np.minimum(fac, self.safety))
 

@@ -269,7 +269,8 @@ def stage_inputs(rhs, t, h):
     elementwise as a stage at a time would form it."""
     ts = _ALPHA_INNER * h
     ts += t
-    return ts, rhs.controls(ts.reshape(-1)).reshape(-1, 5, t.shape[0])
+    u = rhs.controls(ts.reshape(-1))
+    return ts, u.reshape(u.shape[0], 5, t.shape[0])
 
 
 def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
