@@ -287,12 +287,15 @@ def rk_step(rhs, cols, t, h, x, k1, D, KD1, sign, perturbation=None):
     A = np.empty((_N_ACC, nx, n))
     T = np.empty((_N_ACC, nx, n))
     ts, us = stage_inputs(rhs, t, h)
+    p = rhs.select(cols)[0]
+    model = rhs.model
     _accumulate(_PLAN, A, T, 0, k1)
     for i in range(1, 6):
         xi = A[i - 1]
         xi *= h
         xi += x
-        ki, _ = rhs(cols, ts[i - 1], xi, None, sign, u=us[:, i - 1])
+        rhs.n_calls += 1       # the nominal call of BatchRHS, without its wrapper
+        ki = model.eval_rhs(ts[i - 1], xi, p, us[:, i - 1], sign)
         _accumulate(_PLAN, A, T, i, ki)
     out = A[5:8]
     out *= h
