@@ -99,7 +99,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
            "benchmarks/peers/twomass.qfp)", project=PEERS / "twomass.qfp",
            truth=PEERS / "twomass_truth.qfp", model_key="twomass",
            make_data=lambda env: twomass_data(), data_ready=outputs_exist(PEERS / "twomass.qfp"),
-           uniform={}),
+           uniform={"delay(z_v2)": (-0.05, 0.05)}),
     _synthetic("deadzone", "oscillator with a play (DeadZoneOscillator, 2 switches); "
                "1501 samples, 1 % noise", "deadzone", 0.01, 15,
                uniform={"v": (-0.5, 0.5)}),

@@ -87,7 +87,8 @@ def summarise(verdicts) -> dict:
                 wall=statistics.median(walls) if walls else None,
                 total_wall=sum(v["wall"] or 0.0 for v in verdicts),
                 exits=Counter(str(v["exit"]) for v in verdicts),
-                statuses=Counter(str(v["status"]) for v in verdicts))
+                statuses=Counter("timeout" if v["timeout"] else str(v["status"])
+                                 for v in verdicts))
 
 
 def _fmt(x, spec):
