@@ -240,3 +240,21 @@ def test_a_data_start_the_model_cannot_integrate_falls_back_to_the_simulation(tm
     result = fit_project(tmp_path / "fit.qfp")
     assert result.converged
     assert result.unknown("k").value == pytest.approx(1.0, abs=3 * result.unknown("k").std)
+
+
+def test_the_start_delay_does_not_choose_the_residual_samples(data_folder):
+    """With nstop > 0 the samples are chosen with the centre of a free delay's
+    range, so fits from other start delays minimise the same objective."""
+    from qfit import api
+
+    taus = []
+    for delay in (-0.05, 0.0, 0.07):
+        problem = api.load_problem(fit_with(data_folder, f"nstop{delay:g}", nstop=7,
+                                            delay=delay))
+        taus.append([rs.tau for rs in problem.fitted_sets])
+        assert len(taus[-1][0]) > 7 * 10 - 5
+    for other in taus[1:]:
+        np.testing.assert_array_equal(other[0], taus[0][0])
+    fixed = api.load_problem(fit_with(data_folder, "fixed_delay", nstop=7, delay=0.05,
+                                      fix_delay="y"))
+    assert not np.array_equal(fixed.fitted_sets[0].tau, taus[0][0])   # a fixed delay shifts them

@@ -33,8 +33,11 @@ samples at shifted times makes it ripple with the sample period).
 
 * ``nstop = 0``: one residual at every measurement sample;
   ``nstop = n > 0``: per shooting interval the samples nearest to ``n``
-  equidistant times :math:`t_k + l (t_{k+1}-t_k)/n`, :math:`l=0..n-1`
-  (duplicates dropped, so coarse data can give fewer).
+  equidistant times :math:`t_k + l (t_{k+1}-t_k)/n - \bar d`, :math:`l=0..n-1`
+  (duplicates dropped, so coarse data can give fewer), with :math:`\bar d`
+  the centre of the delay's range if it is free and bounded, else its
+  start value.  So the residual set is the project's, not the start's: fits
+  from other start values minimise the same objective.
 * Horizon rule: a sample is used only if :math:`\tau_j + d` lies in
   :math:`[t_0, t_m]` for *every* allowed delay (``[min_d, max_d]`` if the
   delay is free, its value if fixed).  The residual set then never changes
@@ -229,7 +232,7 @@ def _correlate_zero_padded(values: np.ndarray, kernel: np.ndarray) -> np.ndarray
     return np.convolve(values, kernel[::-1])[centre:centre + values.size]
 
 
-def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_init) -> np.ndarray:
+def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_centre) -> np.ndarray:
     """Indices of the measurement samples that carry residuals."""
     n = series.n_samples
     dt = series.sample_time
@@ -238,7 +241,7 @@ def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_init) -> n
     else:
         h = np.diff(nodes)
         grid = (nodes[:-1, None] + h[:, None] * (np.arange(nstop) / nstop)[None, :]).ravel()
-        index = np.unique(np.clip(np.rint((grid - delay_init) / dt).astype(np.int64), 0, n - 1))
+        index = np.unique(np.clip(np.rint((grid - delay_centre) / dt).astype(np.int64), 0, n - 1))
     tau = index * dt
     eps = 1e-9 * max(nodes[-1] - nodes[0], 1.0)
     keep = (tau + delay_lo >= nodes[0] - eps) & (tau + delay_hi <= nodes[-1] + eps)
@@ -252,8 +255,9 @@ def residual_samples(project, output: int, series) -> np.ndarray:
     geo = project.geometry[output]
     lo, hi = ((geo.delay_min, geo.delay_max) if not geo.delay_fix
               else (geo.delay_init, geo.delay_init))
+    centre = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else geo.delay_init
     return _selected_samples(series, project.shooting_grid(), project.objective.nstop, lo, hi,
-                             geo.delay_init)
+                             centre)
 
 
 def _delay_scale(geo) -> float:
