@@ -61,41 +61,45 @@ def tree_hash(*folders: Path) -> str:
     return sha(*(f"{p.relative_to(ROOT)}\0".encode() + p.read_bytes() for p in sorted(files)))
 
 
-def scipy_side_hash(fr) -> str:
-    """scipy's inputs besides the start and the data: the family's spec as
-    spec.py builds it from the project (the residual samples, weights, bounds
-    and scales qfit's parser gives the peers), and the code that runs."""
+def spec_fingerprint(spec: dict) -> str:
+    """The spec as an input of a run, apart from the start values (the start
+    project's text carries those), the project's file name and where the
+    checkout lies (so results cached in one worktree stay valid in another)."""
+    def strip(entry):
+        return {k: v for k, v in entry.items() if k != "init"}
+
+    keep = dict(spec, states=[strip(s) for s in spec["states"]],
+                params=[strip(p) for p in spec["params"]],
+                outputs=[dict(o, delay=strip(o["delay"]), offset=strip(o["offset"]))
+                         for o in spec["outputs"]])
+    for key in ("problem", "model_source", "model_base", "tol"):
+        keep.pop(key, None)
+    return json.dumps(keep, sort_keys=True).replace(str(ROOT), "<root>")
+
+
+def scipy_code_hash(fr) -> str:
     import scipy_models
 
-    return sha(fr.spec_text, scipy_models.code_hash(fr.family.model_key),
-               files_hash([HERE / "scipy_peer.py"]))
+    return sha(scipy_models.code_hash(fr.family.model_key), files_hash([HERE / "scipy_peer.py"]))
 
 
 def reference_hash(fr) -> str:
     import reference
     import scipy_models
 
-    return sha(files_hash([HERE / "reference.py"]), reference.REFERENCE_TOL, fr.spec_text,
-               scipy_models.code_hash(fr.family.model_key))
+    return sha(files_hash([HERE / "reference.py"]), reference.REFERENCE_TOL,
+               spec_fingerprint(fr.spec), scipy_models.code_hash(fr.family.model_key))
 
 
 # -- one family ----------------------------------------------------------------------
 class FamilyRun:
-    """A family's starts, data and reference spec, ready to run the tools."""
+    """A family's data, starts and specs, ready to run the tools."""
 
     def __init__(self, family, n_starts: int, environment, remake: bool):
         from qfit.project import load_project
 
         self.family = family
-        if remake or not family.data_ready():
-            if family.make_data is None:
-                raise SystemExit(f"{family.name}: no data and no way to make them")
-            print(f"[{family.name}] making data ...", flush=True)
-            family.make_data(environment)
-        check, _ = tools.timed(qfit_command() + ["check", str(family.project)], 600, environment)
-        if check is None or check.returncode != 0:
-            raise SystemExit(f"[{family.name}] qfit check failed:\n"
-                             f"{check.stdout if check else ''}{check.stderr if check else ''}")
+        prepare_data(family, environment, remake)
         self.project = load_project(family.project)
         truth = starts.truth_values(load_project(family.truth, check_files=False))
         rows = (*self.project.controls, *self.project.outputs)
@@ -104,22 +108,37 @@ class FamilyRun:
         self.starts = {f"s{i:02d}": starts.draw_start(family, self.project, truth, i)
                        for i in range(n_starts)}
         self.starts["truth"] = starts.truth_start(self.project, truth)
-        self.start_files, self.hashed = {}, {}
+        self.start_files, self.hashed, self.start_specs = {}, {}, {}
         for label, values in self.starts.items():
             path = DATA / "starts" / family.name / f"{label}.qfp"
             self.hashed[label] = starts.write_start(self.project, values, path)
             self.start_files[label] = path
+            self.start_specs[label] = tools.scipy_spec(path, family)
+        self.spec = tools.scipy_spec(family.project, family)
+        self.write_reference_spec()
+        self.scipy_code_hash = scipy_code_hash(self)
+        self.reference_hash = reference_hash(self)
+
+    def write_reference_spec(self):
         from reference import REFERENCE_TOL
 
-        spec = tools.scipy_spec(family.project, family)
-        # the checkout's location is no input: results cached in one worktree
-        # stay valid in another
-        self.spec_text = json.dumps(spec, sort_keys=True).replace(str(ROOT), "<root>")
-        self.reference_spec = DATA / "specs" / f"{family.name}.json"
+        self.reference_spec = DATA / "specs" / f"{self.family.name}.json"
         self.reference_spec.parent.mkdir(parents=True, exist_ok=True)
-        self.reference_spec.write_text(json.dumps(dict(spec, tol=REFERENCE_TOL)))
-        self.scipy_hash = scipy_side_hash(self)
-        self.reference_hash = reference_hash(self)
+        self.reference_spec.write_text(json.dumps(dict(self.spec, tol=REFERENCE_TOL)))
+
+
+def prepare_data(family, environment, remake: bool):
+    """Make the family's data if missing (or asked to), then ``qfit check``
+    the project, which also builds qfit's data cache before any run is timed."""
+    if remake or not family.data_ready():
+        if family.make_data is None:
+            raise SystemExit(f"{family.name}: no data and no way to make them")
+        print(f"[{family.name}] making data ...", flush=True)
+        family.make_data(environment)
+    check, _ = tools.timed(qfit_command() + ["check", str(family.project)], 600, environment)
+    if check is None or check.returncode != 0:
+        raise SystemExit(f"[{family.name}] qfit check failed:\n"
+                         f"{check.stdout if check else ''}{check.stderr if check else ''}")
 
 
 def model_source_hash(project) -> str:
@@ -149,10 +168,17 @@ class Runner:
                 return float(limits[key])
         return self.args.timeout
 
+    def inputs(self, fr: FamilyRun, tool: str, start: str) -> dict[str, str]:
+        """Digests of everything a run depends on (the README's list)."""
+        common = dict(start=sha(fr.hashed[start]), data=fr.data_hash, model=fr.model_hash)
+        if tool == "qfit":
+            return dict(common, qfit=self.qfit_hash)
+        return dict(common, spec=sha(spec_fingerprint(fr.start_specs[start])),
+                    code=fr.scipy_code_hash)
+
     def key(self, fr: FamilyRun, tool: str, start: str) -> str:
-        side = self.qfit_hash if tool == "qfit" else fr.scipy_hash
-        return sha(fr.family.name, tool, start, fr.hashed[start], fr.data_hash, fr.model_hash,
-                   side)
+        inputs = self.inputs(fr, tool, start)
+        return sha(fr.family.name, tool, start, *(f"{k}={v}" for k, v in sorted(inputs.items())))
 
     def cache_path(self, fr: FamilyRun, tool: str, start: str) -> Path:
         return RESULTS / fr.family.name / tool / f"{start}-{self.key(fr, tool, start)[:16]}.json"
@@ -163,7 +189,8 @@ class Runner:
             return None
         rec = json.loads(path.read_text())
         run = rec["run"]
-        if run.get("timeout") and run.get("timeout_limit", 0) < self.timeout(fr.family.name, tool):
+        if (tool in self.args.tools and run.get("timeout")
+                and run.get("timeout_limit", 0) < self.timeout(fr.family.name, tool)):
             return None                 # killed earlier than we would now: run again
         return rec
 
@@ -173,9 +200,10 @@ class Runner:
         if tool == "qfit":
             run = tools.run_qfit(path, self.qfit_args, limit, self.env)
         else:
-            run = tools.run_scipy(tools.scipy_spec(path, fr.family), limit, self.env)
+            run = tools.run_scipy(fr.start_specs[start], limit, self.env)
         rec = dict(family=fr.family.name, tool=tool, tool_label=self.label(tool), start=start,
-                   key=self.key(fr, tool, start), start_values=fr.starts[start], run=run)
+                   key=self.key(fr, tool, start), inputs=self.inputs(fr, tool, start),
+                   start_values=fr.starts[start], run=run)
         self.ensure_reference(fr, rec)
         return rec
 

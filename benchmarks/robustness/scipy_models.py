@@ -109,26 +109,41 @@ def simulator(spec, controls):
     return _SMOOTH_SIMULATOR(spec, controls)
 
 
+def _definitions(path: Path, names) -> str:
+    """The source text of the named top-level functions and classes of
+    ``path`` as the file is now (parsed afresh, so a file edited while a run
+    is under way is hashed as the next subprocess will execute it)."""
+    import ast
+
+    text = path.read_text()
+    found = {node.name: ast.get_source_segment(text, node) for node in ast.parse(text).body
+             if isinstance(node, (ast.FunctionDef, ast.ClassDef))}
+    missing = [n for n in names if n not in found]
+    if missing:
+        raise SystemExit(f"{path.name} has no {', '.join(missing)}")
+    return "\0".join(f"{n}\0{found[n]}" for n in names)
+
+
 def code_hash(key: str) -> str:
     """A digest of the code a scipy run (and a reference evaluation) of model
     ``key`` executes: peer_scipy's driver and simulators, the model's
     functions and this module's glue -- not whole files, so that adding a
     model to peer_scipy.py does not invalidate the cached runs of the others."""
     import hashlib
-    import inspect
 
     import scipy
 
-    parts = [peer_scipy.main, peer_scipy.Controls, _SMOOTH_SIMULATOR,
-             peer_scipy.SwitchedSimulator, simulator, install]
+    peer = ["main", "Controls", "SmoothSimulator", "SwitchedSimulator"]
+    glue = ["simulator", "install"]
     if key in peer_scipy.SMOOTH:
-        parts += list(peer_scipy.SMOOTH[key])
+        peer += [f.__name__ for f in peer_scipy.SMOOTH[key]]
     elif key in SCALAR_MODELS:
-        parts += list(SCALAR_MODELS[key])
+        glue += [f.__name__ for f in SCALAR_MODELS[key]]
     elif key != "powertrain":
-        parts += [load_qfit_model, batch_of_one, QfitSwitchedSimulator]
-    text = "\0".join(inspect.getsource(p) for p in parts)
-    text += f"\0scipy {scipy.__version__} numpy {np.__version__}"
+        glue += ["load_qfit_model", "batch_of_one", "QfitSwitchedSimulator"]
+    text = (_definitions(Path(peer_scipy.__file__), peer) + "\0"
+            + _definitions(Path(__file__), glue)
+            + f"\0scipy {scipy.__version__} numpy {np.__version__}")
     return hashlib.sha256(text.encode()).hexdigest()
 
 
