@@ -301,8 +301,10 @@ def header(args) -> str:
     except (OSError, StopIteration):
         pass
     cmd = " ".join(shlex.quote(a) for a in sys.argv)
+    tree = tree_hash(ROOT / "qfit", ROOT / "grammar")[:12]
     return (f"Command: `python {cmd}`\n\nqfit {qfit.__version__} at git {head}"
-            f"{' (qfit/ modified)' if dirty else ''}; {platform.node()}: {cpu}, "
+            f"{' (qfit/ modified)' if dirty else ''}, source digest {tree}; "
+            f"{platform.node()}: {cpu}, "
             f"{os.cpu_count()} CPUs; {time.strftime('%Y-%m-%d %H:%M')}")
 
 
