@@ -72,18 +72,19 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
               problem.q_scale)
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
                           levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol)
+    def run(s_start):
+        return solve(shooting.evaluate, shooting.linearize, s_start, q_init, box, search,
+                     on_iteration=record, noise=shooting.objective_noise)
+
     try:
-        result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
-                       on_iteration=record, noise=shooting.objective_noise)
+        result = run(s_init)
     except IntegrationError:
         if restart is not None or options.start != "data":
             raise
         # nodes smoothed from noisy data may leave the region where the model is
         # defined (a concentration below 0); the simulated start does not
         history.clear()
-        s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation")
-        result = solve(shooting.evaluate, shooting.linearize, s_init, q_init, box, search,
-                       on_iteration=record, noise=shooting.objective_noise)
+        result = run(start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation"))
     labels = problem.labels
     stats = statistics_of(result, labels)
     keep = np.flatnonzero(stats.identifiable)
@@ -116,8 +117,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
 def _continuity(shooting: Shooting, result, tol: float):
     """The continuous-trajectory check at the solution and the solution the
     .plot is drawn from (the continuous one unless it cannot be integrated)."""
-    variance = 2.0 * result.objective / max(result.linearization.residual_vector().size
-                                            - result.y.size, 1)
+    variance = _variance(result)
     try:
         solution = shooting.continuous_solution(result.s[0], result.q)
     except IntegrationError as exc:
@@ -133,11 +133,16 @@ def _continuity(shooting: Shooting, result, tol: float):
 def _noise_in_variances(result) -> float | None:
     """η / ŝ² at the solution: the integration error of the objective in units
     of the variance factor (None without an estimate)."""
-    if result.noise_level is None:
+    variance = _variance(result)
+    if result.noise_level is None or variance <= 0.0:
         return None
+    return result.noise_level / variance
+
+
+def _variance(result) -> float:
+    """ŝ² = ‖r‖² / (n_r − n_y), the variance factor the termination measures with."""
     dof = max(result.linearization.residual_vector().size - result.y.size, 1)
-    variance = 2.0 * result.objective / dof
-    return result.noise_level / variance if variance > 0.0 else None
+    return 2.0 * result.objective / dof
 
 
 def _fitted_unknowns(problem: Problem, y, stats) -> tuple[Unknown, ...]:
