@@ -230,5 +230,6 @@ def _result_from_summary(data: dict, trajectory=None):
         **_attributes(data, TOP), unknowns=unknowns, covariance_names=names,
         covariance=matrix("covariance"), correlation=matrix("correlation"),
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),
-        warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs, trajectory=trajectory, history=(),
+        warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs,
+        trajectory=trajectory, history=(),
         options=dict(data.get("options") or {}))

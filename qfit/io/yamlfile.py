@@ -4,8 +4,9 @@ The documents hold dicts, lists (:class:`qfit.io.numbers.Matrix` too), str,
 bool, int, float and None.  Mappings are written in block style, except a
 mapping that is a list item, which is one flow line (``- {kind: real, ...}``);
 a list is one flow line (``[a, b]``) unless an item is a list or a mapping,
-or it is a :class:`Lines` (sentences such as warnings), then a block of items.  Keys keep their order, nothing is folded however long
-the line, unicode is written as is, no anchors.  Floats are PyYAML's
+or it is a :class:`Lines` (sentences such as warnings), then a block of
+items.  Keys keep their order, nothing is folded however long the line,
+unicode is written as is, no anchors.  Floats are PyYAML's
 ``SafeRepresenter`` text, the shortest that reads back to the same double
 (``repr``; ``1.0e-08`` with the ``.0`` the YAML 1.1 float needs; ``.inf``,
 ``-.inf``, ``.nan``), or ``float_format % x`` for finite ``x`` when given.
