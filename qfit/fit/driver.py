@@ -117,7 +117,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
 def _continuity(shooting: Shooting, result, tol: float):
     """The continuous-trajectory check at the solution and the solution the
     .plot is drawn from (the continuous one unless it cannot be integrated)."""
-    variance = _variance(result)
+    variance = result.variance
     try:
         solution = shooting.continuous_solution(result.s[0], result.q)
     except IntegrationError as exc:
@@ -133,16 +133,9 @@ def _continuity(shooting: Shooting, result, tol: float):
 def _noise_in_variances(result) -> float | None:
     """η / ŝ² at the solution: the integration error of the objective in units
     of the variance factor (None without an estimate)."""
-    variance = _variance(result)
-    if result.noise_level is None or variance <= 0.0:
+    if result.noise_level is None or result.variance <= 0.0:
         return None
-    return result.noise_level / variance
-
-
-def _variance(result) -> float:
-    """ŝ² = ‖r‖² / (n_r − n_y), the variance factor the termination measures with."""
-    dof = max(result.linearization.residual_vector().size - result.y.size, 1)
-    return 2.0 * result.objective / dof
+    return result.noise_level / result.variance
 
 
 def _fitted_unknowns(problem: Problem, y, stats) -> tuple[Unknown, ...]:

@@ -179,6 +179,7 @@ class SolveResult:
     relaxed_steps: int = 0          # full steps accepted on probation (watchdog)
     watchdog_returns: int = 0       # of those, undone by returning to the watched point
     noise_level: float | None = None
+    variance: float = 0.0           # ŝ² of the termination measure at the returned point
 
     @property
     def y(self) -> np.ndarray:
@@ -261,7 +262,7 @@ def solve(evaluate: Callable[[np.ndarray, np.ndarray], ShootingEvaluation],
         active_side=active_side, kkt_history=np.asarray(history),
         integration_failures=integration_failures, s0_free=descent.s0_free.copy(),
         relaxed_steps=search.relaxed_steps, watchdog_returns=search.watchdog_returns,
-        noise_level=termination.noise_level)
+        noise_level=termination.noise_level, variance=here.measure.variance)
 
 
 def _bounds_held(here: Iterate, descent: GaussNewtonDescent) -> np.ndarray:
