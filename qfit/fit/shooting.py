@@ -189,11 +189,8 @@ class Shooting:
 
     def continuous_objective(self, solution, s, q) -> float:
         """½‖r‖² (priors included) of the residuals along ``solution``."""
-        rows = self.rows
-        t, _ = rows.times(self.problem, q)
-        order = np.arange(len(t))
-        r = (rows.factor * rows.raw(self.problem, solution.outputs(t, np.zeros(len(t), np.int64)),
-                                    q, order)) if len(t) else t
+        t, k = self.residual_times(q)
+        r = self._residual(solution.outputs(t, k), q, np.arange(len(t))) if len(t) else t
         prior = self._prior(s, q)
         return 0.5 * float(r @ r + prior @ prior)
 
