@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from qfit.errors import ModelError
+from qfit.errors import DataError, ModelError
 from qfit.project.transform import suggest
 from qfit.project.types import Project
 
@@ -84,34 +84,96 @@ def bind(project: Project, *, force: bool = False,
     """Load model and data.  ``progress(label)`` may return a callback for
     long cache builds.  With ``outputs_required=False`` (simulate, which may
     be about to create them) a missing output data file gives ``None``."""
-    from qfit.data import load_series
+    model = load_model_for(project)
+    signals = [("control", row) for row in project.controls]
+    signals += [("output", row) for row in project.outputs]
+    loaded = _load_signals(project, signals, force, progress, outputs_required)
+    for (block, row), series in zip(signals, loaded):
+        if series is not None:
+            _check_times(project, block, row, series)
+    n = len(project.controls)
+    return BoundProject(project, model, tuple(loaded[:n]), tuple(loaded[n:]))
+
+
+def _load_signals(project: Project, signals, force: bool, progress,
+                  outputs_required: bool) -> list:
+    """The Series of every (block, row), gains applied; the channels of one
+    multi-channel file are read together."""
+    from qfit.data.channels import ChannelRequest, load_channels
     from qfit.filekind import data_file_problem, not_a_file
 
-    model = load_model_for(project)
-    horizon = project.horizon
-    loaded = {}
-    for block, rows in (("control", project.controls), ("output", project.outputs)):
-        series = []
-        for row in rows:
-            path = project.resolve(row.file)
-            if block == "output" and not outputs_required and not_a_file(path) == "not found":
-                series.append(None)
-                continue
-            problem = data_file_problem(block, row.name, path)
-            if problem:
-                raise project.error(row, "file", problem)
-            callback = progress(row.file) if progress else None
-            data = load_series(path, row.sample_time, row.smooth, force=force,
-                               progress=callback)
-            if not math.isfinite(data.t_end):   # every later time would overflow
-                raise project.error(row, "sampletime", f"{block} '{row.name}': "
-                                    f"{data.n_samples} samples at {row.sample_time:g} s end "
-                                    f"beyond the largest number; the sample time is too large")
-            if data.t_end < horizon - END_TOLERANCE_SAMPLES * row.sample_time - 1e-12:
-                raise project.error(row, "file", f"{block} '{row.name}': {path} has "
-                                    f"{data.n_samples} samples at {row.sample_time:g} s, "
-                                    f"covering 0 .. {data.t_end:g} s, shorter than the horizon "
-                                    f"{horizon:g} s of the timing block")
-            series.append(data)
-        loaded[block] = tuple(series)
-    return BoundProject(project, model, loaded["control"], loaded["output"])
+    loaded: list = [None] * len(signals)
+    by_file: dict = {}
+    for i, (block, row) in enumerate(signals):
+        path = project.resolve(row.data_file)
+        if block == "output" and not outputs_required and not_a_file(path) == "not found":
+            continue
+        problem = data_file_problem(block, row.name, path)
+        if problem:
+            raise project.error(row, "file", problem)
+        if row.channel is not None:
+            by_file.setdefault(path, []).append(i)
+            continue
+        callback = progress(row.file) if progress else None
+        loaded[i] = _load_plain(path, row, force, callback)
+    for path, members in by_file.items():
+        rows = [signals[i][1] for i in members]
+        callback = progress(rows[0].data_file) if progress else None
+        requests = [ChannelRequest(row.channel, row.sample_time, row.smooth) for row in rows]
+        series = load_channels(path, requests, force=force, progress=callback)
+        for i, one in zip(members, series):
+            loaded[i] = one
+    return [None if series is None else series.scaled(row.gain)
+            for series, (_, row) in zip(loaded, signals)]
+
+
+def _load_plain(path, row, force: bool, callback):
+    """A one-value-per-line file; one with the suffix of a table gets a hint
+    when it does not parse as one."""
+    from qfit.data import load_series
+    from qfit.project.types import MULTI_CHANNEL_SUFFIXES
+
+    try:
+        return load_series(path, row.sample_time, row.smooth, force=force, progress=callback)
+    except DataError as exc:
+        if path.suffix.lower() not in MULTI_CHANNEL_SUFFIXES:
+            raise
+        raise DataError(exc.path, f"{exc.detail}; to read one channel of a table, name it "
+                        f"after the file: {row.file}:CHANNEL", exc.line) from None
+
+
+def _check_times(project: Project, block: str, row, series) -> None:
+    """The sampletime column against the file's times, and the horizon
+    [t0, t0 + t_end] against the samples."""
+    what = f"{block} '{row.name}'"
+    if series.channel is not None:
+        if series.timed and row.sample_time != 0:
+            raise project.error(row, "sampletime", f"{what}: {row.file} has its own sample "
+                                f"times, so its sampletime must be 0 (the column places the "
+                                f"samples of files without times), found {row.sample_time:g}")
+        if not series.timed and row.sample_time == 0:
+            raise project.error(row, "sampletime", f"{what}: {row.file} gives no sample times "
+                                "(no time variable t or time of the same length); give the "
+                                "time between its samples in the sampletime column")
+    if not series.n_samples:
+        raise project.error(row, "file", f"{what}: {row.file} has no samples")
+    if not math.isfinite(series.t_end):   # every later time would overflow
+        raise project.error(row, "sampletime", f"{what}: {series.n_samples} samples at "
+                            f"{row.sample_time:g} s end beyond the largest number; the sample "
+                            "time is too large")
+    slack = END_TOLERANCE_SAMPLES * series.spacing + 1e-12 * max(1.0, abs(project.end))
+    if series.t_start > project.start + slack or series.t_end < project.end - slack:
+        if series.timed:
+            have = f"{series.n_samples} samples covering {series.t_start:g} .. {series.t_end:g} s"
+        else:
+            have = (f"{series.n_samples} samples at {row.sample_time:g} s, covering "
+                    f"0 .. {series.t_end:g} s")
+        short = "shorter than" if series.t_end - series.t_start < project.horizon else "outside"
+        raise project.error(row, "file", f"{what}: {series.path} has {have}, {short} the "
+                            f"horizon {_horizon(project)} of the timing block")
+
+
+def _horizon(project: Project) -> str:
+    if project.t0 == 0:
+        return f"{project.horizon:g} s"
+    return f"{project.start:g} .. {project.end:g} s (t0 = {project.t0:g})"

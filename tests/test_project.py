@@ -181,7 +181,7 @@ def test_error_unknown_block_suggests():
 def test_error_unknown_key_suggests():
     err = error_of(MINIMAL.replace("model = Decay", "modle = Decay"))
     assert where(err) == (1, 1)
-    assert err.detail == "unknown key 'modle'; did you mean 'model'? (keys: model, residual_grid)"
+    assert err.detail == "unknown key 'modle'; did you mean 'model'? (keys: model, residual_grid, t0)"
 
 
 def test_error_missing_model_key():
@@ -299,7 +299,7 @@ def test_error_geometry_for_missing_output():
     ("0 k 1/s 0 0.5 10 inf 1", "0 k 1/s 0 0.5 10 inf -1", "sca",
      "scale of parameter 'k' must be a finite number > 0, found -1"),
     ("c.txt n 0.1", "c.txt n 0", "sampletime",
-     "sample time of output 'z_c' must be a finite number > 0, found 0"),
+     "sample time of output 'z_c' must be a finite number > 0 (0 only for a channel of a file with a time column), found 0"),
     ("0.1 0.01 0 y", "0.1 0.01 -1 y", "f",
      "curvature factor f of output 'z_c' must be >= 0 (0: no weighting), found -1"),
     ("0 10 5", "0 10 0", "#shoot", "time slice 0 needs at least one shooting interval, found 0"),

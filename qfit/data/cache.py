@@ -181,20 +181,41 @@ class CacheKey:
     smooth: bool
     sigma: float | None = None
     truncate: float | None = None
+    #: the channel of a multi-channel file and the file's format (None: a
+    #: one-value-per-line file)
+    channel: str | None = None
+    source_format: str | None = None
 
     @property
     def variant(self) -> str:
-        return f"gauss{self.sigma:g}" if self.smooth else "raw"
+        processing = f"gauss{self.sigma:g}" if self.smooth else "raw"
+        if self.channel is None:
+            return processing
+        return f"{_channel_tag(self.channel)}.{processing}"
 
     def options(self) -> str:
         """The processing options as a canonical JSON string."""
-        return json.dumps({
+        options = {
             "format": FORMAT_VERSION,
             "digest": "sha256x4",
             "smooth": self.smooth,
             "sigma": self.sigma if self.smooth else None,
             "truncate": self.truncate if self.smooth else None,
-        }, sort_keys=True)
+        }
+        if self.channel is not None:
+            options.update(channel=self.channel, source_format=self.source_format)
+        return json.dumps(options, sort_keys=True)
+
+
+#: characters a channel name keeps in a cache file name
+_SAFE = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+def _channel_tag(channel: str) -> str:
+    """A file-name-safe, collision-free tag of a channel name: its safe
+    characters (at most 40) and 8 hex digits of its SHA-256."""
+    readable = "".join(c if c in _SAFE else "_" for c in channel[:40])
+    return f"{readable}-{hashlib.sha256(channel.encode('utf-8', 'surrogateescape')).hexdigest()[:8]}"
 
 
 def _path_tag(path: Path) -> str:
@@ -223,6 +244,20 @@ def cache_candidates(path, variant: str, env=None) -> list[Path]:
 
 class CorruptCache(Exception):
     """A cache file that exists but cannot be trusted."""
+
+
+@dataclass(frozen=True, eq=False)
+class CacheEntry:
+    """What a cache file holds: the values (and the sample times of a
+    channel that has them), the source's content digest, where the entry
+    lies and the source's file status when it was read."""
+
+    values: np.ndarray
+    times: np.ndarray | None
+    digest: str
+    target: Path
+    status: list | None
+    status_ns: int
 
 
 def _h5file(name, mode):
@@ -281,26 +316,35 @@ def _read_one(target: Path, options: str, size: int):
             if stored_options != options or stored_size != size:
                 log.debug("cache %s is stale", target)
                 return None
-            if dataset.ndim != 1 or dataset.dtype != np.float64:
-                raise CorruptCache(f"values have shape {dataset.shape} and "
-                                   f"type {dataset.dtype}")
             stored_status = (json.loads(_text(attrs["source_status"]))
                              if "source_status" in attrs else None)
             status_ns = int(attrs["source_status_ns"]) if "source_status_ns" in attrs else 0
-            offset = _raw_offset(dataset)
-            values = dataset[()] if offset is None else None
-            count = dataset.shape[0]
-        if values is None:
-            values = _read_raw(target, offset, count)
+            values = _dataset_values(target, dataset)
+            times = None
+            if "times" in fh:
+                times = _dataset_values(target, fh["times"])
+                if times.shape != values.shape:
+                    raise CorruptCache(f"times have shape {times.shape}, values {values.shape}")
+                checksum ^= int(attrs["times_crc32"]) << 32
     except CorruptCache:
         raise
     except FileNotFoundError:
         return None
     except Exception as exc:  # h5py raises OSError, KeyError, RuntimeError ...
         raise CorruptCache(f"{type(exc).__name__}: {exc}") from None
-    if _checksum(values) != checksum:
+    if _checksum(values) ^ (0 if times is None else _checksum(times) << 32) != checksum:
         raise CorruptCache("checksum mismatch in the stored values")
-    return values, digest, stored_status, status_ns
+    return CacheEntry(values, times, digest, target, stored_status, status_ns)
+
+
+def _dataset_values(target: Path, dataset) -> np.ndarray:
+    """A 1-D float64 dataset's values, by a plain file read where it can."""
+    if dataset.ndim != 1 or dataset.dtype != np.float64:
+        raise CorruptCache(f"{dataset.name} has shape {dataset.shape} and type {dataset.dtype}")
+    offset = _raw_offset(dataset)
+    if offset is None:
+        return dataset[()]
+    return _read_raw(target, offset, dataset.shape[0])
 
 
 def _raw_offset(dataset) -> int | None:
@@ -335,9 +379,8 @@ def _text(value) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
 
-def _entries(path, key: CacheKey, size: int, env):
-    """Usable ``(values, digest, target, status, status_ns)`` entries for
-    ``path`` (any digest)."""
+def _entries(path, key: CacheKey, size: int, env) -> list[CacheEntry]:
+    """Usable entries for ``path`` and the options of ``key`` (any digest)."""
     found = []
     for target in cache_candidates(path, key.variant, env):
         try:
@@ -349,7 +392,7 @@ def _entries(path, key: CacheKey, size: int, env):
             log.debug("cannot read cache %s: %s", target, exc)
             continue
         if entry is not None:
-            found.append((entry[0], entry[1], target, entry[2], entry[3]))
+            found.append(entry)
     return found
 
 
@@ -359,32 +402,32 @@ def read_cache(path, key: CacheKey, env=None) -> tuple[np.ndarray, Path] | None:
     A corrupt cache file is logged as a warning and skipped (the caller
     rebuilds and overwrites it).
     """
-    for values, digest, target, _, _ in _entries(path, key, key.size, env):
-        if digest == key.digest:
-            return values, target
+    for entry in _entries(path, key, key.size, env):
+        if entry.digest == key.digest:
+            return entry.values, entry.target
     return None
 
 
-def lookup(path, key: CacheKey, env=None):
+def lookup(path, key: CacheKey, env=None, digest=None):
     """Find the cache entry of ``path``.
 
     ``key`` gives the processing options (its digest and size are ignored).
-    Returns ``(values, target, full_key)`` on a hit, None on a miss.  An
-    entry whose recorded file status proves the file unchanged (see the
-    module docstring) is used without hashing; otherwise the file is hashed
-    in background threads while the candidate cache files are read and
-    checksummed.  OSError from reading ``path`` propagates.
+    Returns ``(entry, full_key)`` on a hit, None on a miss.  An entry whose
+    recorded file status proves the file unchanged (see the module
+    docstring) is used without hashing; otherwise the file is hashed (by
+    ``digest()``, which returns ``(digest, size)``, when given: several
+    channels of one file share one hash) and compared.  OSError from reading ``path`` propagates.
     """
     status, _ = file_status(path)
     size = status[0]
     entries = _entries(path, key, size, env)
-    for values, stored, target, stored_status, status_ns in entries:
-        if status_proves_unchanged(stored_status, status_ns, status):
-            return values, target, replace(key, digest=stored, size=size)
-    digest, size = digest_file(path)
-    for values, stored, target, _, _ in entries:
-        if stored == digest:
-            return values, target, replace(key, digest=digest, size=size)
+    for entry in entries:
+        if status_proves_unchanged(entry.status, entry.status_ns, status):
+            return entry, replace(key, digest=entry.digest, size=size)
+    found, size = digest() if digest is not None else digest_file(path)
+    for entry in entries:
+        if entry.digest == found:
+            return entry, replace(key, digest=found, size=size)
     return None
 
 
@@ -415,7 +458,7 @@ def _current_umask() -> int:
 _UMASK = _current_umask()
 
 
-def _write_one(target: Path, key: CacheKey, values: np.ndarray, source,
+def _write_one(target: Path, key: CacheKey, values: np.ndarray, times, source,
                status=None) -> None:
     pending = _make_temp(target.parent, target.name)
     tmp = pending.tmp
@@ -432,6 +475,9 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, source,
                 fh.attrs["source_status"] = json.dumps(status[0])
                 fh.attrs["source_status_ns"] = status[1]
             fh.create_dataset("values", data=np.asarray(values, dtype=np.float64))
+            if times is not None:
+                fh.attrs["times_crc32"] = _checksum(times)
+                fh.create_dataset("times", data=np.asarray(times, dtype=np.float64))
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; share like a normal file
         pending.commit()
     except BaseException:
@@ -440,9 +486,10 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, source,
 
 
 def write_cache(path, key: CacheKey, values: np.ndarray, env=None,
-                status=None) -> Path | None:
-    """Store ``values`` in the first writable candidate; return where, or None.
-    ``status`` is :func:`file_status` taken before the file was read.
+                status=None, times=None) -> Path | None:
+    """Store ``values`` (and a channel's sample ``times``) in the first
+    writable candidate; return where, or None.  ``status`` is
+    :func:`file_status` taken before the file was read.
 
     Never raises for I/O problems: if no location can be written a warning is
     logged and None returned.
@@ -450,7 +497,7 @@ def write_cache(path, key: CacheKey, values: np.ndarray, env=None,
     failures = []
     for target in cache_candidates(path, key.variant, env):
         try:
-            _write_one(target, key, values, path, status)
+            _write_one(target, key, values, times, path, status)
         except Exception as exc:  # OSError, or h5py errors while writing
             log.debug("cannot write cache %s: %s", target, exc)
             failures.append(f"{target.parent}: {exc}")

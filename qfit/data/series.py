@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -47,10 +47,15 @@ CACHE_MIN_BYTES = 256 * 1024
 
 @dataclass(frozen=True, eq=False)
 class Series:
-    """One measured output signal, sampled at ``t_i = i * sample_time``.
+    """One measured signal: its values and where they lie in time.
 
-    ``values`` is a read-only float64 array; NaN marks a missing sample.
-    ``from_cache`` tells whether the values came from the HDF5 cache.
+    A one-value-per-line file (and a channel whose file gives no times) is
+    sampled at ``t_i = i * sample_time``; a channel with a time column has
+    its own, possibly non-uniform, ``sample_times`` (strictly increasing,
+    ``sample_time`` is then 0).  ``values`` is a read-only float64 array;
+    NaN marks a missing sample.  ``from_cache`` tells whether the values
+    came from the HDF5 cache; ``channel`` is the channel's name in a
+    multi-channel file.
     """
 
     values: np.ndarray
@@ -58,29 +63,84 @@ class Series:
     path: Path
     smooth: bool = False
     from_cache: bool = False
+    sample_times: np.ndarray | None = None
+    channel: str | None = None
 
     @property
     def n_samples(self) -> int:
         return int(self.values.shape[0])
 
     @property
+    def timed(self) -> bool:
+        """Whether the file gives the sample times."""
+        return self.sample_times is not None
+
+    @property
+    def t_start(self) -> float:
+        """Time of the first sample."""
+        return float(self.sample_times[0]) if self.timed else 0.0
+
+    @property
     def t_end(self) -> float:
-        """Time of the last sample, ``(n_samples - 1) * sample_time``."""
+        """Time of the last sample, ``(n_samples - 1) * sample_time`` for a
+        file without times."""
+        if self.timed:
+            return float(self.sample_times[-1])
         return (self.n_samples - 1) * self.sample_time
+
+    @property
+    def spacing(self) -> float:
+        """The sample time, or the median sample interval of a timed channel."""
+        if not self.timed:
+            return self.sample_time
+        if self.n_samples < 2:
+            return 0.0
+        return float(np.median(np.diff(self.sample_times)))
 
     @property
     def missing(self) -> np.ndarray:
         """Boolean mask of the missing (NaN) samples."""
         return np.isnan(self.values)
 
+    @property
+    def name(self) -> str:
+        """The file and channel as the project names them, for messages."""
+        return f"{self.path}:{self.channel}" if self.channel is not None else str(self.path)
+
     def times(self) -> np.ndarray:
-        """Sample times ``i * sample_time`` (exact products, no accumulation)."""
+        """Sample times: ``i * sample_time`` (exact products, no
+        accumulation) or the file's own."""
+        if self.timed:
+            return self.sample_times
         return np.arange(self.n_samples, dtype=np.float64) * self.sample_time
 
+    def positions(self, tau) -> np.ndarray:
+        """Fractional sample index of each time ``tau``: ``tau / sample_time``
+        or, for a timed channel, ``i + (tau - t_i) / (t_{i+1} - t_i)`` for
+        t_i <= tau < t_{i+1} (extrapolated with the first and last interval
+        outside the samples)."""
+        tau = np.asarray(tau, dtype=float)
+        if not self.timed:
+            return tau / self.sample_time
+        times = self.sample_times
+        if times.size < 2:
+            return np.where(tau == times[0], 0.0, np.where(tau < times[0], -np.inf, np.inf))
+        lower = np.clip(np.searchsorted(times, tau, side="right") - 1, 0, times.size - 2)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return lower + (tau - times[lower]) / (times[lower + 1] - times[lower])
+
+    def scaled(self, gain: float) -> "Series":
+        """The series with every value multiplied by ``gain`` (itself for 1)."""
+        if gain == 1.0:
+            return self
+        return replace(self, values=_readonly(self.values * gain))
+
     def __repr__(self) -> str:
-        return (f"Series(path={str(self.path)!r}, n_samples={self.n_samples}, "
-                f"sample_time={self.sample_time!r}, smooth={self.smooth}, "
-                f"from_cache={self.from_cache})")
+        channel = f", channel={self.channel!r}" if self.channel is not None else ""
+        timing = (f"t={self.t_start!r}..{self.t_end!r}" if self.timed
+                  else f"sample_time={self.sample_time!r}")
+        return (f"Series(path={str(self.path)!r}{channel}, n_samples={self.n_samples}, "
+                f"{timing}, smooth={self.smooth}, from_cache={self.from_cache})")
 
 
 def _readonly(values: np.ndarray) -> np.ndarray:
@@ -138,9 +198,9 @@ def load_series(path, sample_time: float, smooth: bool = False, *,
         except OSError:
             hit = None  # read_bytes below reports the problem properly
         if hit is not None:
-            values, where, _ = hit
-            log.debug("loaded %s from cache %s", path, where)
-            return Series(_readonly(values), sample_time, path, smooth, True)
+            entry, _ = hit
+            log.debug("loaded %s from cache %s", path, entry.target)
+            return Series(_readonly(entry.values), sample_time, path, smooth, True)
 
     try:
         status = _cache.file_status(path)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from qfit.project import types as t
 
-INT, DOUBLE, BOOL, STRING = "int", "double", "bool", "string"
+INT, DOUBLE, BOOL, STRING, GAIN = "int", "double", "bool", "string", "gain"
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,12 @@ class BlockSpec:
     columns: tuple[Column, ...]
     required: bool
     what: str        # "time slice", "state", ... for messages
+    #: trailing columns a block may leave out: present in every row or in none
+    optional: tuple[Column, ...] = ()
+
+    @property
+    def all_columns(self) -> tuple[Column, ...]:
+        return self.columns + self.optional
 
 
 def _cols(*specs):
@@ -38,6 +44,8 @@ _UNKNOWN_COLUMNS = _cols(
     ("name", "name", STRING), ("unit", "unit", STRING), ("min", "min", DOUBLE),
     ("init", "init", DOUBLE), ("max", "max", DOUBLE), ("sigma", "sigma", DOUBLE),
     ("sca", "scale", DOUBLE), ("fix", "fix", BOOL))
+
+_GAIN = _cols(("gain", "gain", GAIN))
 
 _CONTROL_COLUMNS = _cols(
     ("name", "name", STRING), ("unit", "unit", STRING), ("file", "file", STRING),
@@ -53,13 +61,13 @@ BLOCKS: dict[str, BlockSpec] = {
             True, "objective"),
         BlockSpec("states", t.State, _UNKNOWN_COLUMNS, True, "state"),
         BlockSpec("params", t.Param, _UNKNOWN_COLUMNS, True, "parameter"),
-        BlockSpec("cntrls", t.Control, _CONTROL_COLUMNS, False, "control"),
-        BlockSpec("controls", t.Control, _CONTROL_COLUMNS, False, "control"),
+        BlockSpec("cntrls", t.Control, _CONTROL_COLUMNS, False, "control", _GAIN),
+        BlockSpec("controls", t.Control, _CONTROL_COLUMNS, False, "control", _GAIN),
         BlockSpec("outputs", t.Output, _cols(
             ("name", "name", STRING), ("unit", "unit", STRING), ("file", "file", STRING),
             ("smooth", "smooth", BOOL), ("sampletime", "sample_time", DOUBLE),
             ("sigma", "sigma", DOUBLE), ("f", "curvature", DOUBLE), ("use", "use", BOOL)),
-            True, "output"),
+            True, "output", _GAIN),
         BlockSpec("geometry", t.Geometry, _cols(
             ("min_d", "delay_min", DOUBLE), ("init_d", "delay_init", DOUBLE),
             ("max_d", "delay_max", DOUBLE), ("fix_d", "delay_fix", BOOL),
@@ -70,11 +78,12 @@ BLOCKS: dict[str, BlockSpec] = {
 }
 
 #: Keys of key/value pairs and whether they are required.
-KEYS = {"model": True, "residual_grid": False}
+KEYS = {"model": True, "residual_grid": False, "t0": False}
 
 KIND_DESCRIPTION = {
     INT: "an integer",
     DOUBLE: "a number (C syntax, e.g. 1.5, -2e-3, inf)",
     BOOL: "a yes/no switch (a word starting with y or n)",
     STRING: "a word without whitespace",
+    GAIN: f"a number or one of {', '.join(t.NAMED_GAINS)}",
 }

@@ -25,7 +25,8 @@ from pathlib import Path
 
 from qfit.errors import ProjectError, shown
 from qfit.project import types as t
-from qfit.project.columns import BLOCKS, BOOL, DOUBLE, INT, KEYS, KIND_DESCRIPTION, STRING, BlockSpec
+from qfit.project.columns import (BLOCKS, BOOL, DOUBLE, GAIN, INT, KEYS, KIND_DESCRIPTION,
+                                  STRING, BlockSpec)
 from qfit.project.parse import HeaderLine, KeyLine, RowLine, parse_lines
 
 # Every quantifier is followed by a character it cannot match, so a match
@@ -78,6 +79,10 @@ def convert(text: str, kind: str):
             return False
     elif kind == STRING:
         return text
+    elif kind == GAIN:
+        if text in t.NAMED_GAINS:
+            return t.NAMED_GAINS[text]
+        return convert(text, DOUBLE)
     raise ValueError(text)
 
 
@@ -96,6 +101,8 @@ class _Block:
     count: int | None
     objects: dict[int, t.Row] = field(default_factory=dict)
     lines: dict[int, int] = field(default_factory=dict)     # object number -> line
+    #: (whether the first row has the optional columns, its line)
+    optional: tuple[bool, int] | None = None
 
     @property
     def name(self) -> str:
@@ -141,6 +148,18 @@ class _Assembler:
             self.key(item)
         else:
             self.row(item)
+
+    def start_time(self, item: KeyLine) -> float:
+        """The value of the ``t0`` key: a finite number."""
+        token = item.value
+        try:
+            value = convert(token.text, DOUBLE)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value):
+            raise self.fail(token.span, f"t0 is the start of the horizon in the recording's "
+                            f"time (s) and must be a finite number, found {shown(token.text)}")
+        return value
 
     # -- one method per line kind -------------------------------------------
     def header(self, item: HeaderLine):
@@ -197,7 +216,7 @@ class _Assembler:
             # range check has caught the surplus row
             raise self.fail(item.fields[0].span, f"block '{block.name}:' declares "
                             f"{_objects(block.count)} but lists more")
-        block.objects[number] = self._object(block.spec, item, number)
+        block.objects[number] = self._object(block, item, number)
         block.lines[number] = item.line
 
     # -- object numbers ------------------------------------------------------
@@ -241,26 +260,51 @@ class _Assembler:
         raise self.fail(span, f"{what} '{other}:' has {n} outputs (numbered 0 to {n - 1})")
 
     # -- typed objects -----------------------------------------------------
-    def _object(self, spec: BlockSpec, row: RowLine, number: int) -> t.Row:
-        fields = row.fields
-        columns = spec.columns
-        names = " ".join(c.name for c in columns)
-        if len(fields) - 1 < len(columns):
-            missing = columns[len(fields) - 1]
-            raise self.fail(t.Span(row.line, row.end_col),
-                            f"{spec.what} {number} lacks column '{missing.name}' "
-                            f"({KIND_DESCRIPTION[missing.kind]}); a '{spec.signature}:' row is: "
-                            f"number {names}{self._comment_hint(row, spec)}")
-        if len(fields) - 1 > len(columns):
-            extra = fields[len(columns) + 1]
-            raise self.fail(extra.span, f"unexpected extra column {shown(extra.text)}; a "
-                            f"'{spec.signature}:' row is: number {names}")
+    def _object(self, block: _Block, row: RowLine, number: int) -> t.Row:
+        spec, fields = block.spec, row.fields
+        columns = self._columns(block, row, number)
         values = {}
         spans = [("number", fields[0].span)]
         for column, tok in zip(columns, fields[1:]):
             values[column.attr] = self._field(spec, column, tok, number)
             spans.append((column.name, tok.span))
         return spec.row_type(number=number, spans=tuple(spans), **values)
+
+    def _columns(self, block: _Block, row: RowLine, number: int):
+        """The columns of ``row``: the required ones, and the optional ones
+        if the row has them, which must agree with the block's first row."""
+        spec, fields = block.spec, row.fields
+        columns, every = spec.columns, spec.all_columns
+        names = " ".join(c.name for c in columns)
+        if spec.optional:
+            names += f" [{' '.join(c.name for c in spec.optional)}]"
+        given = len(fields) - 1
+        if given < len(columns):
+            missing = columns[given]
+            raise self.fail(t.Span(row.line, row.end_col),
+                            f"{spec.what} {number} lacks column '{missing.name}' "
+                            f"({KIND_DESCRIPTION[missing.kind]}); a '{spec.signature}:' row is: "
+                            f"number {names}{self._comment_hint(row, spec)}")
+        if given > len(every):
+            extra = fields[len(every) + 1]
+            raise self.fail(extra.span, f"unexpected extra column {shown(extra.text)}; a "
+                            f"'{spec.signature}:' row is: number {names}")
+        if not spec.optional:
+            return columns
+        has_optional = given == len(every)
+        if block.optional is None:
+            block.optional = (has_optional, row.line)
+        elif block.optional[0] != has_optional:
+            which = ", ".join(f"'{c.name}'" for c in spec.optional)
+            first = f"the first row of '{block.name}:' (line {block.optional[1]})"
+            where = (t.Span(row.line, row.end_col) if not has_optional
+                     else fields[len(columns) + 1].span)
+            state = "lacks" if not has_optional else "has"
+            other = "has it" if not has_optional else "does not"
+            raise self.fail(where, f"{spec.what} {number} {state} the optional column "
+                            f"{which} and {first} {other}: an optional column is given in "
+                            "every row of a block or in none")
+        return every if has_optional else columns
 
     def _field(self, spec: BlockSpec, column, tok, number: int):
         try:
@@ -396,11 +440,13 @@ def build_project(text: str, path) -> t.Project:
                        "block 'objective:' needs one objective (object 0)")
     model = asm.keys["model"].value
     grid = asm.keys.get("residual_grid")
+    t0 = asm.keys.get("t0")
     return t.Project(
         path=path, model=model.text, timing=asm.objects("timing"), objective=objective_rows[0],
         states=asm.objects("states"), params=asm.objects("params"),
         controls=asm.objects("controls"), outputs=outputs, geometry=geometry,
-        residual_grid=grid.value.text if grid else t.RESIDUAL_GRIDS[0], model_span=model.span,
+        residual_grid=grid.value.text if grid else t.RESIDUAL_GRIDS[0],
+        t0=asm.start_time(t0) if t0 else 0.0, model_span=model.span,
         key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
         block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
         source=text)

@@ -7,6 +7,7 @@ at the offending token with a caret.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,25 +75,59 @@ class Param(Unknown):
     pass
 
 
+#: suffixes of the files whose ``file`` column may name a channel,
+#: ``drive.csv:n_mot`` (:mod:`qfit.data.formats`)
+MULTI_CHANNEL_SUFFIXES = (".csv", ".tsv", ".mat", ".mf4", ".mdf")
+
+
+def split_source(file: str) -> tuple[str, str | None]:
+    """``drive.csv:n_mot`` -> ``("drive.csv", "n_mot")``; a name without a
+    channel part (or whose part before the last colon is no multi-channel
+    file) -> ``(file, None)``."""
+    head, colon, channel = file.rpartition(":")
+    if colon and channel and head.lower().endswith(MULTI_CHANNEL_SUFFIXES):
+        return head, channel
+    return file, None
+
+
+#: the gains that may be written by name: the file's unit -> the SI unit
+#: (rpm -> rad/s, km/h -> m/s, degrees -> rad)
+NAMED_GAINS = {"rpm": math.pi / 30.0, "kmh": 1.0 / 3.6, "deg": math.pi / 180.0}
+
+
 @dataclass(frozen=True)
-class Control(Row):
+class Signal(Row):
+    """A control or an output: where its samples come from and their gain
+    (data = gain * file value, :data:`NAMED_GAINS` or a number)."""
+
     name: str = ""
     unit: str = "-"
     file: str = ""
     smooth: bool = False
     sample_time: float = 1.0
 
+    @property
+    def data_file(self) -> str:
+        """The file part of ``file`` (without a ``:channel``)."""
+        return split_source(self.file)[0]
+
+    @property
+    def channel(self) -> str | None:
+        """The channel named after the file, or None for a one-value-per-line file."""
+        return split_source(self.file)[1]
+
 
 @dataclass(frozen=True)
-class Output(Row):
-    name: str = ""
-    unit: str = "-"
-    file: str = ""
-    smooth: bool = False
-    sample_time: float = 1.0
+class Control(Signal):
+    gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Output(Signal):
     sigma: float = 1.0
     curvature: float = 0.0
     use: bool = True
+    gain: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -121,6 +156,9 @@ class Project:
     delay 0 and offset 0, both fixed, and no source spans).  ``residual_grid``
     is the value of the optional key of that name (one of
     :data:`RESIDUAL_GRIDS`); ``key_spans`` locate the values of the keys.
+    ``t0`` (optional key, default 0) is where the horizon starts in the
+    recording's time: the time slices' end times count from it, so the
+    horizon is [t0, t0 + t_end of the last slice].
     """
 
     path: Path
@@ -133,6 +171,7 @@ class Project:
     outputs: tuple[Output, ...]
     geometry: tuple[Geometry, ...]
     residual_grid: str = RESIDUAL_GRIDS[0]
+    t0: float = 0.0
     model_span: Span | None = field(default=None, compare=False, repr=False)
     key_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
@@ -152,14 +191,26 @@ class Project:
 
     @property
     def horizon(self) -> float:
+        """The length of the horizon (the last slice's end time)."""
         return self.timing[-1].t_end
+
+    @property
+    def start(self) -> float:
+        """The first node time, ``t0``."""
+        return self.t0
+
+    @property
+    def end(self) -> float:
+        """The last node time, ``t0`` + the horizon."""
+        return self.t0 + self.horizon
 
     @property
     def n_intervals(self) -> int:
         return sum(s.n_intervals for s in self.timing)
 
     def shooting_grid(self):
-        """Node times t_0 = 0 < t_1 < ... < t_m: each slice split equidistantly."""
+        """Node times t0 = t_0 < t_1 < ... < t_m = t0 + horizon: each slice
+        split equidistantly."""
         import numpy as np
 
         pieces = []
@@ -168,7 +219,8 @@ class Project:
             pieces.append(np.linspace(start, piece.t_end, piece.n_intervals + 1)[:-1])
             start = piece.t_end
         pieces.append(np.array([start]))
-        return np.concatenate(pieces)
+        grid = np.concatenate(pieces)
+        return grid + self.t0 if self.t0 else grid
 
     def error(self, row: Row | None, column: str | None, message: str):
         """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""

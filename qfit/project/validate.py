@@ -3,7 +3,8 @@
 * states, params: min <= init <= max; sigma > 0 (``inf`` = no prior);
   scale > 0;
 * geometry: min <= init <= max for delay and offset;
-* controls, outputs: sample time > 0; outputs: sigma >= MIN_OUTPUT_SIGMA,
+* controls, outputs: sample time > 0 (or 0 for a channel of a file with
+  a time column), gain finite and not 0; outputs: sigma >= MIN_OUTPUT_SIGMA,
   0 <= curvature factor f <= MAX_CURVATURE_FACTOR;
 * timing: end times > 0 and strictly increasing, at least one shooting
   interval per slice;
@@ -94,9 +95,7 @@ def validate(project: Project, check_files: bool = True) -> None:
 
     for block, rows in (("control", project.controls), ("output", project.outputs)):
         for row in rows:
-            if not (row.sample_time > 0 and math.isfinite(row.sample_time)):
-                raise err(row, "sampletime", f"sample time of {block} '{row.name}' must be a "
-                          f"finite number > 0, found {row.sample_time:g}")
+            _check_signal(project, block, row)
     _check_output_weights(project)
 
     for block, rows in (("state", project.states), ("parameter", project.params),
@@ -111,9 +110,25 @@ def validate(project: Project, check_files: bool = True) -> None:
     if check_files:
         for block, rows in (("control", project.controls), ("output", project.outputs)):
             for row in rows:
-                problem = data_file_problem(block, row.name, project.resolve(row.file))
+                problem = data_file_problem(block, row.name, project.resolve(row.data_file))
                 if problem:
                     raise err(row, "file", problem)
+
+
+def _check_signal(project: Project, block: str, row) -> None:
+    """Sample time and gain of a control or an output.  A channel of a
+    multi-channel file may have sample time 0 (its times come from the file;
+    :mod:`qfit.bind` checks that they do)."""
+    err = project.error
+    if row.channel is not None and row.sample_time == 0:
+        pass
+    elif not (row.sample_time > 0 and math.isfinite(row.sample_time)):
+        zero = " (0 only for a channel of a file with a time column)" if row.sample_time == 0 else ""
+        raise err(row, "sampletime", f"sample time of {block} '{row.name}' must be a "
+                  f"finite number > 0{zero}, found {row.sample_time:g}")
+    if not (math.isfinite(row.gain) and row.gain != 0):
+        raise err(row, "gain", f"gain of {block} '{row.name}' must be a finite number other "
+                  f"than 0 (data = gain * file value), found {row.gain:g}")
 
 
 def _check_output_weights(project: Project) -> None:
