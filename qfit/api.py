@@ -33,7 +33,7 @@ from qfit.io.paths import result_paths
 __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
            "load_project", "load_model", "bind", "check_model", "load_problem", "fit",
            "observed_states", "result_paths", "write_results", "simulate",
-           "write_measurements", "eig"]
+           "write_measurements", "write_measurement_tables", "eig"]
 
 
 def load_project(path, check_files: bool = True):
@@ -139,18 +139,69 @@ class Simulation:
 
         return synthetic_measurements(problem.bound, self.solution, noise=noise, seed=seed)
 
+    def measurement_series(self, problem: Problem, noise: float = 0.0, seed: int = 0,
+                           table: bool = False) -> dict:
+        """Synthetic measurements {project output index: (times, values)};
+        a ``table`` starts at t0 (:func:`qfit.simulate.synthetic_series`)."""
+        from qfit.simulate import synthetic_series
+
+        return synthetic_series(problem.bound, self.solution, noise=noise, seed=seed,
+                                table=table)
+
 
 def write_measurements(problem: Problem, data: dict, folder) -> list[tuple[Path, int]]:
-    """Write measurements {project output index: values} as the data files the
-    project names, relative to ``folder``; returns (path, number of samples)."""
+    """Write measurements {project output index: values} into ``folder``,
+    one value per line, each in a file named as the last part of the
+    output's ``file`` column; returns (path, number of samples)."""
     from qfit.atomic import write_text_atomic
+    from qfit.errors import OptionError
     from qfit.simulate import format_series
 
+    outputs = problem.project.outputs
+    for i in data:
+        if outputs[i].channel is not None:
+            raise OptionError(f"output '{outputs[i].name}' reads channel "
+                              f"'{outputs[i].channel}' of {outputs[i].data_file}; write its "
+                              "measurements as a table with --format csv")
+    names = {i: Path(outputs[i].data_file).name for i in data}
+    seen = {}
+    for i, name in names.items():
+        if name in seen:
+            raise OptionError(f"outputs '{outputs[seen[name]].name}' and '{outputs[i].name}' "
+                              f"both name a file {name}; --format csv writes them as columns "
+                              "of one table")
+        seen[name] = i
     written = []
     for i, values in data.items():
-        path = Path(folder) / problem.project.outputs[i].file
+        path = Path(folder) / names[i]
         write_text_atomic(path, format_series(values))
         written.append((path, len(values)))
+    return written
+
+
+def write_measurement_tables(problem: Problem, data: dict, folder) -> list[tuple[Path, int]]:
+    """Write measurements {project output index: (times, values)} into
+    ``folder`` as CSV tables with a time column ``t``: the outputs that name
+    a channel of a ``.csv`` file go into a file of that name under their
+    channel names (so the project reads them back), every other output into
+    ``<project>.csv`` under its output name.  Returns (path, number of
+    rows)."""
+    from qfit.io.csvdata import write_csv
+
+    project = problem.project
+    tables: dict[str, list] = {}
+    for i, (times, values) in data.items():
+        row = project.outputs[i]
+        if row.channel is not None and Path(row.data_file).suffix.lower() == ".csv":
+            name, column = Path(row.data_file).name, row.channel
+        else:
+            name, column = f"{project.path.stem}.csv", row.name
+        tables.setdefault(name, []).append((column, times, values))
+    written = []
+    for name, columns in tables.items():
+        path = Path(folder) / name
+        write_csv(path, columns)
+        written.append((path, len(columns)))
     return written
 
 

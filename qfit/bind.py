@@ -147,10 +147,8 @@ def _check_times(project: Project, block: str, row, series) -> None:
     [t0, t0 + t_end] against the samples."""
     what = f"{block} '{row.name}'"
     if series.channel is not None:
-        if series.timed and row.sample_time != 0:
-            raise project.error(row, "sampletime", f"{what}: {row.file} has its own sample "
-                                f"times, so its sampletime must be 0 (the column places the "
-                                f"samples of files without times), found {row.sample_time:g}")
+        # a channel with its own times ignores the sampletime column (qfit
+        # simulate places the samples of a file it writes anew with it)
         if not series.timed and row.sample_time == 0:
             raise project.error(row, "sampletime", f"{what}: {row.file} gives no sample times "
                                 "(no time variable t or time of the same length); give the "

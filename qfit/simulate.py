@@ -15,9 +15,15 @@ taken as the truth, the measurement at :math:`\\tau_j = j\\,\\Delta t` is
            \\varepsilon_j \\sim N(0, (\\text{noise}\\cdot R)^2)
 
 where :math:`R` is the peak-to-peak range of the clean signal (``--noise``
-is relative to it) and :math:`\\tau_j + d` is clamped to the horizon.
-Samples cover :math:`0 \\le \\tau_j \\le T`.  The random generator is
-numpy's PCG64 seeded with ``--seed``, so the files are reproducible.
+is relative to it) and :math:`\\tau_j + d` is clamped to the horizon
+:math:`[t_0, t_0 + T]`; a file holds value / gain, so that reading it
+back with the project's gain gives :math:`\\xi`.  One-value-per-line files
+have the samples :math:`\\tau_j = j\\,\\Delta t` for
+:math:`0 \\le \\tau_j \\le t_0 + T` (those before :math:`t_0` hold the
+value at :math:`t_0`); a table (``--format csv``) has those from
+:math:`t_0` on; an output whose file exists and gives its own times is
+sampled at those inside the horizon.  The random generator is numpy's
+PCG64 seeded with ``--seed``, so the files are reproducible.
 """
 
 from __future__ import annotations
@@ -60,21 +66,43 @@ def states_along(problem: Problem, times, rtol: float, restart: dict | None = No
 
 def synthetic_measurements(bound: BoundProject, sol, noise: float = 0.0, seed: int = 0):
     """{project output index: values} sampled as the module docstring says."""
+    return {i: values for i, (_, values) in
+            synthetic_series(bound, sol, noise=noise, seed=seed).items()}
+
+
+def measurement_times(project, row, series, table: bool = False) -> np.ndarray:
+    """Where output ``row`` is sampled: the times of its file if it has its
+    own, else ``i * sampletime`` from 0 (a one-value-per-line file) or, for
+    a ``table``, from t0, up to the end of the horizon."""
+    end = project.end
+    if series is not None and series.timed:
+        times = series.times()
+        eps = 1e-9 * max(project.horizon, 1.0)
+        return times[(times >= project.start - eps) & (times <= end + eps)]
+    dt = row.sample_time
+    first = int(np.ceil(project.start / dt - 1e-9)) if table else 0
+    last = int(np.floor(end / dt + 1e-9))
+    return np.arange(first, last + 1) * dt
+
+
+def synthetic_series(bound: BoundProject, sol, noise: float = 0.0, seed: int = 0,
+                     table: bool = False):
+    """{project output index: (times, values)} sampled as the module
+    docstring says, at :func:`measurement_times`."""
     project = bound.project
-    horizon = project.horizon
     rng = np.random.Generator(np.random.PCG64(seed))
     model_outputs = list(bound.model.outputs)
     result = {}
     for i, (row, geo) in enumerate(zip(project.outputs, project.geometry)):
-        n = int(np.floor(horizon / row.sample_time + 1e-9)) + 1
-        tau = np.arange(n) * row.sample_time
-        t = np.clip(tau + geo.delay_init, 0.0, horizon)
+        tau = measurement_times(project, row, bound.outputs[i], table)
+        n = tau.size
+        t = np.clip(tau + geo.delay_init, project.start, project.end)
         z = sol.outputs(t, np.zeros(n, dtype=np.int64))[model_outputs.index(row.name)]
-        values = z - geo.offset_init
+        values = (z - geo.offset_init) / row.gain
         if noise > 0:
             spread = float(np.ptp(values)) or 1.0
             values = values + rng.normal(0.0, noise * spread, size=n)
-        result[i] = values
+        result[i] = (tau, values)
     return result
 
 

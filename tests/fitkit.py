@@ -56,10 +56,22 @@ def make_data(folder: Path, text: str, noise=0.0, seed=0, name="truth.qfp"):
     (folder / name).write_text(text)
     from qfit.cli import main
 
-    status = main(["simulate", str(folder / name), "--write-measurements", str(folder),
-                   "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
+    status = main(["simulate", str(folder / name), "--write-measurements",
+                   str(data_folder(folder / name)), "--noise", str(noise), "--seed", str(seed),
+                   "-q", "-t", "1e-11"])
     assert status == 0
     return folder / name
+
+
+def data_folder(project_path: Path) -> Path:
+    """The one folder the project's output files lie in (what
+    ``--write-measurements`` takes to write them where the project reads)."""
+    from qfit.project import load_project
+
+    project = load_project(project_path, check_files=False)
+    parents = {Path(row.data_file).parent for row in project.outputs}
+    assert len(parents) == 1, parents
+    return project_path.parent / parents.pop()
 
 
 def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None, start="data"):

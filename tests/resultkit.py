@@ -9,7 +9,7 @@ from pathlib import Path
 import math
 import numpy as np
 
-from fitkit import oscillator_text
+from fitkit import data_folder, oscillator_text
 
 #: the small oscillator project: 4 s, 4 shooting intervals, a fitted and an unused output
 SMALL = dict(T=4, n=4, d=0.1, fix_d="y", force_sigma=0.01)
@@ -29,7 +29,7 @@ def write_project(folder: Path, name: str = "osc", data: str = "data", k_init: f
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.qfp"
     path.write_text(project_text(4, 0.3, data, curvature))
-    status = main(["simulate", "-q", str(path), "--write-measurements", str(folder),
+    status = main(["simulate", "-q", str(path), "--write-measurements", str(data_folder(path)),
                    "--noise", str(noise), "--seed", str(seed), "-o", str(folder / "sim")])
     assert status == 0
     path.write_text(project_text(k_init, c_init, data, curvature))

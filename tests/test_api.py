@@ -41,7 +41,7 @@ def test_simulate_measurements_and_eig(project, tmp_path):
     simulation = api.simulate(problem, per_interval=10)
     assert simulation.trajectory.time.shape == (10 * 10 + 1,)
     data = simulation.measurements(problem)
-    written = api.write_measurements(problem, data, tmp_path)
+    written = api.write_measurements(problem, data, tmp_path / "data")
     assert [(p.relative_to(tmp_path).as_posix(), n) for p, n in written] == \
         [("data/x.txt", 1001), ("data/f.txt", 1001)]
     x = np.loadtxt(tmp_path / "data" / "x.txt")

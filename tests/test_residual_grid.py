@@ -112,11 +112,11 @@ def test_the_interpolation_is_linear_between_samples():
 
     values = np.array([1.0, 3.0, np.nan, 4.0, 8.0])
     tau = np.array([0.0, 0.05, 0.1, 0.15, 0.3, 0.35, 0.4, 0.3 + 1e-12, -0.01, 0.41])
-    got = interpolate_samples(values, 0.1, tau)
+    got = interpolate_samples(values, tau / 0.1)
     np.testing.assert_allclose(got[[0, 1, 2, 4, 5, 6, 7]], [1, 2, 3, 4, 6, 8, 4], rtol=1e-15)
     assert np.isnan(got[3])                  # next to a missing sample
     assert np.isnan(got[8]) and np.isnan(got[9])     # outside the samples
-    assert np.all(interpolate_samples(np.full(5, 0.7), 0.1, np.linspace(0, 0.4, 77)) == 0.7)
+    assert np.all(interpolate_samples(np.full(5, 0.7), np.linspace(0, 0.4, 77) / 0.1) == 0.7)
 
 
 # -- models and projects for fits ------------------------------------------------------

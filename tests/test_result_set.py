@@ -56,7 +56,7 @@ def cached_template(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cached")
     path = folder / "osc.qfp"
     path.write_text(oscillator_text(**SMALL, k=4, c=0.3, dt=2.5e-4))
-    assert main(["simulate", "-q", str(path), "--write-measurements", str(folder), "--noise",
+    assert main(["simulate", "-q", str(path), "--write-measurements", str(folder / "data"), "--noise",
                  "0.001", "--seed", "1", "-o", str(folder / "sim")]) == 0
     shutil.rmtree(folder / "sim")
     path.write_text(oscillator_text(**SMALL, k=4.3, c=0.27, dt=2.5e-4))

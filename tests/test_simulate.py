@@ -9,7 +9,7 @@ from fitkit import oscillator_text, run_qfit
 
 def test_simulate_writes_plot_and_measurements(tmp_path):
     (tmp_path / "p.qfp").write_text(oscillator_text())
-    out = run_qfit("simulate", tmp_path / "p.qfp", "--write-measurements", tmp_path, "-t", "1e-11",
+    out = run_qfit("simulate", tmp_path / "p.qfp", "--write-measurements", tmp_path / "data", "-t", "1e-11",
                    check=True)
     assert f"wrote {tmp_path / 'p.sim.plot'}" in out.stdout
     assert f"wrote {tmp_path / 'data' / 'x.txt'} (1001 samples)" in out.stdout
@@ -41,19 +41,19 @@ def test_simulate_writes_plot_and_measurements(tmp_path):
 
 def test_noise_is_reproducible_and_has_the_requested_level(tmp_path):
     (tmp_path / "p.qfp").write_text(oscillator_text())
-    clean = tmp_path / "clean"
+    clean = tmp_path / "clean" / "data"
     run_qfit("simulate", tmp_path / "p.qfp", "--write-measurements", clean, check=True)
     runs = []
     for name in ("a", "b"):
         run_qfit("simulate", tmp_path / "p.qfp", "--write-measurements", tmp_path / name,
                  "--noise", "0.01", "--seed", "42", check=True)
-        runs.append((tmp_path / name / "data" / "x.txt").read_bytes())
+        runs.append((tmp_path / name / "x.txt").read_bytes())
     assert runs[0] == runs[1]
     run_qfit("simulate", tmp_path / "p.qfp", "--write-measurements", tmp_path / "c",
              "--noise", "0.01", "--seed", "43", check=True)
-    assert (tmp_path / "c" / "data" / "x.txt").read_bytes() != runs[0]
-    x0 = np.loadtxt(clean / "data" / "x.txt")
-    x1 = np.loadtxt(tmp_path / "a" / "data" / "x.txt")
+    assert (tmp_path / "c" / "x.txt").read_bytes() != runs[0]
+    x0 = np.loadtxt(clean / "x.txt")
+    x1 = np.loadtxt(tmp_path / "a" / "x.txt")
     noise = x1 - x0
     assert abs(noise.std() / (0.01 * np.ptp(x0)) - 1) < 0.1
     assert abs(noise.mean()) < 4 * noise.std() / np.sqrt(noise.size)

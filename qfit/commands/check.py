@@ -31,7 +31,7 @@ def summary(bound, problem=None) -> str:
         f"model    {project.model} ({model.n_states} states, {model.n_params} params, "
         f"{model.n_controls} controls, {model.n_outputs} outputs"
         + (f", {model.n_switches} switches)" if model.n_switches else ")"),
-        f"horizon  0 .. {project.horizon:g} s in {len(project.timing)} time slice"
+        f"horizon  {project.start:g} .. {project.end:g} s in {len(project.timing)} time slice"
         f"{'s' if len(project.timing) != 1 else ''}, {project.n_intervals} shooting intervals",
         f"states   {_free_fixed(s.fix for s in project.states)}",
         f"params   {_free_fixed(p.fix for p in project.params)}",
@@ -55,11 +55,19 @@ def summary(bound, problem=None) -> str:
             continue
         n_missing = int((series.values != series.values).sum())
         missing = f", {n_missing} missing" if n_missing else ""
+        rate = "with their own times" if series.timed else f"at {row.sample_time:g} s"
+        gain = f", gain {row.gain:g}" if row.gain != 1 else ""
         lines.append(f"  {kind:7s} {row.name:{width}s}  {row.file}: {series.n_samples} samples "
-                     f"at {row.sample_time:g} s{missing}, 0 .. {series.t_end:g} s "
-                     f"(horizon {project.horizon:g} s)"
+                     f"{rate}{missing}, {series.t_start:g} .. {series.t_end:g} s{gain} "
+                     f"(horizon {_horizon(project)})"
                      + _residual_count(n_residuals.get(index - len(project.controls))))
     return "\n".join(lines)
+
+
+def _horizon(project) -> str:
+    if project.t0 == 0:
+        return f"{project.horizon:g} s"
+    return f"{project.start:g} .. {project.end:g} s"
 
 
 def _residual_count(count) -> str:

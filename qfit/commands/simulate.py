@@ -21,8 +21,11 @@ def parents() -> list:
 
 def add_arguments(simulate) -> None:
     simulate.add_argument("--write-measurements", metavar="DIR", type=options.folder_name,
-                          help="write synthetic measurement files (named as in the outputs "
-                          "block) into DIR")
+                          help="write synthetic measurement files into DIR, each named as "
+                          "the last part of its file in the outputs block")
+    simulate.add_argument("--format", choices=("text", "csv"), default="text",
+                          help="measurement files: text (one value per line, the default) or "
+                          "csv (tables with a time column t)")
     simulate.add_argument("--noise", type=float, default=0.0, metavar="REL",
                           help="Gaussian noise, standard deviation REL times the signal's "
                           "peak-to-peak range (default 0)")
@@ -56,7 +59,13 @@ def run(args, progress_factory) -> tuple[int, str]:
         lines.append(f"wrote {write_gnuplot(simulation.trajectory, plot_path, title)}")
     if args.write_measurements:
         target = Path(args.write_measurements)
-        data = simulation.measurements(problem, noise=args.noise, seed=args.seed)
-        for path, n in api.write_measurements(problem, data, target):
-            lines.append(f"wrote {path} ({n} samples)")
+        if args.format == "csv":
+            data = simulation.measurement_series(problem, noise=args.noise, seed=args.seed,
+                                                 table=True)
+            for path, n in api.write_measurement_tables(problem, data, target):
+                lines.append(f"wrote {path} ({n} channel{'s' if n != 1 else ''})")
+        else:
+            data = simulation.measurements(problem, noise=args.noise, seed=args.seed)
+            for path, n in api.write_measurements(problem, data, target):
+                lines.append(f"wrote {path} ({n} samples)")
     return 0, "\n".join(lines)

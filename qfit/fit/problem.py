@@ -38,7 +38,8 @@ values minimise the same objective.
 Residual grid (key ``residual_grid``):
 
 * ``samples`` (the default): the residual times are measurement samples
-  :math:`\tau_j = j\,\Delta t` (missing samples skipped), so no measurement
+  :math:`\tau_j = j\,\Delta t`, or the file's own times (missing samples
+  skipped), so no measurement
   is interpolated.  ``nstop = 0``: every sample; ``nstop = n > 0``: per
   shooting interval the samples nearest to ``n`` equidistant times
   :math:`t_k + l (t_{k+1}-t_k)/n - \bar d`, :math:`l=0..n-1` (duplicates
@@ -277,17 +278,16 @@ def _correlate_zero_padded(values: np.ndarray, kernel: np.ndarray) -> np.ndarray
 def _selected_samples(series, nodes, nstop, delay_lo, delay_hi, delay_centre) -> np.ndarray:
     """Indices of the measurement samples that carry residuals."""
     n = series.n_samples
-    dt = series.sample_time
     if nstop == 0:
         index = np.arange(n)
     else:
         h = np.diff(nodes)
         grid = (nodes[:-1, None] + h[:, None] * (np.arange(nstop) / nstop)[None, :]).ravel()
         # clipped before the cast: a delay of -1e308 puts the grid beyond int64
-        with np.errstate(over="ignore"):
-            position = np.clip(np.rint((grid - delay_centre) / dt), 0, n - 1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            position = np.clip(np.rint(series.positions(grid - delay_centre)), 0, n - 1)
         index = np.unique(position.astype(np.int64))
-    keep = _inside_horizon(index * dt, nodes, delay_lo, delay_hi)
+    keep = _inside_horizon(series.times()[index], nodes, delay_lo, delay_hi)
     keep &= np.isfinite(series.values[index])
     return index[keep]
 
@@ -324,13 +324,14 @@ def equidistant_times(nodes: np.ndarray, nstop: int, delay_centre: float) -> np.
     return grid.ravel() - delay_centre
 
 
-def interpolate_samples(values: np.ndarray, sample_time: float, tau: np.ndarray) -> np.ndarray:
-    """Samples ``values[i]`` at ``i * sample_time`` interpolated linearly at
-    ``tau``: v_i + a (v_{i+1} - v_i) (exact for constant data); a time
-    within SNAP_SAMPLES of a sample takes that sample alone; NaN outside
-    the samples or where a sample used is missing."""
+def interpolate_samples(values: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Samples ``values[i]`` interpolated linearly at the fractional sample
+    indices ``position`` (:meth:`qfit.data.Series.positions` of the times):
+    v_i + a (v_{i+1} - v_i) (exact for constant data); a position within
+    SNAP_SAMPLES of a sample takes that sample alone; NaN outside the
+    samples or where a sample used is missing."""
     values = np.asarray(values, dtype=float)
-    position = np.asarray(tau, dtype=float) / sample_time
+    position = np.asarray(position, dtype=float)
     if not values.size:
         return np.full(position.shape, np.nan)
     nearest = np.rint(position)
@@ -351,8 +352,9 @@ def _equidistant_rows(project, output: int, series, weights):
     lo, hi, centre = _delay_window(project.geometry[output])
     tau = equidistant_times(nodes, project.objective.nstop, centre)
     tau = tau[_inside_horizon(tau, nodes, lo, hi)]
-    observed = interpolate_samples(series.values, series.sample_time, tau)
-    weight = interpolate_samples(weights, series.sample_time, tau)
+    position = series.positions(tau)
+    observed = interpolate_samples(series.values, position)
+    weight = interpolate_samples(weights, position)
     keep = np.isfinite(observed) & np.isfinite(weight)
     return tau[keep], observed[keep], weight[keep]
 
@@ -363,7 +365,7 @@ def residual_rows(project, output: int, series, weights):
     if project.residual_grid == "equidistant":
         return _equidistant_rows(project, output, series, weights)
     index = residual_samples(project, output, series)
-    return (index * series.sample_time, np.asarray(series.values, dtype=float)[index],
+    return (series.times()[index], np.asarray(series.values, dtype=float)[index],
             weights[index])
 
 
@@ -448,8 +450,9 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
     control = None
     if model.n_controls:
         order = bound.control_order
-        control = SampledControl([(np.asarray(bound.controls[j].values, dtype=float),
-                                   project.controls[j].sample_time) for j in order])
+        control = SampledControl.from_times([(bound.controls[j].times(),
+                                   np.asarray(bound.controls[j].values, dtype=float))
+                                  for j in order])
     return Problem(
         bound=bound, nodes=project.shooting_grid(), s0_init=np.array([s.init for s in states]),
         s0_free=np.array([not s.fix for s in states], dtype=bool),

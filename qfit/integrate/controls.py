@@ -1,7 +1,8 @@
 """Control inputs u(t) from sampled data.
 
 :class:`SampledControl` is built from one ``(values, sample_time)`` pair per
-control: sample ``i`` of a control belongs to ``t = i * sample_time``.
+control: sample ``i`` of a control belongs to ``t = i * sample_time``; or,
+with :meth:`SampledControl.from_times`, from each control's own sample times.
 Between samples the control is interpolated linearly; before the first and
 after the last sample it is held constant at that sample (no extrapolation).
 Each control may have its own sample time and length.
@@ -17,18 +18,35 @@ import numpy as np
 
 
 class SampledControl:
-    """Piecewise linear control inputs from equidistant samples."""
+    """Piecewise linear control inputs from samples."""
 
     def __init__(self, samples):
-        self._grids = []
-        self._values = []
+        """``samples``: one ``(values, sample_time)`` pair per control."""
+        timed = []
         for index, (values, sample_time) in enumerate(samples):
-            values = np.asarray(values, dtype=float)
-            if values.ndim != 1 or values.size == 0:
-                raise ValueError(f"control {index}: values must be a non-empty 1-D array")
             if not sample_time > 0:
                 raise ValueError(f"control {index}: sample_time must be positive, got {sample_time}")
-            self._grids.append(np.arange(values.size) * float(sample_time))
+            timed.append((np.arange(np.size(values)) * float(sample_time), values))
+        self._set(timed)
+
+    @classmethod
+    def from_times(cls, samples) -> "SampledControl":
+        """One ``(times, values)`` pair per control, the times strictly increasing."""
+        control = cls.__new__(cls)
+        control._set(samples)
+        return control
+
+    def _set(self, samples) -> None:
+        self._grids = []
+        self._values = []
+        for index, (times, values) in enumerate(samples):
+            values = np.asarray(values, dtype=float)
+            times = np.asarray(times, dtype=float)
+            if values.ndim != 1 or values.size == 0:
+                raise ValueError(f"control {index}: values must be a non-empty 1-D array")
+            if times.shape != values.shape or np.any(np.diff(times) <= 0):
+                raise ValueError(f"control {index}: times must increase strictly, one per value")
+            self._grids.append(times)
             self._values.append(values)
 
     @property
