@@ -114,7 +114,7 @@ def _load_signals(project: Project, signals, force: bool, progress,
         if row.channel is not None:
             by_file.setdefault(path, []).append(i)
             continue
-        callback = progress(row.file) if progress else None
+        callback = progress(row.data_file) if progress else None
         loaded[i] = _load_plain(path, row, force, callback)
     for path, members in by_file.items():
         rows = [signals[i][1] for i in members]

@@ -73,8 +73,8 @@ def model_file(project) -> Path | None:
 def inputs(project) -> list[Path]:
     """The project file, then data files in project order, then the model file; no repeats."""
     paths = [project.path]
-    paths += [project.resolve(row.file) for row in project.controls]
-    paths += [project.resolve(row.file) for row in project.outputs]
+    paths += [project.resolve(row.data_file) for row in project.controls]
+    paths += [project.resolve(row.data_file) for row in project.outputs]
     model = model_file(project)
     if model is not None:
         paths.append(model)

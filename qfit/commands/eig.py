@@ -129,11 +129,12 @@ def run(args, progress_factory) -> tuple[int, str]:
         restart = read_restart(found, advice=f"run 'qfit {project_path}' again to rewrite it, "
                                              f"or drop --from-fit")
         source = f"fitted ({found.name})"
-    horizon = project.horizon
-    times = (np.linspace(0.0, horizon, args.times) if args.times > 1 else np.zeros(1))
+    times = (np.linspace(project.start, project.end, args.times) if args.times > 1
+             else np.full(1, project.start))
     lin, summary = api.eig(problem, times, rtol=args.tol, restart=restart, gap=args.gap)
     header = (f"qfit eig: project {project_path.name}, model {project.model}, "
-              f"{args.times} time{'s' if args.times != 1 else ''} in 0 .. {horizon:g} s, "
+              f"{args.times} time{'s' if args.times != 1 else ''} in {project.start:g} .. "
+              f"{project.end:g} s, "
               f"trajectory {source}")
     path = folder / f"{project_path.stem}.eig.yaml"
     write_eig(path, header, lin, summary)

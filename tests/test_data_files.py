@@ -1,0 +1,152 @@
+"""Measurement files in projects: the gain column, the t0 window, channels of
+multi-channel files with their own times, and the errors of each."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from fitkit import fit_project, make_data, oscillator_text
+from qfit.errors import ProjectError
+
+
+def parse(text, path="p.qfp"):
+    from qfit.project import parse_project
+
+    return parse_project(text, path, check_files=False)
+
+
+def error_of(text):
+    with pytest.raises(ProjectError) as info:
+        parse(text)
+    return info.value
+
+
+def with_gains(text, *gains):
+    """The oscillator text with a gain column on its two outputs."""
+    lines = text.split("\n")
+    out = []
+    for line in lines:
+        if "data/x.txt" in line and gains[0] is not None:
+            line += f" {gains[0]}"
+        elif "data/f.txt" in line and gains[1] is not None:
+            line += f" {gains[1]}"
+        out.append(line)
+    return "\n".join(out)
+
+
+# -- the gain column ---------------------------------------------------------
+
+def test_gain_column_takes_numbers_and_named_conversions():
+    project = parse(with_gains(oscillator_text(), "2.5", "rpm"))
+    assert [o.gain for o in project.outputs] == [2.5, math.pi / 30]
+    assert parse(with_gains(oscillator_text(), "kmh", "deg")).outputs[0].gain == 1 / 3.6
+    assert parse(with_gains(oscillator_text(), "kmh", "deg")).outputs[1].gain == math.pi / 180
+    assert [o.gain for o in parse(oscillator_text()).outputs] == [1.0, 1.0]
+
+
+def test_an_optional_column_is_in_every_row_or_in_none():
+    err = error_of(with_gains(oscillator_text(), "2", None))
+    assert err.detail == ("output 1 lacks the optional column 'gain' and the first row of "
+                          "'outputs:' (line 14) has it: an optional column is given in every "
+                          "row of a block or in none")
+    assert err.line == 15
+    err = error_of(with_gains(oscillator_text(), None, "2"))
+    assert err.detail == ("output 1 has the optional column 'gain' and the first row of "
+                          "'outputs:' (line 14) does not: an optional column is given in every "
+                          "row of a block or in none")
+    assert (err.line, err.col) == (15, 44)
+
+
+def test_bad_gains_point_at_the_column():
+    err = error_of(with_gains(oscillator_text(), "fast", "1"))
+    assert err.detail == ("column 'gain' of output 0 must be a number or one of rpm, kmh, deg, "
+                          "found 'fast'")
+    err = error_of(with_gains(oscillator_text(), "0", "1"))
+    assert err.detail == ("gain of output 'position' must be a finite number other than 0 "
+                          "(data = gain * file value), found 0")
+    err = error_of(with_gains(oscillator_text(), "1", "1 7"))
+    assert err.detail.startswith("unexpected extra column '7'; a 'outputs:' row is: number name "
+                                 "unit file smooth sampletime sigma f use [gain]")
+
+
+def test_the_writer_keeps_gains_and_t0():
+    from qfit.project.write import format_project
+
+    project = parse("t0 = 12.5\n" + with_gains(oscillator_text(), "kmh", "2"))
+    again = parse(format_project(project))
+    assert again.t0 == 12.5
+    assert [o.gain for o in again.outputs] == [1 / 3.6, 2.0]
+    assert "gain" not in format_project(parse(oscillator_text()))
+
+
+def test_gain_scales_the_file(tmp_path):
+    """A file in km/h read with gain kmh fits as the file in m/s does."""
+    make_data(tmp_path, oscillator_text(), noise=0.01, seed=2)
+    plain = fit_project(_write(tmp_path / "plain.qfp", oscillator_text(k=3.6, c=0.35)))
+    scaled = tmp_path / "data" / "x_kmh.txt"
+    values = np.loadtxt(tmp_path / "data" / "x.txt")
+    scaled.write_text("".join(f"{float(v) * 3.6!r}\n" for v in values))
+    text = with_gains(oscillator_text(k=3.6, c=0.35), "kmh", "1")
+    gained = fit_project(_write(tmp_path / "gained.qfp",
+                                text.replace("data/x.txt", "data/x_kmh.txt")))
+    assert plain.converged and gained.converged
+    for name in ("k", "c", "d"):
+        assert gained.unknown(name).value == pytest.approx(plain.unknown(name).value, rel=1e-9)
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+# -- the t0 window -----------------------------------------------------------
+
+def test_t0_moves_the_horizon_into_the_recording(tmp_path):
+    """A 15 s recording; the fit takes 4 .. 14 s, where the true x and v at
+    t = 4 are the initial states it must estimate."""
+    make_data(tmp_path, oscillator_text(T=15, n=15, fix_delay="y", delay=0, fix_offset="y",
+                                        offset=0), noise=0.002, seed=5)
+    text = "t0 = 4\n" + oscillator_text(T=10, n=10, k=3.5, c=0.4, fix_delay="y", delay=0,
+                                        fix_offset="y", offset=0).replace(
+        "1 v m/s -5 0 5 inf 1 y", "1 v m/s -5 0 5 inf 1 n")
+    from qfit import api
+
+    problem = api.load_problem(_write(tmp_path / "window.qfp", text))
+    assert problem.nodes[0] == 4.0 and problem.nodes[-1] == 14.0
+    used = problem.residual_sets[0]
+    assert used.tau.min() == pytest.approx(4.0) and used.tau.max() == pytest.approx(14.0)
+    result = fit_project(tmp_path / "window.qfp")
+    assert result.converged
+    for name, truth in (("k", 4.0), ("c", 0.3)):
+        unknown = result.unknown(name)
+        assert abs(unknown.value - truth) < 4 * unknown.std, (name, unknown.value, unknown.std)
+    # the state at t0 is the truth's at t = 4 (simulated from x = 1, v = 0)
+    truth = api.simulate(api.load_problem(tmp_path / "truth.qfp", simulation=True))
+    at_4 = np.flatnonzero(np.isclose(truth.trajectory.time, 4.0))[0]
+    for i, name in enumerate(("x", "v")):
+        at_t0 = truth.trajectory.states[i, at_4]
+        assert abs(result.unknown(name).value - at_t0) < 4 * result.unknown(name).std
+
+
+def test_data_that_do_not_cover_the_window_name_what_they_cover(tmp_path):
+    make_data(tmp_path, oscillator_text(T=15, n=15))
+    text = "t0 = 8\n" + oscillator_text()
+    from qfit import api
+
+    with pytest.raises(ProjectError) as info:
+        api.load_problem(_write(tmp_path / "late.qfp", text))
+    assert info.value.detail == (f"output 'position': {tmp_path / 'data' / 'x.txt'} has 1501 "
+                                 "samples at 0.01 s, covering 0 .. 15 s, outside the horizon "
+                                 "8 .. 18 s (t0 = 8) of the timing block")
+
+
+def test_t0_must_be_a_finite_number():
+    err = error_of("t0 = soon\n" + oscillator_text())
+    assert err.detail == ("t0 is the start of the horizon in the recording's time (s) and must "
+                          "be a finite number, found 'soon'")
+    assert (err.line, err.col) == (1, 6)
+    assert error_of("t0 = inf\n" + oscillator_text()).line == 1
