@@ -53,17 +53,48 @@ eigenvalue analysis gives the oscillation modes of the seed's Tab. 5.7)::
     delay(z_v_wh) = -0.031 s, delay(z_v_car) = -0.002 s,
     offset(z_M_ss) = +15 Nm, every other delay and offset 0.
 
+The same drive in two more forms
+--------------------------------
+Besides the text files, the script writes the drive as a logger or a lab
+script would record it (:data:`FORMS`; ``--forms`` picks them).  Channels are
+named by the stems of the text files (``M_mot_calc``, ``M_cs``, ``M_ss``,
+``ax_car``, ``n_cs``, ``n_mot_avg``, ``n_ss``, ``v_wh_front_avg``,
+``v_wh_rear_avg``), each at its own rate, and hold exactly the numbers of the
+text files (the written text parsed back, not the unrounded simulation):
+
+* ``drive.csv`` (:mod:`qfit.io.csvdata`): time column ``t`` first, sample i
+  of a channel at time i * sampletime from 0 (the text files' convention);
+  the rows are the union of the rates, a channel's field is empty where it
+  has no sample.
+* ``drive.mf4`` (ASAM MDF 4.10 through ``asammdf``, float64): one channel
+  group per sample rate (1 ms, 10 ms, 20 ms), as a logger records CAN/ECU
+  rasters.  The recording's time runs from 0 and the drive starts at
+  :data:`T0` = 12 s: sample i of the drive sits at T0 + i * sampletime.  The
+  12 s before it are pre-roll at the truth initial state: every channel
+  holds its value at t = 0 (the control its text value, each output its
+  noise-free simulated value) plus noise of the drive's level (:data:`NOISE`,
+  :data:`RIPPLE`; PCG64 seed :data:`PREROLL_SEED`), 7 significant digits.
+  The car and wheel speeds (:data:`MPS_CHANNELS`) are stored in m/s (text
+  value / :data:`KMH_PER_MPS`), so a project reading them as km/h needs the
+  gain 3.6; every other channel holds the text value in the text file's
+  unit.  The header's start time and the file history's time are fixed
+  (:data:`RECORDING_START`), so the file is byte-identical on every run.
+
 The script is deterministic: running it again rewrites identical files.
 Run from anywhere: ``python measurements/make_drive.py [--out DIR]
-[--duration S] [--no-noise]``.  The tests import it (:func:`generate`) to
-make short noise-free drives of their own.
+[--duration S] [--no-noise] [--forms csv,mf4]``; without ``asammdf``
+installed it says so and writes everything but ``drive.mf4``.  The tests
+import it (:func:`generate`) to make short noise-free drives of their own.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -107,6 +138,42 @@ TRUE_DELAYS = {name: row[4] for name, row in OUTPUTS.items()}
 TRUE_OFFSETS = {name: row[5] for name, row in OUTPUTS.items()}
 CONTROL_FILE = "M_mot_calc.txt"
 TRUTH_PROJECT = "drive_truth.qfp"
+
+#: the multi-channel forms of the drive and their files
+FORMS = ("csv", "mf4")
+CSV_FILE = "drive.csv"
+MDF_FILE = "drive.mf4"
+#: [s] recording time at which the drive starts in drive.mf4 (pre-roll before)
+T0 = 12.0
+#: channels stored in m/s in drive.mf4 (km/h in the text files and drive.csv)
+MPS_CHANNELS = ("v_wh_front_avg", "v_wh_rear_avg")
+KMH_PER_MPS = 3.6
+PREROLL_SEED = SEED + 2
+#: the recording's start in the MDF header (and its file history)
+RECORDING_START = datetime(2005, 7, 1, 10, 0, 0, tzinfo=timezone.utc)
+#: channel name (text file stem) -> comment in drive.mf4
+CHANNEL_COMMENTS = {
+    "M_mot_calc": "effective engine torque, ECU calculated (control u_M_mot)",
+    "M_cs": "cardan shaft torque (output z_M_cs)",
+    "M_ss": "side shaft torque (output z_M_ss)",
+    "ax_car": "longitudinal acceleration (output z_a_car)",
+    "n_cs": "cardan shaft speed (output z_n_cs)",
+    "n_mot_avg": "engine speed (output z_n_mot)",
+    "n_ss": "side shaft speed (output z_n_ss)",
+    "v_wh_front_avg": "front wheel speed, average = car speed (output z_v_car)",
+    "v_wh_rear_avg": "rear wheel speed, average (output z_v_wh)",
+}
+
+
+class Channel(NamedTuple):
+    """One channel of the drive as its text file holds it (a NamedTuple: the
+    tests load this script without registering it in ``sys.modules``)."""
+    name: str               # text file stem
+    unit: str               # unit of the text file
+    sample_time: float
+    values: np.ndarray      # exactly the numbers of the text file
+    level: float            # value at t = 0 without noise: the pre-roll level
+    noise: float            # noise std dev of the drive [unit]
 
 
 def _smoothstep(x):
@@ -178,16 +245,28 @@ def format_values(values) -> str:
     return "".join(f"{float(v):.7g}\n" for v in values)
 
 
+def write_values(path: Path, values) -> np.ndarray:
+    """Write ``values`` one per line; return the numbers the file now holds."""
+    from qfit.atomic import write_text_atomic
+
+    text = format_values(values)
+    write_text_atomic(path, text)
+    return np.array([float(v) for v in text.split()])
+
+
 def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
-             rtol: float = 1e-10) -> dict[str, np.ndarray]:
-    """Write control, truth project and measurements into ``out``; return
-    {output name: values written}."""
+             rtol: float = 1e-10, forms=()) -> dict[str, np.ndarray]:
+    """Write control, truth project and measurements into ``out``, and the
+    multi-channel ``forms`` (of :data:`FORMS`); return {output name: values
+    written}."""
     from qfit import api
     from qfit.atomic import write_text_atomic
 
     out = Path(out)
     torque = engine_torque(duration, ripple=True)
-    write_text_atomic(out / CONTROL_FILE, format_values(torque))
+    channels = [Channel(Path(CONTROL_FILE).stem, "Nm", CONTROL_DT,
+                        write_values(out / CONTROL_FILE, torque),
+                        float(f"{torque[0]:.7g}"), RIPPLE if noise else 0.0)]
     # the initial state sees the control file's value (7 digits) at t = 0
     states = initial_state(float(f"{torque[0]:.7g}"))
     write_text_atomic(out / TRUTH_PROJECT, truth_project_text(duration, states))
@@ -200,9 +279,84 @@ def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
         values = clean[i]
         if noise:
             values = values + rng.normal(0.0, NOISE[row.name], size=values.size)
-        write_text_atomic(out / row.file, format_values(values))
+        unit, file, dt, sigma = OUTPUTS[row.name][:4]
+        channels.append(Channel(Path(file).stem, unit, dt, write_values(out / row.file, values),
+                                float(clean[i][0]), sigma if noise else 0.0))
         written[row.name] = values
+    if "csv" in forms:
+        write_drive_csv(out / CSV_FILE, channels)
+    if "mf4" in forms:
+        write_drive_mdf(out / MDF_FILE, channels)
     return written
+
+
+def write_drive_csv(path: Path, channels: list[Channel]) -> Path:
+    """The drive as one CSV table, sample i of a channel at i * sample_time."""
+    from qfit.io.csvdata import write_csv
+
+    return write_csv(path, [(c.name, np.arange(c.values.size) * c.sample_time, c.values)
+                            for c in channels])
+
+
+def preroll(channels: list[Channel]) -> dict[str, np.ndarray]:
+    """{channel: the T0 seconds before the drive}: its t = 0 level plus noise."""
+    rng = np.random.Generator(np.random.PCG64(PREROLL_SEED))
+    before = {}
+    for c in channels:
+        n = int(round(T0 / c.sample_time))
+        values = c.level + rng.normal(0.0, 1.0, n) * c.noise
+        before[c.name] = np.array([float(f"{v:.7g}") for v in values])
+    return before
+
+
+def mdf_signals(channels: list[Channel]) -> dict[float, list]:
+    """{sample time: asammdf Signals of the recording}, pre-roll then drive."""
+    from asammdf import Signal
+
+    before = preroll(channels)
+    rasters: dict[float, list] = {}
+    for c in channels:
+        n_pre = before[c.name].size
+        times = np.concatenate((np.arange(n_pre) * c.sample_time,
+                                T0 + np.arange(c.values.size) * c.sample_time))
+        values = np.concatenate((before[c.name], c.values))
+        unit = c.unit
+        if c.name in MPS_CHANNELS:
+            values, unit = values / KMH_PER_MPS, "m/s"
+        rasters.setdefault(c.sample_time, []).append(Signal(
+            values.astype(np.float64), times, name=c.name, unit=unit,
+            comment=CHANNEL_COMMENTS[c.name]))
+    return dict(sorted(rasters.items()))
+
+
+def write_drive_mdf(path: Path, channels: list[Channel]) -> Path:
+    """The drive as an MDF 4 recording (see the module docstring), atomically."""
+    from asammdf import MDF
+    from asammdf.blocks.v4_blocks import FileHistory
+
+    from qfit.atomic import write_atomic
+
+    mdf = MDF(version="4.10")
+    mdf.header.start_time = RECORDING_START
+    mdf.header.author = "qfit measurements/make_drive.py"
+    mdf.header.project = "qfit demo"
+    mdf.header.subject = "synthetic test-track drive (not a real car)"
+    mdf.header.comment = (f"Synthetic drive of the qfit demo: pre-roll from 0 s, the drive "
+                          f"from T0 = {T0!r} s.  Speeds v_wh_* in m/s.")
+    history = FileHistory()
+    history.time_stamp = RECORDING_START
+    history.comment = ("<FHcomment><TX>created</TX><tool_id>qfit make_drive.py</tool_id>"
+                       "<tool_vendor>qfit</tool_vendor><tool_version>1</tool_version>"
+                       "</FHcomment>")
+    mdf.file_history.append(history)
+    for dt, signals in mdf_signals(channels).items():
+        ms = f"{dt * 1000:g} ms"
+        mdf.append(signals, acq_name=f"raster {ms}", comment=f"{ms} raster",
+                   common_timebase=True)
+    buffer = io.BytesIO()
+    mdf.save(buffer, add_history_block=False)
+    mdf.close()
+    return write_atomic(path, lambda handle: handle.write(buffer.getvalue()), binary=True)
 
 
 def main(argv=None) -> int:
@@ -210,11 +364,33 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(HERE), help="folder for the files (default: here)")
     parser.add_argument("--duration", type=float, default=DURATION, help="seconds (default 37)")
     parser.add_argument("--no-noise", action="store_true", help="write noise-free data")
+    parser.add_argument("--forms", default=",".join(FORMS),
+                        help=f"multi-channel files to write besides the text files, of "
+                             f"{','.join(FORMS)} (default all; '' for none)")
     args = parser.parse_args(argv)
-    written = generate(Path(args.out), args.duration, noise=not args.no_noise)
+    forms = [f for f in args.forms.split(",") if f]
+    unknown = sorted(set(forms) - set(FORMS))
+    if unknown:
+        parser.error(f"--forms: unknown form {unknown[0]!r}; choose from {','.join(FORMS)}")
+    if "mf4" in forms and not _have_asammdf():
+        print(f"note: asammdf is not installed, so {MDF_FILE} is not written "
+              "(pip install 'asammdf>=7.4')")
+        forms.remove("mf4")
+    written = generate(Path(args.out), args.duration, noise=not args.no_noise, forms=forms)
     for name, values in written.items():
         print(f"{name}: {OUTPUTS[name][1]}, {values.size} samples")
+    for form in forms:
+        path = Path(args.out) / (CSV_FILE if form == "csv" else MDF_FILE)
+        print(f"{path.name}: {path.stat().st_size} bytes")
     return 0
+
+
+def _have_asammdf() -> bool:
+    try:
+        import asammdf  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 if __name__ == "__main__":
