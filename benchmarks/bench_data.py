@@ -20,6 +20,17 @@ Targets: first load <= 3 s, cached load >= 20x faster.
 
     python benchmarks/bench_data.py [--lines N] [--format %.9g] [--repeat 5]
 
+With ``--mdf`` it measures channels of a multi-channel file instead: an
+MDF4 file of 200 float64 channels x 1,000,000 samples written through
+asammdf (benchmarks/mdfgen.py, about 1.6 GB; once per ``--group-sizes``
+layout, channels per channel group), of which the 8 named ones are loaded
+through ``qfit.data.channels.load_channels``: asammdf alone, the first load
+with the file's pages dropped from the page cache ("cold") and with them in
+it ("warm": the median of --repeat), the cached load, and a cached load
+after ``touch`` (hashed).  Targets: first load <= 2 s, cached >= 10x faster.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_data.py --mdf [--group-sizes 200,20,10]
+
 The default number format ``%.9g`` (about 12 bytes per line) is typical of
 logged measurement data; ``--format repr`` writes full 17-digit precision
 (about 20 bytes per line), which makes hashing -- the floor of a cached
@@ -39,6 +50,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from qfit.data import load_series  # noqa: E402
 from qfit.data.cache import RACY_MARGIN_NS, digest_file  # noqa: E402
@@ -64,12 +76,69 @@ def timed(fn):
     return time.perf_counter() - t0, result
 
 
+def bench_mdf(args) -> bool:
+    """First and cached load of the 8 named channels of a wide MDF4 file
+    (benchmarks/mdfgen.py) through qfit.data.channels.load_channels."""
+    from mdfgen import REAL_NAMES, drop_from_page_cache, read_selective, write_wide_mdf
+
+    from qfit.data.channels import ChannelRequest, load_channels
+
+    requests = [ChannelRequest(name) for name in REAL_NAMES]
+    print(f"MDF4: {args.channels} float64 channels x {args.samples:,} samples at 1 ms, "
+          f"loading {len(requests)} channels; {os.cpu_count()} CPUs")
+    print(f"{'per group':>9} {'size MB':>8} {'asammdf alone':>14} {'first cold':>11} "
+          f"{'first warm':>11} {'cached':>8} {'touched':>8} {'speed-up':>9}")
+    ok = True
+    for group_size in (int(g) for g in args.group_sizes.split(",")):
+        with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+            path = os.path.join(tmp, "wide.mf4")
+            write_wide_mdf(path, args.channels, args.samples, group_size)
+            time.sleep(RACY_MARGIN_NS / 1e9 + 0.5)
+            cache_dir = os.path.join(tmp, ".qfit-cache")
+            load_channels(path, requests[:1])      # imports (asammdf, h5py) outside timing
+            shutil.rmtree(cache_dir)
+            alone = statistics.median(timed(lambda: read_selective(path, REAL_NAMES))[0]
+                                      for _ in range(args.repeat))
+            drop_from_page_cache(path)
+            cold, series = timed(lambda: load_channels(path, requests))
+            assert not any(s.from_cache for s in series)
+            warm = []
+            for _ in range(args.repeat):
+                shutil.rmtree(cache_dir)
+                warm.append(timed(lambda: load_channels(path, requests))[0])
+            cached = []
+            for _ in range(args.repeat):
+                dt, again = timed(lambda: load_channels(path, requests))
+                assert all(s.from_cache for s in again)
+                cached.append(dt)
+            os.utime(path)   # same content, new status: hashed before the cache is used
+            touched, _ = timed(lambda: load_channels(path, requests))
+            for a, b in zip(series, again):
+                assert np.array_equal(a.values, b.values) and np.array_equal(a.times(), b.times())
+            size = os.path.getsize(path)
+        t_warm, t_cached = statistics.median(warm), statistics.median(cached)
+        ratio = t_warm / t_cached
+        print(f"{group_size:>9} {size / 1e6:>8.0f} {alone:>13.3f}s {cold:>10.3f}s "
+              f"{t_warm:>10.3f}s {t_cached:>7.3f}s {touched:>7.3f}s {ratio:>8.1f}x", flush=True)
+        ok &= max(cold, t_warm) <= 2.0 and ratio >= 10
+    print("targets (first load <= 2 s, cached >= 10x faster): "
+          + ("met" if ok else "MISSED"))
+    return ok
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lines", type=int, default=2_000_000)
     ap.add_argument("--format", default="%.9g")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--mdf", action="store_true", help="benchmark the MDF4 channels instead")
+    ap.add_argument("--channels", type=int, default=200)
+    ap.add_argument("--samples", type=int, default=1_000_000)
+    ap.add_argument("--group-sizes", default="200,20,10")
+    ap.add_argument("--dir", default=None, help="folder for the MDF4 files (default: /tmp)")
     args = ap.parse_args(argv)
+    if args.mdf:
+        return 0 if bench_mdf(args) else 1
 
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.pop("QFIT_CACHE_DIR", None)

@@ -150,3 +150,162 @@ def test_t0_must_be_a_finite_number():
                           "be a finite number, found 'soon'")
     assert (err.line, err.col) == (1, 6)
     assert error_of("t0 = inf\n" + oscillator_text()).line == 1
+
+
+# -- channels of tables, with their own times ---------------------------------
+
+def csv_text(**changes):
+    """The oscillator project reading both outputs from one table data/osc.csv."""
+    return (oscillator_text(**changes).replace("data/x.txt n 0.01", "data/osc.csv:x n 0")
+            .replace("data/f.txt n 0.01", "data/osc.csv:f n 0"))
+
+
+def test_simulate_writes_a_table_the_project_reads_back(tmp_path):
+    from qfit.cli import main
+
+    text = oscillator_text()
+    _write(tmp_path / "truth.qfp", text)
+    assert main(["simulate", "-q", str(tmp_path / "truth.qfp"), "--write-measurements",
+                 str(tmp_path / "data"), "--format", "csv", "-t", "1e-11"]) == 0
+    table = (tmp_path / "data" / "truth.csv").read_text().splitlines()
+    assert table[0] == "t,position,spring_force" and len(table) == 1002
+    assert table[2].startswith("0.01,")
+    # the channels under the project's own names, read with times from the file
+    _write(tmp_path / "csv_truth.qfp", csv_text())
+    assert main(["simulate", "-q", str(tmp_path / "csv_truth.qfp"), "--write-measurements",
+                 str(tmp_path / "data"), "--format", "csv", "-t", "1e-11"]) == 0
+    assert (tmp_path / "data" / "osc.csv").read_text().splitlines()[0] == "t,x,f"
+    make_data(tmp_path, text)                    # the same data as text files
+    from qfit import api
+
+    table_problem = api.load_problem(_write(tmp_path / "csv.qfp", csv_text()))
+    text_problem = api.load_problem(tmp_path / "truth.qfp")
+    for a, b in zip(table_problem.residual_sets, text_problem.residual_sets):
+        np.testing.assert_array_equal(a.observed, b.observed)
+        np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-15)
+
+
+def test_non_uniform_sample_times_carry_the_residuals(tmp_path):
+    """A logger that samples every 8-12 ms: residuals at those times, and the
+    fit recovers the truth."""
+    rng = np.random.default_rng(3)
+    times = np.concatenate([[0.0], np.cumsum(rng.uniform(0.008, 0.012, 1100))])
+    times = times[times <= 10.0 + 0.02]
+    (tmp_path / "data").mkdir()
+    from qfit.io.csvdata import write_csv
+
+    write_csv(tmp_path / "data" / "osc.csv", [("x", times, np.zeros_like(times)),
+                                             ("f", times, np.zeros_like(times))])
+    _write(tmp_path / "truth.qfp", csv_text())
+    from qfit.cli import main
+
+    assert main(["simulate", "-q", str(tmp_path / "truth.qfp"), "--write-measurements",
+                 str(tmp_path / "data"), "--format", "csv", "--noise", "0.005", "--seed", "1",
+                 "-t", "1e-11"]) == 0
+    from qfit import api
+
+    path = _write(tmp_path / "fit.qfp", csv_text(k=3.5, c=0.4))
+    problem = api.load_problem(path)
+    used = problem.residual_sets[0]
+    inside = times[(times >= 0.1 - 1e-12) & (times <= 10.0 - 0.1 + 1e-12)]  # delay range 0.1
+    np.testing.assert_array_equal(used.tau, inside)
+    result = fit_project(path)
+    assert result.converged
+    for name, truth in (("k", 4.0), ("c", 0.3), ("d", 0.1)):
+        unknown = result.unknown(name)
+        assert abs(unknown.value - truth) < 4 * unknown.std, (name, unknown.value)
+
+
+def test_controls_are_interpolated_over_their_own_times():
+    from qfit.integrate import SampledControl
+
+    times = np.array([0.0, 0.3, 0.35, 1.0])
+    values = np.array([1.0, 2.0, -1.0, 0.5])
+    control = SampledControl.from_times([(times, values)])
+    t = np.linspace(-0.5, 1.5, 41)
+    np.testing.assert_array_equal(control(t)[0], np.interp(t, times, values))
+    np.testing.assert_array_equal(control.breakpoints, times)
+    with pytest.raises(ValueError, match="times must increase strictly"):
+        SampledControl.from_times([(np.array([0.0, 0.0]), np.array([1.0, 2.0]))])
+
+
+def test_a_timed_control_drives_the_model_as_the_same_samples_in_a_text_file(tmp_path):
+    from qfit import api
+    from qfit.io.csvdata import write_csv
+    from fitkit import copy_models
+
+    copy_models(tmp_path)
+    dt = 0.05
+    u = np.sin(np.arange(101) * dt * 3.0)
+    (tmp_path / "u.txt").write_text("".join(f"{float(v)!r}\n" for v in u))
+    write_csv(tmp_path / "u.csv", [("u", np.arange(101) * dt, u)])
+    text = DRIVEN.format(file="u.txt", dt=dt)
+    plain = api.simulate(api.load_problem(_write(tmp_path / "a.qfp", text), simulation=True))
+    timed = api.simulate(api.load_problem(
+        _write(tmp_path / "b.qfp", DRIVEN.format(file="u.csv:u", dt=0)), simulation=True))
+    np.testing.assert_allclose(timed.trajectory.states, plain.trajectory.states, rtol=1e-13,
+                               atol=1e-15)
+
+
+DRIVEN = """\
+model = models/decay.py:DrivenDecay
+timing: 1
+  0 5 5
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c - 0 1 5 inf 1 y
+params: 2
+  0 k - 0 0.5 5 inf 1 y
+  1 b - 0 2 5 inf 1 y
+controls: 1
+  0 u - {file} n {dt}
+outputs: 1
+  0 z_c - z.txt n 0.05 1 0 y
+"""
+
+
+def test_a_table_that_does_not_cover_the_horizon_says_what_it_covers(tmp_path):
+    from qfit import api
+    from qfit.io.csvdata import write_csv
+
+    (tmp_path / "data").mkdir()
+    times = np.arange(501) * 0.01 + 2.0
+    write_csv(tmp_path / "data" / "osc.csv", [("x", times, np.ones(501)),
+                                             ("f", times, np.ones(501))])
+    with pytest.raises(ProjectError) as info:
+        api.load_problem(_write(tmp_path / "p.qfp", csv_text()))
+    assert info.value.detail == (f"output 'position': {tmp_path / 'data' / 'osc.csv'} has 501 "
+                                 "samples covering 2 .. 7 s, shorter than the horizon 10 s of "
+                                 "the timing block")
+    assert info.value.line == 14
+
+
+def test_a_missing_channel_suggests_the_nearest_name(tmp_path):
+    from qfit import api
+    from qfit.errors import DataError
+    from qfit.io.csvdata import write_csv
+
+    (tmp_path / "data").mkdir()
+    times = np.arange(1001) * 0.01
+    write_csv(tmp_path / "data" / "osc.csv", [("xx", times, np.ones(1001)),
+                                             ("f", times, np.ones(1001))])
+    with pytest.raises(DataError) as info:
+        api.load_problem(_write(tmp_path / "p.qfp", csv_text()))
+    assert "'x'" in str(info.value) and "did you mean 'xx'?" in str(info.value)
+
+
+def test_a_table_read_as_one_value_per_line_gets_a_hint(tmp_path):
+    from qfit import api
+    from qfit.errors import DataError
+    from qfit.io.csvdata import write_csv
+
+    (tmp_path / "data").mkdir()
+    write_csv(tmp_path / "data" / "x.csv", [("x", np.arange(1001) * 0.01, np.ones(1001))])
+    make_data(tmp_path, oscillator_text())
+    text = oscillator_text().replace("data/x.txt", "data/x.csv")
+    with pytest.raises(DataError) as info:
+        api.load_problem(_write(tmp_path / "p.qfp", text))
+    assert str(info.value) == (f"{tmp_path / 'data' / 'x.csv'}:1: expected one number per "
+                               "line, found 't,x'; to read one channel of a table, name it "
+                               "after the file: data/x.csv:CHANNEL")

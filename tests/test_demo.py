@@ -11,6 +11,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from qfit import cli
@@ -74,7 +75,8 @@ def test_engine_torque_has_four_tip_ins(drive):
     assert (drive.engine_torque() == drive.engine_torque()).all()   # deterministic
 
 
-@pytest.mark.parametrize("name", ["small_powertrain.qfp", "powertrain.qfp"])
+@pytest.mark.parametrize("name", ["small_powertrain.qfp", "powertrain.qfp",
+                                  "small_powertrain_csv.qfp", "small_powertrain_mdf.qfp"])
 def test_demo_projects_pass_check(name, capsys):
     status = cli.main(["check", str(PROJECTS / name)])
     out = capsys.readouterr().out
@@ -145,3 +147,46 @@ def test_short_noise_free_drive_recovers_the_truth(tmp_path, drive):
     # noise-free: weighted residuals far below one per sample
     assert result.objective < 1e-3 * result.n_residuals
     assert math.isfinite(est["p_d_ss"].std)
+
+
+# -- the demo drive as one CSV table and as an MDF4 recording -------------------
+
+def test_the_table_and_recording_forms_hold_the_text_files(drive):
+    from qfit.data import load_series
+    from qfit.data.channels import ChannelRequest, load_channels
+
+    rates = {"M_mot_calc": 0.01}
+    rates.update({file[:-4]: dt for _, file, dt, *_ in drive.OUTPUTS.values()})
+    names = sorted(rates)
+    requests = [ChannelRequest(name) for name in names]
+    table = load_channels(MEASUREMENTS / "drive.csv", requests)
+    recording = load_channels(MEASUREMENTS / "drive.mf4", requests)
+    for name, in_table, in_recording in zip(names, table, recording):
+        text = load_series(MEASUREMENTS / f"{name}.txt", rates[name])
+        assert np.array_equal(in_table.values, text.values), name
+        np.testing.assert_allclose(in_table.times(), text.times(), rtol=0, atol=1e-12)
+        # the recording: 12 s of steady driving, then the drive from t0 = 12 s
+        drive_part = in_recording.window(drive.T0 - 1e-9, drive.T0 + drive.DURATION + 1e-9)
+        gain = drive.KMH_PER_MPS if name in drive.MPS_CHANNELS else 1.0
+        np.testing.assert_allclose(drive_part.values * gain, text.values, rtol=1e-15)
+        np.testing.assert_allclose(drive_part.times() - drive.T0, text.times(), rtol=0,
+                                   atol=1e-12)
+        assert in_recording.t_start == 0.0
+
+
+@pytest.mark.slow
+def test_the_three_forms_of_the_demo_give_the_same_estimates():
+    """Two iterations from the same start: any difference in the data the
+    fits see would show in the iterates."""
+    from qfit import api
+
+    results = {}
+    for name in ("small_powertrain", "small_powertrain_csv", "small_powertrain_mdf"):
+        problem = api.load_problem(PROJECTS / f"{name}.qfp")
+        results[name] = api.fit(problem, api.FitOptions(max_iter=2, plot_samples=2))
+    text = results.pop("small_powertrain")
+    for name, result in results.items():
+        assert result.iterations == text.iterations == 2
+        for a, b in zip(result.unknowns, text.unknowns):
+            assert a.value == pytest.approx(b.value, rel=1e-10, abs=1e-12), (name, a.name)
+        assert result.objective == pytest.approx(text.objective, rel=1e-10)

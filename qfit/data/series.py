@@ -129,6 +129,17 @@ class Series:
         with np.errstate(invalid="ignore", over="ignore"):
             return lower + (tau - times[lower]) / (times[lower + 1] - times[lower])
 
+    def window(self, lo: float, hi: float) -> "Series":
+        """The samples at times in [lo, hi]: itself if that is all of them,
+        else a timed series of those (their times unchanged)."""
+        times = self.times()
+        first = int(np.searchsorted(times, lo, side="left"))
+        last = int(np.searchsorted(times, hi, side="right"))
+        if first == 0 and last == self.n_samples:
+            return self
+        return replace(self, values=self.values[first:last], sample_time=0.0,
+                       sample_times=_readonly(times[first:last]))
+
     def scaled(self, gain: float) -> "Series":
         """The series with every value multiplied by ``gain`` (itself for 1)."""
         if gain == 1.0:

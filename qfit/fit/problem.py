@@ -406,6 +406,24 @@ def _check_magnitude(out, series) -> None:
                         line=i + 1)
 
 
+def _inside_window(project, output: int, series):
+    """The samples of ``series`` that can carry residuals: times within the
+    horizon widened by the largest allowed delay (and, on the equidistant
+    grid, one sample for the interpolation).  A recording longer than the
+    window then weighs (curvature weights, their mean) as the window alone."""
+    if series is None:
+        return None
+    lo, hi, _ = _delay_window(project.geometry[output])
+    reach = max(abs(lo), abs(hi))
+    if not math.isfinite(reach):
+        return series
+    nodes = project.shooting_grid()
+    margin = reach + 1e-9 * max(nodes[-1] - nodes[0], 1.0)
+    if project.residual_grid == "equidistant":
+        margin += series.spacing
+    return series.window(nodes[0] - margin, nodes[-1] + margin)
+
+
 def _residual_sets(bound: BoundProject, require_outputs: bool) -> tuple[ResidualSet, ...]:
     """The residual rows of every output with data; only the used ones enter the fit."""
     project, model_outputs = bound.project, list(bound.model.outputs)
@@ -413,6 +431,7 @@ def _residual_sets(bound: BoundProject, require_outputs: bool) -> tuple[Residual
     for i, (out, series) in enumerate(zip(project.outputs, bound.outputs)):
         if series is None and (not require_outputs or not out.use):
             continue
+        series = _inside_window(project, i, series)
         _check_magnitude(out, series)
         weights = curvature_weights(np.asarray(series.values, dtype=float), out.curvature)
         tau, observed, weight = residual_rows(project, i, series, weights)
