@@ -13,7 +13,8 @@ import numpy as np
 from qfit.errors import DataError, shown
 
 __all__ = ["read_bytes", "check_readable", "missing_channel",
-           "first_bad_time", "describe_time_error", "number_text", "shared_times"]
+           "first_bad_time", "describe_time_error", "number_text", "shared_times",
+           "reason"]
 
 #: names a "no such channel" message lists when none is close to the one asked for
 LISTED_NAMES = 6
@@ -99,3 +100,16 @@ def shared_times(times: np.ndarray) -> np.ndarray:
     times = np.ascontiguousarray(times, dtype=np.float64)
     times.setflags(write=False)
     return times
+
+
+#: characters of a library's error text a message quotes
+REASON_CHARS = 120
+
+
+def reason(exc: BaseException) -> str:
+    """A library exception as one short line for a message."""
+    lines = str(exc).strip().splitlines()
+    text = lines[0].strip() if lines else ""
+    if not text:
+        return type(exc).__name__
+    return text if len(text) <= REASON_CHARS else text[:REASON_CHARS] + "..."
