@@ -74,10 +74,11 @@ text files (the written text parsed back, not the unrounded simulation):
   holds its value at t = 0 (the control its text value, each output its
   noise-free simulated value) plus noise of the drive's level (:data:`NOISE`,
   :data:`RIPPLE`; PCG64 seed :data:`PREROLL_SEED`), 7 significant digits.
-  The car and wheel speeds (:data:`MPS_CHANNELS`) are stored in m/s (text
-  value / :data:`KMH_PER_MPS`), so a project reading them as km/h needs the
-  gain 3.6; every other channel holds the text value in the text file's
-  unit.  The header's start time and the file history's time are fixed
+  The engine speed (:data:`RAW_CHANNELS`) is stored as a CAN bus carries
+  it, in counts of 0.125 rpm (J1939's resolution: text value / 0.125), so a
+  project reading it in rpm needs the gain 0.125 (a power of two: the
+  product gives back the very samples of the text file); every other
+  channel holds the text value in the text file's unit.  The header's start time and the file history's time are fixed
   (:data:`RECORDING_START`), so the file is byte-identical on every run.
 
 The script is deterministic: running it again rewrites identical files.
@@ -145,9 +146,9 @@ CSV_FILE = "drive.csv"
 MDF_FILE = "drive.mf4"
 #: [s] recording time at which the drive starts in drive.mf4 (pre-roll before)
 T0 = 12.0
-#: channels stored in m/s in drive.mf4 (km/h in the text files and drive.csv)
-MPS_CHANNELS = ("v_wh_front_avg", "v_wh_rear_avg")
-KMH_PER_MPS = 3.6
+#: channels stored in drive.mf4 as bus counts: name -> physical unit per count
+#: (rpm in the text files and drive.csv)
+RAW_CHANNELS = {"n_mot_avg": 0.125}
 PREROLL_SEED = SEED + 2
 #: the recording's start in the MDF header (and its file history)
 RECORDING_START = datetime(2005, 7, 1, 10, 0, 0, tzinfo=timezone.utc)
@@ -321,8 +322,8 @@ def mdf_signals(channels: list[Channel]) -> dict[float, list]:
                                 T0 + np.arange(c.values.size) * c.sample_time))
         values = np.concatenate((before[c.name], c.values))
         unit = c.unit
-        if c.name in MPS_CHANNELS:
-            values, unit = values / KMH_PER_MPS, "m/s"
+        if c.name in RAW_CHANNELS:
+            values, unit = values / RAW_CHANNELS[c.name], f"{RAW_CHANNELS[c.name]:g} {unit}"
         rasters.setdefault(c.sample_time, []).append(Signal(
             values.astype(np.float64), times, name=c.name, unit=unit,
             comment=CHANNEL_COMMENTS[c.name]))
@@ -342,7 +343,7 @@ def write_drive_mdf(path: Path, channels: list[Channel]) -> Path:
     mdf.header.project = "qfit demo"
     mdf.header.subject = "synthetic test-track drive (not a real car)"
     mdf.header.comment = (f"Synthetic drive of the qfit demo: pre-roll from 0 s, the drive "
-                          f"from T0 = {T0!r} s.  Speeds v_wh_* in m/s.")
+                          f"from T0 = {T0!r} s.  Engine speed n_mot_avg in counts of 0.125 rpm.")
     history = FileHistory()
     history.time_stamp = RECORDING_START
     history.comment = ("<FHcomment><TX>created</TX><tool_id>qfit make_drive.py</tool_id>"

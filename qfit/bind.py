@@ -5,7 +5,9 @@ This is the step between the project file and everything that computes:
 It loads the model named by the ``model`` key, checks that the project's
 names match the model's (and that the model's ``observes`` names its own
 outputs and states), and loads (through the HDF5 cache) every control
-and output data file, checking that each covers the horizon.
+and output data file or channel, applies its gain, checks that it covers
+the horizon [t0, t0 + t_end] of the recording and moves its times onto the
+model's clock, which starts at t0.
 """
 
 from __future__ import annotations
@@ -91,6 +93,9 @@ def bind(project: Project, *, force: bool = False,
     for (block, row), series in zip(signals, loaded):
         if series is not None:
             _check_times(project, block, row, series)
+    # onto the model's clock, which starts at t0 (so a window cut out of a
+    # recording fits as a file that starts there does)
+    loaded = [None if series is None else series.shifted(-project.t0) for series in loaded]
     n = len(project.controls)
     return BoundProject(project, model, tuple(loaded[:n]), tuple(loaded[n:]))
 

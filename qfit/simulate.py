@@ -76,10 +76,14 @@ def measurement_times(project, row, series, table: bool = False) -> np.ndarray:
     a ``table``, from t0, up to the end of the horizon."""
     end = project.end
     if series is not None and series.timed:
-        times = series.times()
+        times = series.times() + project.t0     # back on the recording's clock
         eps = 1e-9 * max(project.horizon, 1.0)
         return times[(times >= project.start - eps) & (times <= end + eps)]
     dt = row.sample_time
+    if dt == 0:
+        raise project.error(row, "sampletime", f"output '{row.name}': sampletime 0 takes the "
+                            f"times from {row.data_file}, which does not exist yet; give the "
+                            "time between the samples to write")
     first = int(np.ceil(project.start / dt - 1e-9)) if table else 0
     last = int(np.floor(end / dt + 1e-9))
     return np.arange(first, last + 1) * dt
@@ -96,7 +100,7 @@ def synthetic_series(bound: BoundProject, sol, noise: float = 0.0, seed: int = 0
     for i, (row, geo) in enumerate(zip(project.outputs, project.geometry)):
         tau = measurement_times(project, row, bound.outputs[i], table)
         n = tau.size
-        t = np.clip(tau + geo.delay_init, project.start, project.end)
+        t = np.clip(tau - project.t0 + geo.delay_init, 0.0, project.horizon)
         z = sol.outputs(t, np.zeros(n, dtype=np.int64))[model_outputs.index(row.name)]
         values = (z - geo.offset_init) / row.gain
         if noise > 0:

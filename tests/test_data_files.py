@@ -116,9 +116,12 @@ def test_t0_moves_the_horizon_into_the_recording(tmp_path):
     from qfit import api
 
     problem = api.load_problem(_write(tmp_path / "window.qfp", text))
-    assert problem.nodes[0] == 4.0 and problem.nodes[-1] == 14.0
+    # the model's clock starts at t0: nodes 0 .. 10, the samples of 4 .. 14 s
+    assert problem.nodes[0] == 0.0 and problem.nodes[-1] == 10.0
     used = problem.residual_sets[0]
-    assert used.tau.min() == pytest.approx(4.0) and used.tau.max() == pytest.approx(14.0)
+    assert used.tau.min() == pytest.approx(0.0) and used.tau.max() == pytest.approx(10.0)
+    x = np.loadtxt(tmp_path / "data" / "x.txt")
+    np.testing.assert_array_equal(used.observed, x[400:1401])
     result = fit_project(tmp_path / "window.qfp")
     assert result.converged
     for name, truth in (("k", 4.0), ("c", 0.3)):
@@ -154,13 +157,14 @@ def test_t0_must_be_a_finite_number():
 
 # -- channels of tables, with their own times ---------------------------------
 
-def csv_text(**changes):
+def csv_text(sampletime="0", **changes):
     """The oscillator project reading both outputs from one table data/osc.csv."""
-    return (oscillator_text(**changes).replace("data/x.txt n 0.01", "data/osc.csv:x n 0")
-            .replace("data/f.txt n 0.01", "data/osc.csv:f n 0"))
+    return (oscillator_text(**changes)
+            .replace("data/x.txt n 0.01", f"data/osc.csv:x n {sampletime}")
+            .replace("data/f.txt n 0.01", f"data/osc.csv:f n {sampletime}"))
 
 
-def test_simulate_writes_a_table_the_project_reads_back(tmp_path):
+def test_simulate_writes_a_table_the_project_reads_back(tmp_path, capsys):
     from qfit.cli import main
 
     text = oscillator_text()
@@ -170,8 +174,17 @@ def test_simulate_writes_a_table_the_project_reads_back(tmp_path):
     table = (tmp_path / "data" / "truth.csv").read_text().splitlines()
     assert table[0] == "t,position,spring_force" and len(table) == 1002
     assert table[2].startswith("0.01,")
-    # the channels under the project's own names, read with times from the file
+    # channels of a table that does not exist yet need a sampletime to be written
     _write(tmp_path / "csv_truth.qfp", csv_text())
+    capsys.readouterr()
+    assert main(["simulate", "-q", str(tmp_path / "csv_truth.qfp"), "--write-measurements",
+                 str(tmp_path / "data"), "--format", "csv"]) == 2
+    assert capsys.readouterr().err.startswith(
+        f"qfit: error: {tmp_path / 'csv_truth.qfp'}:14:33: output 'position': sampletime 0 "
+        "takes the times from data/osc.csv, which does not exist yet; give the time between "
+        "the samples to write\n")
+    # under the project's own channel names, read back with the times from the file
+    _write(tmp_path / "csv_truth.qfp", csv_text("0.01"))
     assert main(["simulate", "-q", str(tmp_path / "csv_truth.qfp"), "--write-measurements",
                  str(tmp_path / "data"), "--format", "csv", "-t", "1e-11"]) == 0
     assert (tmp_path / "data" / "osc.csv").read_text().splitlines()[0] == "t,x,f"

@@ -167,11 +167,11 @@ def test_the_table_and_recording_forms_hold_the_text_files(drive):
         np.testing.assert_allclose(in_table.times(), text.times(), rtol=0, atol=1e-12)
         # the recording: 12 s of steady driving, then the drive from t0 = 12 s
         drive_part = in_recording.window(drive.T0 - 1e-9, drive.T0 + drive.DURATION + 1e-9)
-        gain = drive.KMH_PER_MPS if name in drive.MPS_CHANNELS else 1.0
-        np.testing.assert_allclose(drive_part.values * gain, text.values, rtol=1e-15)
-        np.testing.assert_allclose(drive_part.times() - drive.T0, text.times(), rtol=0,
-                                   atol=1e-12)
-        assert in_recording.t_start == 0.0
+        gain = drive.RAW_CHANNELS.get(name, 1.0)
+        assert np.array_equal(drive_part.values * gain, text.values), name
+        # on the raster: exactly where the text file's samples lie, 12 s later
+        assert np.array_equal(drive_part.shifted(-drive.T0).times(), text.times()), name
+        assert in_recording.t_start == 0.0 and in_recording.timed
 
 
 @pytest.mark.slow
@@ -189,4 +189,5 @@ def test_the_three_forms_of_the_demo_give_the_same_estimates():
         assert result.iterations == text.iterations == 2
         for a, b in zip(result.unknowns, text.unknowns):
             assert a.value == pytest.approx(b.value, rel=1e-10, abs=1e-12), (name, a.name)
+            assert a.std == pytest.approx(b.std, rel=1e-10, nan_ok=True), (name, a.name)
         assert result.objective == pytest.approx(text.objective, rel=1e-10)

@@ -58,7 +58,7 @@ def summary(bound, problem=None) -> str:
         rate = "with their own times" if series.timed else f"at {row.sample_time:g} s"
         gain = f", gain {row.gain:g}" if row.gain != 1 else ""
         lines.append(f"  {kind:7s} {row.name:{width}s}  {row.file}: {series.n_samples} samples "
-                     f"{rate}{missing}, {series.t_start:g} .. {series.t_end:g} s{gain} "
+                     f"{rate}{missing}, {series.t_start + project.t0:g} .. {series.t_end + project.t0:g} s{gain} "
                      f"(horizon {_horizon(project)})"
                      + _residual_count(n_residuals.get(index - len(project.controls))))
     return "\n".join(lines)

@@ -129,8 +129,7 @@ def run(args, progress_factory) -> tuple[int, str]:
         restart = read_restart(found, advice=f"run 'qfit {project_path}' again to rewrite it, "
                                              f"or drop --from-fit")
         source = f"fitted ({found.name})"
-    times = (np.linspace(project.start, project.end, args.times) if args.times > 1
-             else np.full(1, project.start))
+    times = (np.linspace(0.0, project.horizon, args.times) if args.times > 1 else np.zeros(1))
     lin, summary = api.eig(problem, times, rtol=args.tol, restart=restart, gap=args.gap)
     header = (f"qfit eig: project {project_path.name}, model {project.model}, "
               f"{args.times} time{'s' if args.times != 1 else ''} in {project.start:g} .. "

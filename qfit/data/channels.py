@@ -17,7 +17,12 @@ Processing of a channel, in this order:
    here", and a sample that is not there carries no residual either way;
 3. if ``smooth``: the Gaussian filter of :mod:`qfit.data.smooth`, in units
    of samples (as for one-value-per-line files);
-4. store values and times in the cache.
+4. store values and times in the cache;
+5. times that lie on a raster, ``(k + i) * dt`` to within 1e-6 dt, are
+   placed exactly there (:func:`qfit.data.series.on_raster`), as the
+   samples of a one-value-per-line file are: a logger's timestamps carry
+   rounding noise that would otherwise make a recording fit differently
+   from the same samples in a text file.
 
 Files below their format's :data:`CACHE_MIN_BYTES` bypass the cache, where
 reading them is faster than importing h5py and opening entries; MDF files
@@ -34,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from qfit.data.series import Series, _readonly
+from qfit.data.series import Series, _readonly, on_raster
 from qfit.data.smooth import SIGMA, TRUNCATE, gaussian_smooth
 
 __all__ = ["ChannelRequest", "load_channels", "CACHE_MIN_BYTES"]
@@ -125,7 +130,7 @@ def load_channels(path, requests: list[ChannelRequest], *, force: bool = False,
             key = _cache.CacheKey(content, size, key.smooth, key.sigma, key.truncate,
                                   key.channel, key.source_format)
             where = _cache.write_cache(path, key, series.values, status=status,
-                                       times=series.sample_times)
+                                       times=series.times() if series.timed else None)
             if where is not None:
                 log.debug("wrote cache %s for %s:%s", where, path, requests[i].channel)
             found[i] = series
@@ -158,6 +163,15 @@ def _read(path: Path, source_format: str, requests, sigma: float, progress) -> l
 
 
 def _series(path: Path, request: ChannelRequest, values, times, from_cache: bool) -> Series:
-    return Series(_readonly(values), 0.0 if times is not None else request.sample_time, path,
-                  request.smooth, from_cache,
-                  None if times is None else _readonly(times), request.channel)
+    """The channel's Series: on its raster if its times are one (or the file
+    gives none), else with its own times."""
+    values = _readonly(values)
+    if times is None:
+        return Series(values, request.sample_time, path, request.smooth, from_cache,
+                      channel=request.channel)
+    raster = on_raster(np.asarray(times))
+    if raster is not None:
+        return Series(values, raster[0], path, request.smooth, from_cache,
+                      channel=request.channel, first_index=raster[1], timed=True)
+    return Series(values, 0.0, path, request.smooth, from_cache, _readonly(times),
+                  request.channel, timed=True)

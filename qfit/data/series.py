@@ -49,13 +49,16 @@ CACHE_MIN_BYTES = 256 * 1024
 class Series:
     """One measured signal: its values and where they lie in time.
 
-    A one-value-per-line file (and a channel whose file gives no times) is
-    sampled at ``t_i = i * sample_time``; a channel with a time column has
-    its own, possibly non-uniform, ``sample_times`` (strictly increasing,
-    ``sample_time`` is then 0).  ``values`` is a read-only float64 array;
-    NaN marks a missing sample.  ``from_cache`` tells whether the values
-    came from the HDF5 cache; ``channel`` is the channel's name in a
-    multi-channel file.
+    Samples on a raster lie at ``t_i = (first_index + i) * sample_time``: a
+    one-value-per-line file (``first_index`` 0), a channel whose file gives
+    no times, and a channel whose times are such a raster to within
+    :data:`RASTER_RTOL` of the interval (:func:`on_raster`: loggers record
+    at fixed rates, and the rounding of their timestamps is noise).  Other
+    channels have their own, strictly increasing ``sample_times`` (and
+    ``sample_time`` 0).  ``timed`` tells whether the file gave the times.
+    ``values`` is a read-only float64 array; NaN marks a missing sample.
+    ``from_cache`` tells whether the values came from the HDF5 cache;
+    ``channel`` is the channel's name in a multi-channel file.
     """
 
     values: np.ndarray
@@ -65,33 +68,36 @@ class Series:
     from_cache: bool = False
     sample_times: np.ndarray | None = None
     channel: str | None = None
+    first_index: int = 0
+    timed: bool = False
 
     @property
     def n_samples(self) -> int:
         return int(self.values.shape[0])
 
     @property
-    def timed(self) -> bool:
-        """Whether the file gives the sample times."""
-        return self.sample_times is not None
+    def regular(self) -> bool:
+        """Whether the samples lie on a raster."""
+        return self.sample_times is None
 
     @property
     def t_start(self) -> float:
         """Time of the first sample."""
-        return float(self.sample_times[0]) if self.timed else 0.0
+        if not self.regular:
+            return float(self.sample_times[0])
+        return self.first_index * self.sample_time
 
     @property
     def t_end(self) -> float:
-        """Time of the last sample, ``(n_samples - 1) * sample_time`` for a
-        file without times."""
-        if self.timed:
+        """Time of the last sample."""
+        if not self.regular:
             return float(self.sample_times[-1])
-        return (self.n_samples - 1) * self.sample_time
+        return (self.first_index + self.n_samples - 1) * self.sample_time
 
     @property
     def spacing(self) -> float:
-        """The sample time, or the median sample interval of a timed channel."""
-        if not self.timed:
+        """The sample time, or the median sample interval off a raster."""
+        if self.regular:
             return self.sample_time
         if self.n_samples < 2:
             return 0.0
@@ -108,20 +114,24 @@ class Series:
         return f"{self.path}:{self.channel}" if self.channel is not None else str(self.path)
 
     def times(self) -> np.ndarray:
-        """Sample times: ``i * sample_time`` (exact products, no
-        accumulation) or the file's own."""
-        if self.timed:
+        """Sample times: ``(first_index + i) * sample_time`` (exact products,
+        no accumulation) or the file's own."""
+        if not self.regular:
             return self.sample_times
-        return np.arange(self.n_samples, dtype=np.float64) * self.sample_time
+        index = np.arange(self.n_samples, dtype=np.float64)
+        if self.first_index:
+            index += self.first_index
+        return index * self.sample_time
 
     def positions(self, tau) -> np.ndarray:
-        """Fractional sample index of each time ``tau``: ``tau / sample_time``
-        or, for a timed channel, ``i + (tau - t_i) / (t_{i+1} - t_i)`` for
-        t_i <= tau < t_{i+1} (extrapolated with the first and last interval
-        outside the samples)."""
+        """Fractional sample index of each time ``tau``: ``tau / sample_time
+        - first_index`` or, off a raster, ``i + (tau - t_i) / (t_{i+1} -
+        t_i)`` for t_i <= tau < t_{i+1} (extrapolated with the first and last
+        interval outside the samples)."""
         tau = np.asarray(tau, dtype=float)
-        if not self.timed:
-            return tau / self.sample_time
+        if self.regular:
+            position = tau / self.sample_time
+            return position - self.first_index if self.first_index else position
         times = self.sample_times
         if times.size < 2:
             return np.where(tau == times[0], 0.0, np.where(tau < times[0], -np.inf, np.inf))
@@ -130,15 +140,31 @@ class Series:
             return lower + (tau - times[lower]) / (times[lower + 1] - times[lower])
 
     def window(self, lo: float, hi: float) -> "Series":
-        """The samples at times in [lo, hi]: itself if that is all of them,
-        else a timed series of those (their times unchanged)."""
+        """The samples at times in [lo, hi]: itself if that is all of them
+        (their times unchanged)."""
         times = self.times()
         first = int(np.searchsorted(times, lo, side="left"))
         last = int(np.searchsorted(times, hi, side="right"))
         if first == 0 and last == self.n_samples:
             return self
-        return replace(self, values=self.values[first:last], sample_time=0.0,
+        if self.regular:
+            return replace(self, values=self.values[first:last],
+                           first_index=self.first_index + first)
+        return replace(self, values=self.values[first:last],
                        sample_times=_readonly(times[first:last]))
+
+    def shifted(self, offset: float) -> "Series":
+        """The series with every sample time moved by ``offset`` (itself for
+        0); a raster stays one when ``offset`` is a whole number of its
+        intervals (to within RASTER_RTOL)."""
+        if offset == 0:
+            return self
+        if self.regular:
+            steps = round(offset / self.sample_time)
+            if abs(offset - steps * self.sample_time) <= RASTER_RTOL * self.sample_time:
+                return replace(self, first_index=self.first_index + steps)
+        return replace(self, sample_time=0.0, first_index=0,
+                       sample_times=_readonly(self.times() + offset))
 
     def scaled(self, gain: float) -> "Series":
         """The series with every value multiplied by ``gain`` (itself for 1)."""
@@ -148,10 +174,37 @@ class Series:
 
     def __repr__(self) -> str:
         channel = f", channel={self.channel!r}" if self.channel is not None else ""
-        timing = (f"t={self.t_start!r}..{self.t_end!r}" if self.timed
+        timing = (f"t={self.t_start!r}..{self.t_end!r}" if not self.regular
                   else f"sample_time={self.sample_time!r}")
+        if self.regular and self.first_index:
+            timing += f", first_index={self.first_index}"
         return (f"Series(path={str(self.path)!r}{channel}, n_samples={self.n_samples}, "
                 f"{timing}, smooth={self.smooth}, from_cache={self.from_cache})")
+
+
+#: sample times within this fraction of the interval of a raster lie on it
+RASTER_RTOL = 1e-6
+#: significant digits a raster's interval is rounded to (0.001, not
+#: 0.0010000000000000009 from the timestamps' rounding)
+RASTER_DIGITS = 12
+
+
+def on_raster(times: np.ndarray) -> tuple[float, int] | None:
+    """``(sample_time, first_index)`` if ``times[i] = (first_index + i) *
+    sample_time`` to within RASTER_RTOL of sample_time, for the interval
+    rounded to RASTER_DIGITS significant digits; else None."""
+    n = times.size
+    if n < 2:
+        return None
+    interval = float(f"{(times[-1] - times[0]) / (n - 1):.{RASTER_DIGITS}g}")
+    if not interval > 0:
+        return None
+    first = round(float(times[0]) / interval)
+    index = np.arange(n, dtype=np.float64)
+    index += first
+    if np.max(np.abs(times - index * interval)) > RASTER_RTOL * interval:
+        return None
+    return interval, first
 
 
 def _readonly(values: np.ndarray) -> np.ndarray:

@@ -241,7 +241,8 @@ class Shooting:
             start = piece.stop
             row = problem.project.outputs[rs.output]
             out.append(OutputResiduals(output=rs.output, name=row.name, unit=row.unit,
-                                       used=rs.used, sample_rate=1.0 / row.sample_time,
+                                       used=rs.used,
+                                       sample_rate=_sample_rate(problem.bound.outputs[rs.output]),
                                        time=t[piece], raw=raw[piece], weighted=weighted[piece]))
         return tuple(out)
 
@@ -289,3 +290,10 @@ class ResidualRows:
         z = y[self.model_output[order], np.arange(len(order))]
         offsets = problem.offset_values(q)[self.output[order]]
         return z - self.observed[order] - offsets
+
+
+def _sample_rate(series) -> float:
+    """Samples per second: 1 / sample time, or 1 / the median interval of
+    a channel with its own times (NaN for a single sample)."""
+    spacing = series.spacing
+    return 1.0 / spacing if spacing > 0 else float("nan")

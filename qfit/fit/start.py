@@ -371,6 +371,9 @@ def _combined_nodes(nodes, samples) -> np.ndarray:
 def local_fit(t, v, weight, t_k: float, half_width: float, reach: float):
     """(value, variance) at ``t_k`` of the weighted local polynomial fit of
     v(t) (t sorted) over the window of the module doc, or None without samples."""
+    # a sample at the edge of a window (a node an exact number of samples
+    # away) must not drop in or out with the rounding of its time
+    reach, half_width = reach * _EDGE, half_width * _EDGE
     lo, hi = np.searchsorted(t, t_k - reach, "left"), np.searchsorted(t, t_k + reach, "right")
     if lo == hi:
         return None
@@ -388,6 +391,10 @@ def local_fit(t, v, weight, t_k: float, half_width: float, reach: float):
     n_times = len(np.unique(dt[chosen]))
     degree = 2 if len(chosen) >= MIN_SAMPLES and n_times >= 3 else min(n_times - 1, 1)
     return _polynomial_at_zero(dt[chosen], v[lo:hi][chosen], weight[lo:hi][chosen], degree)
+
+
+#: windows widened by this factor (see local_fit)
+_EDGE = 1.0 + 1e-9
 
 
 def _beyond(dt) -> float:

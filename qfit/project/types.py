@@ -158,7 +158,9 @@ class Project:
     :data:`RESIDUAL_GRIDS`); ``key_spans`` locate the values of the keys.
     ``t0`` (optional key, default 0) is where the horizon starts in the
     recording's time: the time slices' end times count from it, so the
-    horizon is [t0, t0 + t_end of the last slice].
+    horizon is [t0, t0 + t_end of the last slice] of the recording and
+    [0, t_end] on the model's clock (data times are moved by -t0 when they
+    are loaded).
     """
 
     path: Path
@@ -196,12 +198,12 @@ class Project:
 
     @property
     def start(self) -> float:
-        """The first node time, ``t0``."""
+        """Where the horizon starts in the recording's time, ``t0``."""
         return self.t0
 
     @property
     def end(self) -> float:
-        """The last node time, ``t0`` + the horizon."""
+        """Where the horizon ends in the recording's time, ``t0`` + the horizon."""
         return self.t0 + self.horizon
 
     @property
@@ -209,8 +211,9 @@ class Project:
         return sum(s.n_intervals for s in self.timing)
 
     def shooting_grid(self):
-        """Node times t0 = t_0 < t_1 < ... < t_m = t0 + horizon: each slice
-        split equidistantly."""
+        """Node times 0 = t_0 < t_1 < ... < t_m = horizon, on the model's
+        clock, which starts at ``t0`` of the recording: each slice split
+        equidistantly."""
         import numpy as np
 
         pieces = []
@@ -219,8 +222,7 @@ class Project:
             pieces.append(np.linspace(start, piece.t_end, piece.n_intervals + 1)[:-1])
             start = piece.t_end
         pieces.append(np.array([start]))
-        grid = np.concatenate(pieces)
-        return grid + self.t0 if self.t0 else grid
+        return np.concatenate(pieces)
 
     def error(self, row: Row | None, column: str | None, message: str):
         """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""
