@@ -130,7 +130,11 @@ def write_mdf(path: Path, groups, version: str = "4.10") -> Path:
     ``times``, ``channels`` ({name: values} or {name: Signal options}), and
     optional ``acq_name`` and ``source`` (a name).  A channel given as a dict
     passes its keys to asammdf's Signal (e.g. ``conversion``,
-    ``invalidation_bits``, ``encoding``)."""
+    ``invalidation_bits``, ``encoding``).  Without asammdf (it is in the
+    test extra) the calling test is skipped."""
+    import pytest
+
+    pytest.importorskip("asammdf")
     from asammdf import MDF, Signal
 
     mdf = MDF(version=version)

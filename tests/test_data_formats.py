@@ -162,7 +162,7 @@ def test_last_field_empty_on_last_line_is_kept(tmp_path):
     ("t;a;b\n0;1;2\n1;2\n", ["a"], ":3: the row has 2 fields but the header has 3 (fields "
                                    "separated by ';')"),
     ("t a\n0 1\n1 2 3\n", ["a"], ":3: the row has 3 fields but the header has 2 (fields "
-                                 "separated by runs of spaces)"),
+                                 "separated by spaces and tabs)"),
     ("t,a\n0,1\n\n1,2\n", ["a"], ":3: blank line in the data; only trailing blank lines are "
                                  "allowed"),
     ("t,a\n0,1\n1,abc\n", ["a"], ":3: column 'a': expected a number, found 'abc'"),
@@ -340,7 +340,8 @@ def test_mat_variables_that_are_no_vectors(tmp_path, writer, name, message):
 @pytest.mark.parametrize("writer", ["v5", "v7.3"])
 def test_mat_struct_cell_char(tmp_path, writer):
     if writer == "v5":
-        path = write_mat(tmp_path / "s.mat", {"s": {"f": 1.0}, "c": np.array([1, "x"], dtype=object),
+        path = write_mat(tmp_path / "s.mat", {"s": {"f": 1.0},
+                                              "c": np.array([1, "x"], dtype=object),
                                               "text": "hello", "t": np.arange(3.0)})
         expected = {"s": "a 1x1 struct", "c": "a 1x2 cell array", "text": "a char array"}
     else:
@@ -358,7 +359,8 @@ def test_mat_sparse(tmp_path):
     from scipy.sparse import csc_matrix
 
     path = write_mat(tmp_path / "sp.mat", {"sp": csc_matrix(np.eye(3))})
-    assert error_of(path, ["sp"]) == ": variable 'sp' is a 3x3 sparse matrix, not a real numeric vector"
+    assert error_of(path, ["sp"]) == (": variable 'sp' is a 3x3 sparse matrix, not a real "
+                                      "numeric vector")
 
 
 @pytest.mark.parametrize("t, message", [
@@ -475,6 +477,8 @@ def test_mdf_bad_channels(tmp_path):
 
 
 def test_mdf_not_an_mdf_file(tmp_path):
+    assert error_of(write_text(tmp_path / "empty.mf4", ""), ["a"]) == (
+        ": the file is empty; expected an MDF recording")
     assert error_of(write_text(tmp_path / "x.mf4", "time,a\n0,1\n"), ["a"]) == (
         ": is not an MDF file: it does not start with the MDF identification 'MDF     ' "
         "(found 'time,a\\n0')")

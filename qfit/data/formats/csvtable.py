@@ -42,8 +42,10 @@ quotes, or a whitespace-separated one, is converted whole, since its fields
 cannot be counted by counting delimiters.  Only when the fast path fails does
 the slow, validating path walk the lines in Python; it raises the error for
 the first bad line, or returns the values when what the fast path could not
-convert was only text in a column nobody asked for.  Both paths accept the
-same language.
+convert was only text in a column nobody asked for.  The slow path defines
+what the reader accepts; the fast path is trusted only where it can vouch
+for its result (a test checks that whatever it accepts, the slow path
+accepts with the same values).
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ _NUMBER = re.compile(r"[+-]?(?:(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|[nN][aA]
 _INFINITY = re.compile(r"[+-]?(?:inf|infinity)", re.IGNORECASE)
 _DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d+", re.ASCII)
 # every byte of a field float() may see: then float() agrees with _NUMBER
-_NUMBER_BYTES = b"0123456789+-.eEnNaA" + _FIELD_SPACE.encode()
+_NUMBER_BYTES = b"0123456789+-.eEnNaA" + _SPACE_BYTES
 _QUOTED = re.compile(r'"[^"]*"')
 _SPACES = re.compile(r"[ \t\v\f]+")
 _HEADER_LINE, _FIRST_ROW_LINE = 1, 2
@@ -97,7 +99,7 @@ class _Layout:
         return f"{'time column' if index == self.time_index else 'column'} {name}"
 
     def separator(self) -> str:
-        return "runs of spaces" if self.delimiter is None else repr(self.delimiter)
+        return "spaces and tabs" if self.delimiter is None else repr(self.delimiter)
 
 
 def read_channels(path, names: list[str]) -> dict[str, Channel]:

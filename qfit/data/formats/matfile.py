@@ -101,7 +101,8 @@ def read_channels(path, names: list[str]) -> dict[str, Channel]:
 
 
 def channel_names(path) -> list[str]:
-    """The variables that are real numeric vectors, in file order."""
+    """The variables that are real numeric vectors, in file order (a 7.3
+    file: by name, as HDF5 lists them)."""
     with _open(path) as mat:
         return [name for name, info in mat.variables.items() if info.problem() is None]
 

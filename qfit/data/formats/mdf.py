@@ -112,9 +112,12 @@ def _opened(path):
     check_readable(path)
     with open(path, "rb") as handle:
         identification = handle.read(8)
+    if not identification:
+        raise DataError(path, "the file is empty; expected an MDF recording")
     if identification not in _IDENTIFICATIONS:
+        found = shown(identification.decode("latin-1"))
         raise DataError(path, "is not an MDF file: it does not start with the MDF "
-                              f"identification 'MDF     ' (found {shown(identification.decode('latin-1'))})")
+                              f"identification 'MDF     ' (found {found})")
     asammdf = _asammdf(path)
     failure = None
     with _quiet():
