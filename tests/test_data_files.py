@@ -322,3 +322,14 @@ def test_a_table_read_as_one_value_per_line_gets_a_hint(tmp_path):
     assert str(info.value) == (f"{tmp_path / 'data' / 'x.csv'}:1: expected one number per "
                                "line, found 't,x'; to read one channel of a table, name it "
                                "after the file: data/x.csv:CHANNEL")
+
+
+def test_the_project_knows_every_multi_channel_format():
+    from qfit.data.formats import FORMATS
+    from qfit.project.types import MULTI_CHANNEL_SUFFIXES, split_source
+
+    assert set(MULTI_CHANNEL_SUFFIXES) == set(FORMATS)
+    assert split_source("runs/drive.MF4:n_mot@2") == ("runs/drive.MF4", "n_mot@2")
+    assert split_source("C:data.txt") == ("C:data.txt", None)
+    assert split_source("drive.csv") == ("drive.csv", None)
+    assert split_source("drive.csv:") == ("drive.csv:", None)

@@ -76,8 +76,9 @@ class Param(Unknown):
 
 
 #: suffixes of the files whose ``file`` column may name a channel,
-#: ``drive.csv:n_mot`` (:mod:`qfit.data.formats`)
-MULTI_CHANNEL_SUFFIXES = (".csv", ".tsv", ".mat", ".mf4", ".mdf")
+#: ``drive.csv:n_mot``: the formats of :mod:`qfit.data.formats` (a test
+#: keeps the two lists equal; the project layer does not import the data layer)
+MULTI_CHANNEL_SUFFIXES = (".csv", ".tsv", ".mat", ".mf4", ".mdf", ".mf3")
 
 
 def split_source(file: str) -> tuple[str, str | None]:
