@@ -333,3 +333,114 @@ def test_the_project_knows_every_multi_channel_format():
     assert split_source("C:data.txt") == ("C:data.txt", None)
     assert split_source("drive.csv") == ("drive.csv", None)
     assert split_source("drive.csv:") == ("drive.csv:", None)
+
+
+# -- the cache, for every format ----------------------------------------------
+
+def _table(folder, fmt):
+    """A file of format ``fmt`` with channels 'speed' (on a 1 ms raster from
+    0.5 s) and 'odd rate/x' (jittered times), and what it holds."""
+    import formatkit
+
+    rng = np.random.default_rng(7)
+    n = 2000
+    times = 0.5 + np.arange(n) * 0.001
+    jittered = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, n))
+    speed, other = rng.normal(size=n), rng.normal(size=n)
+    if fmt == "csv":
+        path = formatkit.write_csv(folder / "drive.csv", ["t", "speed"],
+                                   zip(times, speed))
+        return path, {"speed": (times, speed)}
+    if fmt == "mat":
+        path = formatkit.write_mat(folder / "drive.mat", {"t": times, "speed": speed})
+        return path, {"speed": (times, speed)}
+    path = formatkit.write_mdf(folder / "drive.mf4", [
+        {"times": times, "channels": {"speed": speed}},
+        {"times": jittered, "channels": {"odd rate/x": other}}])
+    return path, {"speed": (times, speed), "odd rate/x": (jittered, other)}
+
+
+@pytest.fixture
+def cache_everything(monkeypatch, tmp_path):
+    from qfit.data import channels
+
+    monkeypatch.setattr(channels, "CACHE_MIN_BYTES", {"csv": 0, "mat": 0, "mdf": 0})
+    monkeypatch.delenv("QFIT_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+
+
+@pytest.mark.parametrize("fmt", ["csv", "mat", "mdf"])
+def test_every_format_goes_through_the_cache(tmp_path, fmt, cache_everything):
+    from qfit.data.channels import ChannelRequest, load_channels
+
+    path, expected = _table(tmp_path, fmt)
+    requests = [ChannelRequest(name) for name in expected]
+    first = load_channels(path, requests)
+    entries = sorted((tmp_path / ".qfit-cache").iterdir())
+    assert len(entries) == len(requests)
+    assert all(e.name.startswith(f"{path.name}.") and e.suffix == ".h5" for e in entries)
+    again = load_channels(path, requests)
+    for (name, (times, values)), a, b in zip(expected.items(), first, again):
+        assert not a.from_cache and b.from_cache
+        for series in (a, b):
+            assert np.array_equal(series.values, values), name
+            np.testing.assert_allclose(series.times(), times, rtol=0, atol=1e-9)
+            assert series.timed and series.channel == name
+        assert a.regular == b.regular == (name == "speed")
+        assert a.first_index == b.first_index == (500 if name == "speed" else 0)
+    # smoothing is an option of the key: a second entry, the raw one stays
+    smooth = load_channels(path, [ChannelRequest("speed", smooth=True)])[0]
+    assert not smooth.from_cache and len(list((tmp_path / ".qfit-cache").iterdir())) == \
+        len(requests) + 1
+    if fmt != "mdf":   # asammdf stamps the time of writing into the file
+        _table(tmp_path, fmt)   # the same content written again: still cached
+        assert load_channels(path, requests)[0].from_cache
+
+
+def test_a_changed_or_corrupt_table_is_read_again(tmp_path, cache_everything, caplog):
+    from qfit.data.channels import ChannelRequest, load_channels
+    import formatkit
+
+    path, _ = _table(tmp_path, "csv")
+    request = [ChannelRequest("speed")]
+    load_channels(path, request)
+    formatkit.write_csv(path, ["t", "speed"], [(0.0, 1.0), (1.0, 2.0)])
+    changed = load_channels(path, request)[0]
+    assert not changed.from_cache and list(changed.values) == [1.0, 2.0]
+    entry = next((tmp_path / ".qfit-cache").iterdir())
+    entry.write_bytes(entry.read_bytes()[:100])
+    with caplog.at_level("WARNING", logger="qfit.data"):
+        rebuilt = load_channels(path, request)[0]
+    assert not rebuilt.from_cache and list(rebuilt.values) == [1.0, 2.0]
+    assert "is corrupt" in caplog.text
+    assert load_channels(path, request)[0].from_cache
+
+
+def test_channels_of_one_file_share_one_hash_and_one_read(tmp_path, cache_everything,
+                                                          monkeypatch):
+    from qfit.data import cache, channels, formats
+
+    path, expected = _table(tmp_path, "mdf")
+    reads, hashes = [], []
+    real_read, real_digest = formats.read_channels, cache.start_digest
+    monkeypatch.setattr(formats, "read_channels",
+                        lambda p, names: reads.append(list(names)) or real_read(p, names))
+    monkeypatch.setattr(cache, "start_digest",
+                        lambda p: hashes.append(1) or real_digest(p))
+    requests = [channels.ChannelRequest(name) for name in expected]
+    channels.load_channels(path, requests)
+    assert reads == [list(expected)] and len(hashes) == 1
+    reads.clear()
+    assert all(s.from_cache for s in channels.load_channels(path, requests))
+    assert reads == []
+
+
+def test_a_small_table_bypasses_the_cache(tmp_path, monkeypatch):
+    from qfit.data.channels import ChannelRequest, load_channels
+
+    monkeypatch.setenv("QFIT_CACHE_DIR", str(tmp_path / "cache"))
+    path, _ = _table(tmp_path, "csv")
+    assert path.stat().st_size < 256 * 1024
+    for _ in range(2):
+        assert not load_channels(path, [ChannelRequest("speed")])[0].from_cache
+    assert not (tmp_path / "cache").exists()

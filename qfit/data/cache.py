@@ -258,6 +258,8 @@ class CacheEntry:
     target: Path
     status: list | None
     status_ns: int
+    #: (interval, first index) of times on a raster, stored instead of them
+    raster: tuple[float, int] | None = None
 
 
 def _h5file(name, mode):
@@ -321,6 +323,11 @@ def _read_one(target: Path, options: str, size: int):
             status_ns = int(attrs["source_status_ns"]) if "source_status_ns" in attrs else 0
             values = _dataset_values(target, dataset)
             times = None
+            raster = None
+            if "raster_interval" in attrs:
+                raster = (float(attrs["raster_interval"]), int(attrs["raster_first"]))
+                if _checksum(np.array(raster, dtype=float)) != int(attrs["raster_crc32"]):
+                    raise CorruptCache("checksum mismatch in the raster of the times")
             if "times" in fh:
                 times = _dataset_values(target, fh["times"])
                 if times.shape != values.shape:
@@ -334,7 +341,7 @@ def _read_one(target: Path, options: str, size: int):
         raise CorruptCache(f"{type(exc).__name__}: {exc}") from None
     if _checksum(values) ^ (0 if times is None else _checksum(times) << 32) != checksum:
         raise CorruptCache("checksum mismatch in the stored values")
-    return CacheEntry(values, times, digest, target, stored_status, status_ns)
+    return CacheEntry(values, times, digest, target, stored_status, status_ns, raster)
 
 
 def _dataset_values(target: Path, dataset) -> np.ndarray:
@@ -421,6 +428,8 @@ def lookup(path, key: CacheKey, env=None, digest=None):
     status, _ = file_status(path)
     size = status[0]
     entries = _entries(path, key, size, env)
+    if not entries:
+        return None   # nothing to compare: no need to hash
     for entry in entries:
         if status_proves_unchanged(entry.status, entry.status_ns, status):
             return entry, replace(key, digest=entry.digest, size=size)
@@ -475,7 +484,11 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, times, source,
                 fh.attrs["source_status"] = json.dumps(status[0])
                 fh.attrs["source_status_ns"] = status[1]
             fh.create_dataset("values", data=np.asarray(values, dtype=np.float64))
-            if times is not None:
+            if isinstance(times, tuple):    # a raster: (interval, first index)
+                fh.attrs["raster_interval"] = float(times[0])
+                fh.attrs["raster_first"] = int(times[1])
+                fh.attrs["raster_crc32"] = _checksum(np.array(times, dtype=float))
+            elif times is not None:
                 fh.attrs["times_crc32"] = _checksum(times)
                 fh.create_dataset("times", data=np.asarray(times, dtype=np.float64))
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; share like a normal file
@@ -487,8 +500,9 @@ def _write_one(target: Path, key: CacheKey, values: np.ndarray, times, source,
 
 def write_cache(path, key: CacheKey, values: np.ndarray, env=None,
                 status=None, times=None) -> Path | None:
-    """Store ``values`` (and a channel's sample ``times``) in the first
-    writable candidate; return where, or None.  ``status`` is
+    """Store ``values`` (and a channel's sample ``times``: an array, or
+    ``(interval, first index)`` of a raster) in the first writable
+    candidate; return where, or None.  ``status`` is
     :func:`file_status` taken before the file was read.
 
     Never raises for I/O problems: if no location can be written a warning is

@@ -118,7 +118,8 @@ def load_channels(path, requests: list[ChannelRequest], *, force: bool = False,
             if hit is not None:
                 entry, _ = hit
                 log.debug("loaded %s:%s from cache %s", path, request.channel, entry.target)
-                found[i] = _series(path, request, entry.values, entry.times, True)
+                found[i] = _series(path, request, entry.values, entry.raster or entry.times,
+                                   True)
     missed = [i for i in range(len(requests)) if i not in found]
     if missed:
         status = _cache.file_status(path)
@@ -130,7 +131,7 @@ def load_channels(path, requests: list[ChannelRequest], *, force: bool = False,
             key = _cache.CacheKey(content, size, key.smooth, key.sigma, key.truncate,
                                   key.channel, key.source_format)
             where = _cache.write_cache(path, key, series.values, status=status,
-                                       times=series.times() if series.timed else None)
+                                       times=_stored_times(series))
             if where is not None:
                 log.debug("wrote cache %s for %s:%s", where, path, requests[i].channel)
             found[i] = series
@@ -162,14 +163,22 @@ def _read(path: Path, source_format: str, requests, sigma: float, progress) -> l
     return result
 
 
+def _stored_times(series: Series):
+    """What the cache keeps of a channel's times: None, its raster or them."""
+    if not series.timed:
+        return None
+    return (series.sample_time, series.first_index) if series.regular else series.times()
+
+
 def _series(path: Path, request: ChannelRequest, values, times, from_cache: bool) -> Series:
-    """The channel's Series: on its raster if its times are one (or the file
+    """The channel's Series: on its raster if its times are one (``times``
+    may be the raster, ``(interval, first index)``, or None when the file
     gives none), else with its own times."""
     values = _readonly(values)
     if times is None:
         return Series(values, request.sample_time, path, request.smooth, from_cache,
                       channel=request.channel)
-    raster = on_raster(np.asarray(times))
+    raster = times if isinstance(times, tuple) else on_raster(np.asarray(times))
     if raster is not None:
         return Series(values, raster[0], path, request.smooth, from_cache,
                       channel=request.channel, first_index=raster[1], timed=True)
