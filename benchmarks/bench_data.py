@@ -118,9 +118,11 @@ def bench_mdf(args) -> bool:
             size = os.path.getsize(path)
         t_warm, t_cached = statistics.median(warm), statistics.median(cached)
         ratio = t_warm / t_cached
+        met = max(cold, t_warm) <= 2.0 and ratio >= 10
         print(f"{group_size:>9} {size / 1e6:>8.0f} {alone:>13.3f}s {cold:>10.3f}s "
-              f"{t_warm:>10.3f}s {t_cached:>7.3f}s {touched:>7.3f}s {ratio:>8.1f}x", flush=True)
-        ok &= max(cold, t_warm) <= 2.0 and ratio >= 10
+              f"{t_warm:>10.3f}s {t_cached:>7.3f}s {touched:>7.3f}s {ratio:>8.1f}x  "
+              + ("met" if met else "MISSED"), flush=True)
+        ok &= met
     print("targets (first load <= 2 s, cached >= 10x faster): "
           + ("met" if ok else "MISSED"))
     return ok
