@@ -55,7 +55,8 @@ def summary(bound, problem=None) -> str:
             continue
         n_missing = int((series.values != series.values).sum())
         missing = f", {n_missing} missing" if n_missing else ""
-        rate = "with their own times" if series.timed else f"at {row.sample_time:g} s"
+        rate = (f"at {series.spacing:g} s" if series.regular else "at their own times")
+        rate += " (times from the file)" if series.timed else ""
         gain = f", gain {row.gain:g}" if row.gain != 1 else ""
         lines.append(f"  {kind:7s} {row.name:{width}s}  {row.file}: {series.n_samples} samples "
                      f"{rate}{missing}, {series.t_start + project.t0:g} .. {series.t_end + project.t0:g} s{gain} "
