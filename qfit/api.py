@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from qfit.fit.driver import FitOptions
+from qfit.fit.driver import FitOptions, StartPoint
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, Trajectory
 from qfit.fit.start import START_CHOICES
@@ -33,7 +33,7 @@ from qfit.io.paths import result_paths
 __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
            "load_project", "load_model", "bind", "check_model", "load_problem", "fit",
            "observed_states", "result_paths", "write_results", "simulate",
-           "write_measurements", "write_measurement_tables", "eig"]
+           "write_measurements", "write_measurement_tables", "eig", "StartPoint"]
 
 
 def load_project(path, check_files: bool = True):
@@ -89,16 +89,18 @@ def load_problem(path_or_project, *, force: bool = False, progress=None,
 
 
 def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | None = None,
-        on_iteration=None, on_phase=None) -> FitResult:
+        on_iteration=None, on_phase=None, start: StartPoint | None = None) -> FitResult:
     """Fit the problem from its initial guesses, or from ``restart`` (the dict
     of :func:`qfit.io.restart.read_restart`).  ``on_iteration(info)`` is
     called after every Gauss–Newton iteration, ``on_phase(label)`` as each
     phase of the work begins.  ``options.start`` chooses the start nodes
-    without a restart (:data:`START_CHOICES`)."""
+    without a restart (:data:`START_CHOICES`).  ``start`` gives other start
+    values, pins unknowns at values (a profile's points) or warm-starts
+    from a previous solution's ``nodes`` and ``q`` (:class:`StartPoint`)."""
     from qfit.fit.driver import fit_problem
 
     return fit_problem(problem, options or FitOptions(), restart=restart,
-                       on_iteration=on_iteration, on_phase=on_phase)
+                       on_iteration=on_iteration, on_phase=on_phase, start=start)
 
 
 def observed_states(problem: Problem, options: FitOptions | None = None) -> dict[str, str]:

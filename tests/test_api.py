@@ -52,3 +52,26 @@ def test_simulate_measurements_and_eig(project, tmp_path):
     pair = [z for z in lin.eigenvalues[0] if z.imag > 0]
     assert pair and pair[0] == pytest.approx(complex(-0.175, np.sqrt(3.6 - 0.35 ** 2 / 4)),
                                              rel=1e-5)
+
+
+def test_start_points_move_pin_and_warm_start(project):
+    from qfit import api
+
+    problem = api.load_problem(project)
+    free = api.fit(problem, api.FitOptions(plot_samples=10))
+    pinned = api.fit(problem, api.FitOptions(plot_samples=10),
+                     start=api.StartPoint(pinned={"k": 4.2}))
+    assert pinned.converged and pinned.unknown("k").value == 4.2
+    assert pinned.objective > free.objective
+    assert pinned.unknown("c").value != free.unknown("c").value
+    # a warm start at the solution converges at once to the same point
+    warm = api.fit(problem, api.FitOptions(plot_samples=10),
+                   start=api.StartPoint(nodes=free.nodes, q=free.q))
+    assert warm.iterations <= 1
+    assert warm.unknown("k").value == pytest.approx(free.unknown("k").value, rel=1e-8)
+    # another start value of a free unknown, and of an initial state
+    moved = api.fit(problem, api.FitOptions(plot_samples=10),
+                    start=api.StartPoint(values={"k": 6.0, problem.labels[0]: 0.9}))
+    assert moved.unknown("k").value == pytest.approx(free.unknown("k").value, rel=1e-6)
+    with pytest.raises(Exception, match="no free unknown 'kk'"):
+        api.fit(problem, start=api.StartPoint(pinned={"kk": 1.0}))

@@ -14,7 +14,7 @@ trajectory, and the warnings are collected.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,11 +59,67 @@ class FitOptions:
         return (time.monotonic() if self.started is None else self.started) + self.time_limit
 
 
+@dataclass(frozen=True, eq=False)
+class StartPoint:
+    """Where a fit starts, beyond the project's initial guesses.
+
+    ``values``: start values of free unknowns by label (``k``,
+    ``x_v(0)``... as :attr:`Problem.labels`), for multistarts; ``pinned``:
+    free unknowns held at a value for the whole fit (their bounds closed
+    there), for profiles; ``nodes`` (m+1, nx) and ``q``: a warm start from a
+    previous solution of the same problem (``values`` and ``pinned`` are
+    applied on top)."""
+
+    values: dict = field(default_factory=dict)
+    pinned: dict = field(default_factory=dict)
+    nodes: np.ndarray | None = None
+    q: np.ndarray | None = None
+
+    def y_values(self, problem: Problem) -> dict[int, float]:
+        """Index into y -> value, of ``values`` and then ``pinned``."""
+        labels = problem.labels
+        chosen = {}
+        for label, value in {**self.values, **self.pinned}.items():
+            if label not in labels:
+                from qfit.errors import QfitError
+
+                raise QfitError(f"no free unknown '{label}' in {problem.project.path.name} "
+                                f"(free: {', '.join(labels)})")
+            chosen[labels.index(label)] = float(value)
+        return chosen
+
+    def box(self, problem: Problem, box):
+        """``box`` with the bounds of the pinned unknowns closed at their values."""
+        if not self.pinned:
+            return box
+        lower, upper = box.lower.copy(), box.upper.copy()
+        for label, value in self.pinned.items():
+            index = problem.labels.index(label)
+            lower[index] = upper[index] = float(value)
+        return replace(box, lower=lower, upper=upper)
+
+
+def _start_point(problem: Problem, start: StartPoint, q_init: np.ndarray,
+                 s_init: np.ndarray | None) -> tuple[np.ndarray, dict[int, float]]:
+    """q with the start point's values; the state values to put into node 0."""
+    q = np.array(q_init if start.q is None else start.q, dtype=float)
+    n_s0 = problem.n_s0_free
+    states = {}
+    free_states = np.flatnonzero(problem.s0_free)
+    for index, value in start.y_values(problem).items():
+        if index < n_s0:
+            states[int(free_states[index])] = value
+        else:
+            q[index - n_s0] = value
+    return q, states
+
+
 def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: dict | None = None,
-                on_iteration=None, on_phase=None) -> FitResult:
+                on_iteration=None, on_phase=None, start: StartPoint | None = None) -> FitResult:
     """The fit of ``problem``; ``on_iteration(info)`` after every Gauss–Newton
     iteration, ``on_phase(label)`` as each phase of the work begins (for
-    progress lines: the start, each iteration, the statistics)."""
+    progress lines: the start, each iteration, the statistics); ``start``
+    moves or pins unknowns, or warm-starts (:class:`StartPoint`)."""
     from qfit.fit.gauss_newton import Box, SolveOptions, solve
     from qfit.fit.start import restart_point, start_nodes
     from qfit.fit.simulation import try_model
@@ -74,12 +130,18 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     phase("checking the model")
     try_model(problem)
     shooting = Shooting(problem, rtol=options.rtol)
+    start = start or StartPoint()
     if restart is not None:
         s_init, q_init = restart_point(problem, restart)
     else:
-        phase(f"start nodes from the {options.start}")
-        q_init = problem.q_init
-        s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, options.start)
+        q_init, pinned_states = _start_point(problem, start, problem.q_init, None)
+        if start.nodes is not None:
+            s_init = np.array(start.nodes, dtype=float)
+        else:
+            phase(f"start nodes from the {options.start}")
+            s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, options.start)
+        for state, value in pinned_states.items():
+            s_init[0, state] = value
     history = []
 
     def record(info):
@@ -89,8 +151,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
             on_iteration(info)
         phase(f"iteration {info.iteration + 1}")
 
-    box = Box(problem.s0_free, problem.y_lower, problem.y_upper, problem.s_scale,
-              problem.q_scale)
+    box = start.box(problem, Box(problem.s0_free, problem.y_lower, problem.y_upper,
+                                 problem.s_scale, problem.q_scale))
     search = SolveOptions(kkt_tol=options.kkt_tol, max_iter=options.max_iter,
                           levenberg=options.levenberg, rtol=shooting.rtol, atol=shooting.atol,
                           deadline=deadline)
@@ -107,7 +169,10 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         # nodes smoothed from noisy data may leave the region where the model is
         # defined (a concentration below 0); the simulated start does not
         history.clear()
-        result = run(start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation"))
+        s_simulated = start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation")
+        for state, value in pinned_states.items():
+            s_simulated[0, state] = value
+        result = run(s_simulated)
     phase("statistics and the continuous trajectory")
     labels = problem.labels
     stats = statistics_of(result, labels)
