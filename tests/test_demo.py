@@ -191,3 +191,11 @@ def test_the_three_forms_of_the_demo_give_the_same_estimates():
             assert a.value == pytest.approx(b.value, rel=1e-10, abs=1e-12), (name, a.name)
             assert a.std == pytest.approx(b.std, rel=1e-10, nan_ok=True), (name, a.name)
         assert result.objective == pytest.approx(text.objective, rel=1e-10)
+
+
+@pytest.mark.slow
+def test_make_drive_writes_the_committed_files_byte_for_byte(tmp_path, drive):
+    drive.generate(tmp_path, forms=drive.FORMS)
+    for path in sorted(MEASUREMENTS.iterdir()):
+        if path.suffix in (".txt", ".csv", ".mf4", ".qfp"):
+            assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
