@@ -98,3 +98,29 @@ def check_integrator_tol(tol: float) -> None:
     if not low <= tol <= high:
         raise OptionError(f"-t (integrator tolerance) must lie in [{low:g}, {high:g}], "
                           f"got {tol:g}")
+
+
+def worker_count(text: str) -> int:
+    """A -j argument: a whole number of worker processes, at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def parallel() -> argparse.ArgumentParser:
+    """-j N | --scheduler ADDRESS: where the independent tasks (fits) run
+    (:func:`qfit.parallel.executor`)."""
+    parent = _parent()
+    where = parent.add_mutually_exclusive_group()
+    where.add_argument("-j", "--jobs", type=worker_count, default=None, metavar="N",
+                       help="run the tasks in N local worker processes (default: one per "
+                       "core; 1: one after the other in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the tasks on the Dask distributed cluster whose scheduler "
+                       "is at ADDRESS (tcp://host:port; needs pip install 'qfit[dask]'); the "
+                       "project's files travel with the tasks, no shared file system is needed")
+    return parent
