@@ -79,6 +79,8 @@ def test_not_converged_is_status_3(projects, capsys):
 def test_interrupted_batch_keeps_what_finished(projects, capsys, monkeypatch):
     from qfit.parallel.progress import TaskProgress
 
+    counted = TaskProgress.task_done
+
     def interrupt(self, objective=None):
         raise KeyboardInterrupt
     monkeypatch.setattr(TaskProgress, "task_done", interrupt)
@@ -86,7 +88,7 @@ def test_interrupted_batch_keeps_what_finished(projects, capsys, monkeypatch):
     assert status == 130 and err.endswith("qfit: interrupted\n")
     assert out.splitlines()[-1] == "2 projects: 1 fitted, 0 up to date, 0 failed, 1 not run"
     assert (projects / "a.m").is_file() and not (projects / "b.m").exists()
-    monkeypatch.undo()
+    monkeypatch.setattr(TaskProgress, "task_done", counted)
     status, out, _ = batch(capsys, "-j", "1", "a.qfp", "b.qfp")
     assert status == 0
     assert out.splitlines()[0] == "a.qfp: up to date"
