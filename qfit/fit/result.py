@@ -126,6 +126,9 @@ class FitResult:
     #: (NaN if it could not be integrated; qfit.fit.checks)
     objective_continuous: float = float("nan")
     warnings: tuple[str, ...] = ()   # qfit.fit.checks
+    #: the summary of the multistart whose best fit this is (qfit.analysis.multistart;
+    #: None for an ordinary fit, and then no result file has the section)
+    multistart: dict | None = None
 
     def unknown(self, label: str) -> Unknown:
         for u in self.unknowns:

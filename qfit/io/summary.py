@@ -22,6 +22,10 @@ fields a result file holds::
     covariance: [[...], ...]
     correlation: [[...], ...]
     null_directions: [[...], ...]      # groups of unknowns the data cannot determine together
+    multistart: {n_starts, seed, best_start, converged, not_converged, failed, labels,
+                 optima: {optimum_1: {objective, frequency, starts, values}, ...}}
+                                       # only in the best fit of a multistart
+                                       # (qfit.analysis.multistart)
 
 The YAML file is a comment line, ``format: qfit-summary-1``, the ``run_id``
 of its result set (:mod:`qfit.io.resultset`; absent in files of earlier
@@ -128,6 +132,8 @@ def summary_dict(result) -> dict:
     for key in ("covariance", "correlation"):
         data[key] = Matrix([float(v) for v in row] for row in getattr(result, key))
     data["null_directions"] = [[str(n) for n in d] for d in result.null_directions]
+    if result.multistart is not None:
+        data["multistart"] = result.multistart
     return data
 
 
@@ -235,4 +241,4 @@ def _result_from_summary(data: dict, trajectory=None):
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),
         warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs,
         trajectory=trajectory, history=(),
-        options=dict(data.get("options") or {}))
+        options=dict(data.get("options") or {}), multistart=data.get("multistart"))
