@@ -18,7 +18,7 @@ the project calls typical), clipped to the other bound.  A start gives
 values for the free unknowns only; the shooting nodes start, as in a fit,
 from the data (or a simulation with those values, ``FitOptions.start``).
 
-**Fits.**  Every start is a full local fit (:func:`qfit.api.fit`).  A fit
+**Fits.**  Every start is a full local fit (:func:`qfit.fit.driver.fit_problem`).  A fit
 that raises (an integration failure from a start where the model is not
 defined) or that ends without converging is reported with its start and
 takes no part in the optima.
@@ -150,11 +150,11 @@ class StartOutcome:
 
 def run_start(task: StartTask) -> StartOutcome:
     """The fit of one start (the worker's function)."""
-    from qfit import api
+    from qfit.fit.driver import StartPoint, fit_problem
 
     problem = task.shipment.problem()
     try:
-        result = api.fit(problem, task.options, start=api.StartPoint(values=task.values))
+        result = fit_problem(problem, task.options, start=StartPoint(values=task.values))
     except QfitError as exc:
         return failed_outcome(task.index, str(exc))
     return outcome_of(task.index, result, problem.labels)
@@ -302,28 +302,25 @@ def tasks(shipment, design: StartDesign, options) -> list[StartTask]:
             for k in range(len(design.values))]
 
 
-def run_multistart(project_path, problem, options, n_starts: int, seed: int = 0,
-                   jobs: int | None = None, scheduler: str | None = None,
+def run_multistart(problem, shipment, options, n_starts: int, seed: int, pool,
                    on_result=None) -> Multistart:
-    """The multistart of ``problem`` (loaded from ``project_path``): the fits
-    of every start through :func:`qfit.parallel.executor`; ``on_result(index,
-    outcome)`` as each finishes (in whatever order they finish)."""
-    from qfit.parallel import ProblemShipment, TaskFailure, executor
-
+    """The multistart of ``problem``: the fits of every start as tasks of
+    ``pool`` (a :class:`qfit.parallel.Executor`; ``shipment`` rebuilds the
+    problem on its workers); ``on_result(index, outcome)`` as each finishes,
+    in whatever order they finish.  A task that raised (a
+    ``qfit.parallel.TaskFailure``) is a failed start."""
     design = start_design(problem, n_starts, seed)
-    shipment = ProblemShipment.from_project(project_path)
+
+    def as_outcome(index, value):
+        if isinstance(value, StartOutcome):
+            return value
+        return failed_outcome(index, getattr(value, "message", str(value)))
 
     def received(index, value):
         if on_result is not None:
             on_result(index, as_outcome(index, value))
 
-    def as_outcome(index, value):
-        if isinstance(value, TaskFailure):
-            return failed_outcome(index, value.message)
-        return value
-
-    with executor(jobs, scheduler) as pool:
-        results = pool.map(run_start, tasks(shipment, design, options), received)
+    results = pool.map(run_start, tasks(shipment, design, options), received)
     outcomes = [as_outcome(k, v) for k, v in enumerate(results)]
     scales = [u.scale for u in problem.estimated]
     return Multistart.of(design, outcomes, scales, options.rtol)

@@ -102,9 +102,9 @@ class StartsProgress:
 
 def run(args, progress):
     from qfit import api
-    from qfit.analysis.multistart import run_multistart
     from qfit.commands.fit import check_output_dir, format_estimates
     from qfit.io.yamlfile import write_yaml
+    from qfit.parallel import ProblemShipment, executor
     from qfit.plot_multistart import write_waterfall
 
     check_options(args)
@@ -117,8 +117,10 @@ def run(args, progress):
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter, rtol=args.tol,
                                  start=args.start)
     on_result = StartsProgress(progress, args.starts)
-    found = run_multistart(project_path, problem, fit_options, args.starts, args.seed,
-                           jobs=args.jobs, scheduler=args.scheduler, on_result=on_result)
+    shipment = ProblemShipment.from_project(project_path)
+    with executor(args.jobs, args.scheduler) as pool:
+        found = api.multistart(problem, shipment, fit_options, args.starts, args.seed,
+                               pool=pool, on_result=on_result)
     best = found.best_start
     if best is None:
         first = found.outcomes[0]
