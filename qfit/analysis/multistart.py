@@ -47,6 +47,7 @@ the same objective at different values.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,7 +157,10 @@ def run_start(task: StartTask) -> StartOutcome:
     try:
         result = fit_problem(problem, task.options, start=StartPoint(values=task.values))
     except QfitError as exc:
-        return failed_outcome(task.index, str(exc))
+        # a worker's copy of the project lies in a folder of its own: name
+        # files relative to the project, so the report is the same everywhere
+        folder = str(problem.project.path.parent.resolve())
+        return failed_outcome(task.index, str(exc).replace(folder + os.sep, ""))
     return outcome_of(task.index, result, problem.labels)
 
 

@@ -27,9 +27,9 @@ HELP = ("fit from N starts (the project's and a Latin hypercube within the bound
         "PROJECT.multistart.yaml and the waterfall PROJECT.multistart.png")
 
 EPILOG = options.epilog("""\
-exit status: 0 the best start converged, 3 no start converged (the best
-finished fit is written, marked not converged), 1 every start failed, 2 bad
-input (project, data, model or option).
+exit status: 0 success, 2 bad input (project, data, model or option), 3 no
+start converged (the best finished fit is written, marked unconverged), 1 any
+other failure (every start failed).
 """)
 
 FORMAT = "qfit-multistart-1"
