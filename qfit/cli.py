@@ -27,7 +27,7 @@ from qfit.errors import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK
 #: run(args, progress) (progress: a qfit.commands.progress.Progress)
 #: returning an exit status or (status, text); optional: EPILOG (default
 #: options.epilog()), TEXT_IS_RESULT = True
-COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps", "eig", "init")
+COMMANDS = ("fit", "check", "simulate", "plot", "diff", "deps", "eig", "init", "profile")
 
 
 def command_module(name: str):
