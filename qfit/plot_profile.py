@@ -73,8 +73,24 @@ def plot_profile(ax, label: str, entry: dict, document: dict, threshold: float):
     return ax
 
 
-def write_profile_figure(path, document: dict, title: str = "", dpi: int = 120):
+def write_profile_figure(path, document: dict, title: str = "", dpi: int = 120,
+                         fmt: str = "png"):
     """Draw and write the figure atomically (:func:`qfit.plot.save_figure`)."""
     from qfit.plot import save_figure
 
-    return save_figure(figure_profiles(document, title), path, "png", dpi)
+    return save_figure(figure_profiles(document, title), path, fmt, dpi)
+
+
+def read_profile(path) -> dict:
+    """A ``PROJECT.profile.yaml`` document (a QfitError if it is none)."""
+    import yaml
+
+    from qfit.errors import QfitError
+
+    try:
+        data = yaml.safe_load(open(path, encoding="utf-8"))
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise QfitError(f"{path}: cannot read the profiles ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != "qfit-profile-1":
+        raise QfitError(f"{path}: not a qfit profile file")
+    return data

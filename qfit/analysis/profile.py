@@ -60,10 +60,12 @@ Stop and interval
     A side stops at the first point above :math:`t^2` (the crossing is the
     root of the quadratic through that point and the two before it, exact on
     a parabola; linear interpolation where that root leaves the bracket), at
-    the bound, after :math:`N` points, or when a fit fails.  A side that
-    does not cross has an open end (:math:`\mp\infty`) and makes the unknown
-    *practically non-identifiable*; when in addition :math:`\max |P| <
-    0.01\,t^2` over every point explored, the profile is flat: *structurally
+    the bound, after :math:`N` points, or when a fit fails; a crossing point
+    above :math:`3t^2` first gets a point between it and the point before, at
+    the predicted crossing (while points remain).  A side that does not cross has an open end (:math:`\mp\infty`) and makes the unknown
+    *practically non-identifiable*; when in addition :math:`\max P - \min P
+    < 0.01\,t^2` over every point explored (the optimum included if the fit
+    converged), the profile is flat: *structurally
     non-identifiable* (the data determine only a combination).  A point
     below the optimum by more than :math:`10^{-3} t^2` means the fit had not
     found the optimum.
@@ -82,6 +84,11 @@ STEPS_TO_THRESHOLD = 4
 OVERSHOOT = 1.2
 #: a step at most this many times the previous one, and at least its inverse
 GROWTH = 2.0
+#: a crossing point this many times above the threshold gets a point between it
+#: and the point before (at the predicted crossing, kept this share of the gap
+#: away from both ends)
+REFINE = 3.0
+REFINE_BRACKET = 0.25
 #: a profile whose |P| stays below this fraction of t² is flat
 FLAT = 0.01
 #: a point this fraction of t² below the optimum means the fit had not found it
@@ -207,22 +214,29 @@ def run_side(task: SideTask) -> Side:
     """The points of one side of a profile (module doc: Steps, Stop)."""
     from qfit.errors import QfitError
 
-    problem = task.source.problem()
-    walk = _Walk(problem, task)
+    walk = _Walk(task.source.problem(), task)
+    threshold = task.optimum.threshold
     while len(walk.points) < task.points:
-        if walk.at_bound():
-            return walk.side("bound")
+        above = walk.first_above()
         try:
-            walk.advance()
+            if above is None and walk.at_bound():
+                return walk.side("bound")
+            if above is None:
+                walk.advance()
+            elif walk.profile[above] <= REFINE * threshold:
+                return walk.side("threshold")
+            else:
+                walk.refine(above)
         except QfitError as exc:
             return walk.side("failed", str(exc).splitlines()[0])
-        if walk.crossed():
-            return walk.side("threshold")
+    if walk.first_above() is not None:
+        return walk.side("threshold")
     return walk.side("bound" if walk.at_bound() else "points")
 
 
 class _Walk:
-    """The state of one side: the points so far, their solutions and steps."""
+    """The state of one side: the points so far (by distance from the
+    optimum, which is entry 0 of values, profile and solutions)."""
 
     def __init__(self, problem, task: SideTask):
         from qfit.fit.gauss_newton import Box, SolveOptions
@@ -238,8 +252,8 @@ class _Walk:
         self.bound = float(problem.y_upper[index] if task.direction > 0
                            else problem.y_lower[index])
         opt = self.optimum
-        self.values = [opt.values[task.label]]                 # c_0, c_1, ...
-        self.profile = [0.0]                                    # P_0, P_1, ...
+        self.values = [opt.values[task.label]]
+        self.profile = [0.0]
         self.solutions = [(opt.nodes, opt.q)]
         self.points: list[ProfilePoint] = []
         self.delta = OVERSHOOT * opt.threshold / min(STEPS_TO_THRESHOLD, task.points)
@@ -247,31 +261,45 @@ class _Walk:
     def at_bound(self) -> bool:
         return self.values[-1] * self.task.direction >= self.bound * self.task.direction
 
-    def crossed(self) -> bool:
-        return self.profile[-1] > self.optimum.threshold
+    def first_above(self) -> int | None:
+        """The index of the nearest point above the threshold."""
+        above = [k for k, v in enumerate(self.profile) if v > self.optimum.threshold]
+        return above[0] if above else None
 
     def side(self, end: str, message: str = "") -> Side:
         return Side(tuple(self.points), end, message)
 
     def advance(self) -> None:
+        """A point one step beyond the farthest (or on the bound)."""
+        d = self.task.direction
+        value = self.values[-1] + d * self._next_step()
+        if value * d >= self.bound * d:
+            value = self.bound
+        self._fit_at(value, self._predicted_start(value), len(self.values))
+
+    def refine(self, above: int) -> None:
+        """A point at the crossing predicted between the points ``above - 1``
+        and ``above``, whose profile overshoots the threshold far."""
+        near, far = self.values[above - 1], self.values[above]
+        guess = crossing(self.values[:above + 1], self.profile[:above + 1],
+                         self.optimum.threshold)
+        share = min(max((guess - near) / (far - near), REFINE_BRACKET), 1.0 - REFINE_BRACKET)
+        self._fit_at(near + share * (far - near), self.solutions[above - 1], above)
+
+    def _fit_at(self, value: float, start, position: int) -> None:
         from qfit.fit.driver import StartPoint
         from qfit.fit.gauss_newton import solve
 
-        step = self._next_step()
-        d = self.task.direction
-        value = self.values[-1] + d * step
-        if value * d >= self.bound * d:
-            value = self.bound
-        s, q = self._predicted_start(value)
         pinned = StartPoint(pinned={self.task.label: value})
         box = pinned.box(self.problem, self.box)
-        s, q = _with_pinned(self.problem, pinned, s, q)
+        s, q = _with_pinned(self.problem, pinned, *start)
         result = solve(self.shooting.evaluate, self.shooting.linearize, s, q, box,
                        self.solve_options, noise=self.shooting.objective_noise)
-        self.values.append(value)
-        self.profile.append(self.optimum.profile_value(result.objective))
-        self.solutions.append((result.s, result.q))
-        self.points.append(ProfilePoint(value, float(result.objective), bool(result.converged)))
+        self.values.insert(position, value)
+        self.profile.insert(position, self.optimum.profile_value(result.objective))
+        self.solutions.insert(position, (result.s, result.q))
+        self.points.insert(position - 1, ProfilePoint(value, float(result.objective),
+                                                      bool(result.converged)))
 
     def _next_step(self) -> float:
         c, p = self.values, self.profile
@@ -288,7 +316,7 @@ class _Walk:
         return min(max(predicted, last / GROWTH), GROWTH * last)
 
     def _predicted_start(self, value: float):
-        """The previous solution extrapolated linearly along the path."""
+        """The farthest solution extrapolated linearly along the path."""
         s1, q1 = self.solutions[-1]
         if len(self.solutions) < 2:
             return np.array(s1, dtype=float), np.array(q1, dtype=float)
@@ -382,7 +410,8 @@ def summarize(optimum: Optimum, label: str, lower: Side, upper: Side) -> Unknown
     profile = tuple(optimum.profile_value(pt.objective) for pt in points)
     limits = [_side_limit(optimum, label, side, sign) for side, sign in ((lower, -1), (upper, 1))]
     practical = any(side.end != "threshold" for side in (lower, upper))
-    flat = practical and max(abs(v) for v in profile) < FLAT * optimum.threshold
+    explored = [v for v, pt in zip(profile, points) if pt is not centre or optimum.converged]
+    flat = practical and max(explored) - min(explored) < FLAT * optimum.threshold
     notes = [_side_note(optimum, label, side, name)
              for side, name in ((lower, "lower"), (upper, "upper")) if side.end != "threshold"]
     if flat:
@@ -414,7 +443,8 @@ def _side_limit(optimum: Optimum, label: str, side: Side, sign: int) -> float:
         return sign * math.inf
     values = [optimum.values[label]] + [pt.value for pt in side.points]
     profile = [0.0] + [optimum.profile_value(pt.objective) for pt in side.points]
-    return float(crossing(values, profile, optimum.threshold))
+    first = next(k for k, v in enumerate(profile) if v > optimum.threshold)
+    return float(crossing(values[:first + 1], profile[:first + 1], optimum.threshold))
 
 
 def _side_note(optimum: Optimum, label: str, side: Side, name: str) -> str:

@@ -3,8 +3,9 @@
 Reads the fit's results beside the project (or in ``-o DIR``): the
 trajectory ``PROJECT.plot``, the residuals ``PROJECT.residuals`` and the
 summary ``PROJECT.yaml`` (or, if there is none, ``PROJECT.m``), plus
-``PROJECT.eig.yaml`` when ``qfit eig`` has run since the fit (an older one
-describes an earlier fit: a warning, no figure).  The control inputs, which
+``PROJECT.eig.yaml`` when ``qfit eig`` has run since the fit and
+``PROJECT.profile.yaml`` when ``qfit profile`` has (an older one describes
+an earlier fit: a warning, no figure).  The control inputs, which
 no result file holds, come from the project's control data files, loaded as
 the fit loads them (a project or file that cannot be read: a warning, no
 control panel).  Nothing is recomputed: the residual figure shows the
@@ -182,4 +183,20 @@ def run(args, progress_factory):
     written = write_figures(result, folder, stem, windows=args.window,
                             fmt=args.plot_format or "png", eig=_eig(folder, stem, summary_path),
                             dpi=args.dpi, controls=read_controls(project_path))
+    written += _profile_figure(folder, stem, summary_path, args.plot_format or "png", args.dpi)
     return 0, "wrote " + ", ".join(str(p) for p in written)
+
+
+def _profile_figure(folder: Path, stem: str, results: Path, fmt: str, dpi: int) -> list[Path]:
+    """The figure of ``qfit profile`` if its file is newer than the fit ``results``."""
+    path = folder / f"{stem}.profile.yaml"
+    if not path.is_file():
+        return []
+    if path.stat().st_mtime_ns < results.stat().st_mtime_ns:
+        log.warning(f"{path} is older than the fit results {results.name}; profiles not "
+                    f"plotted (run 'qfit profile' again)")
+        return []
+    from qfit.plot_profile import read_profile, write_profile_figure
+
+    figure = folder / f"{stem}.profile.{fmt}"
+    return [write_profile_figure(figure, read_profile(path), f"{stem}.qfp", dpi, fmt)]
