@@ -150,11 +150,16 @@ def test_demo_reports_every_free_parameter(tmp_path):
     from pathlib import Path
 
     demo = Path(__file__).parents[1] / "projects" / "small_powertrain.qfp"
+    from qfit import api
+
+    parameters = [u.label for u in api.load_problem(demo).estimated if u.kind == "param"]
+    assert len(parameters) == 13
     status = main(["profile", str(demo), "-o", str(tmp_path), "-j", "2", "-q",
-                   "--points", "3", "-t", "1e-6", "-a", "1e-3",
-                   "--unknowns", "p_d_dmf,p_d_ss,p_J_wh"])
+                   "--points", "2", "-t", "1e-6", "-a", "1e-3",
+                   "--unknowns", ",".join(parameters)])
     assert status == 0
     doc = yaml.safe_load((tmp_path / "small_powertrain.profile.yaml").read_text())
+    assert list(doc["unknowns"]) == parameters
     for label, entry in doc["unknowns"].items():
         low, high = entry["profile_interval"]
         reported = math.isfinite(low) and math.isfinite(high)
