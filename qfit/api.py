@@ -33,7 +33,9 @@ from qfit.io.paths import result_paths
 __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
            "load_project", "load_model", "bind", "check_model", "load_problem", "fit",
            "observed_states", "result_paths", "write_results", "simulate",
-           "write_measurements", "write_measurement_tables", "eig", "StartPoint"]
+           "write_measurements", "write_measurement_tables", "eig", "StartPoint", "multistart",
+           "profile_optimum", "profile_tasks", "loaded_problem", "profile_side", "profiles",
+           "profile_document"]
 
 
 def load_project(path, check_files: bool = True):
@@ -226,3 +228,70 @@ def eig(problem: Problem, times, rtol: float = 1e-8, restart: dict | None = None
     x, p = states_along(problem, times, rtol, restart)
     u = problem.control(times) if problem.control is not None else None
     return eig_analysis(problem.model, times, x, p, u, scale=problem.s_scale, gap=gap)
+
+
+def multistart(problem: Problem, shipment, options: FitOptions | None = None,
+               n_starts: int = 20, seed: int = 0, *, pool, on_result=None):
+    """Fits of ``problem`` from the project's start and ``n_starts - 1``
+    Latin-hypercube starts within the bounds, as tasks of ``pool`` (a
+    :class:`qfit.parallel.Executor`, whose workers rebuild the problem from
+    ``shipment``, a :class:`qfit.parallel.ProblemShipment`), and the
+    distinct optima they reach (:class:`qfit.analysis.multistart.Multistart`).
+    ``on_result(index, outcome)`` is called as each start's fit finishes."""
+    from qfit.analysis.multistart import run_multistart
+
+    return run_multistart(problem, shipment, options or FitOptions(), n_starts, seed, pool,
+                          on_result=on_result)
+
+
+def profile_optimum(result: FitResult, problem: Problem, level: float | None = None,
+                    restart: dict | None = None):
+    """The optimum profiles start from (:class:`qfit.analysis.profile.Optimum`);
+    with ``restart`` (a read restart file) its nodes and q replace the result's."""
+    from dataclasses import replace
+
+    from qfit.analysis.profile import optimum_of
+    from qfit.fit.start import restart_point
+
+    if restart is not None:
+        s, q = restart_point(problem, restart)
+        result = replace(result, nodes=s, q=q)
+    return optimum_of(result, problem, level)
+
+
+def profile_tasks(source, optimum, labels, *, points: int, kkt_tol: float, rtol: float):
+    """One task per side of the profile of each unknown of ``labels``
+    (:func:`qfit.analysis.profile.side_tasks`); ``source`` is the problem
+    the workers fit (:func:`loaded_problem` or a ProblemShipment)."""
+    from qfit.analysis.profile import side_tasks
+
+    return side_tasks(source, optimum, labels, points=points, kkt_tol=kkt_tol, rtol=rtol)
+
+
+def loaded_problem(problem: Problem):
+    """The loaded problem as the source of in-process profile tasks (the
+    other source is a :class:`qfit.parallel.ProblemShipment`)."""
+    from qfit.analysis.profile import LoadedProblem
+
+    return LoadedProblem(problem)
+
+
+def profile_side(task):
+    """Run one side of a profile (a task of :func:`profile_tasks`)."""
+    from qfit.analysis.profile import run_side
+
+    return run_side(task)
+
+
+def profiles(optimum, labels, sides):
+    """The profiles of ``labels`` from their sides' outcomes, with intervals and flags."""
+    from qfit.analysis.profile import profiles_of
+
+    return profiles_of(optimum, labels, sides)
+
+
+def profile_document(optimum, profiles) -> dict:
+    """The contents of PROJECT.profile.yaml."""
+    from qfit.analysis.profile import profile_document as document
+
+    return document(optimum, profiles)

@@ -280,7 +280,7 @@ def _main(argv: list[str] | None) -> int:
 #: the commands that evaluate the model: numpy's floating-point warnings of
 #: model code become one qfit warning per source line, the others are silent
 #: (qfit.integrate.model_warnings)
-MODEL_COMMANDS = ("fit", "check", "simulate", "eig")
+MODEL_COMMANDS = ("fit", "check", "simulate", "eig", "multistart", "profile")
 
 
 def _run_command(module, args, progress):

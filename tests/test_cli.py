@@ -458,7 +458,7 @@ def test_misspelt_command_is_named_with_a_suggestion(argv, suggestion, capsys, t
     word = next(w for w in argv if not w.startswith("-"))
     assert capsys.readouterr().err == (
         f"qfit: error: unknown command '{word}' (did you mean '{suggestion}'?); the commands "
-        f"are fit, check, simulate, plot, diff, deps, eig, init\n")
+        f"are fit, check, simulate, plot, diff, deps, eig, init, batch, multistart, profile\n")
 
 
 def test_project_files_are_not_taken_for_misspelt_commands(capsys, tmp_path, monkeypatch):
@@ -484,13 +484,13 @@ def _help(capsys, *argv) -> str:
 def test_each_command_help_states_its_own_exit_status(capsys):
     from qfit.cli import COMMANDS
 
-    takes_force = {"fit", "check", "simulate", "eig"}   # the commands that load data
+    takes_force = {"fit", "check", "simulate", "eig", "multistart", "profile"}   # the commands that load data
     for name in COMMANDS:
         text = _help(capsys, name)
         assert (" -F, --force " in text) == (name in takes_force), name
-        assert ("not converged" in text) == (name == "fit"), name
+        assert ("not converged" in text) == (name in ("fit", "batch")), name
         assert ("QFIT_CACHE_DIR" in text) == (name != "diff"), name
-        if name not in ("fit", "diff"):
+        if name not in ("fit", "diff", "batch"):
             assert "exit status: 0 success, 2 bad input (project, data, model or option)" in text
     assert "exit status: 0 converged, 3 not converged" in _help(capsys, "fit")
     assert ("exit status: 0 the files agree, 1 something differs (or an internal failure),\n"

@@ -113,27 +113,22 @@ def up_to_date_fit(project, paths, tol: float):
 
 
 def optimum_result(args, project, problem, paths, progress):
-    """(FitResult with nodes and q, what was written): the up-to-date fit, or a new one."""
-    from dataclasses import replace
-
+    """(FitResult, its restart file or None, what was written): the
+    up-to-date fit, or a new one."""
     from qfit import api
-    from qfit.fit.start import restart_point
 
     found = up_to_date_fit(project, paths, args.tol)
     if found is not None:
         result, restart = found
-        s, q = restart_point(problem, restart)
-        return replace(result, nodes=s, q=q), []
+        return result, restart, []
     progress.begin("fitting the project first (no up-to-date results)")
     result = api.fit(problem, api.FitOptions(kkt_tol=args.kkt_tol, rtol=args.tol),
                      on_phase=progress.begin)
-    return result, api.write_results(result, problem, paths)
+    return result, None, api.write_results(result, problem, paths)
 
 
 def run(args, progress) -> tuple[int, str]:
     from qfit import api
-    from qfit.analysis.profile import (LoadedProblem, optimum_of, profile_document,
-                                       profiles_of, run_side, side_tasks)
     from qfit.commands.fit import check_output_dir
     from qfit.io.yamlfile import write_yaml
     from qfit.parallel import ProblemShipment, executor
@@ -146,13 +141,13 @@ def run(args, progress) -> tuple[int, str]:
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     labels = chosen_unknowns(args.unknowns, problem.labels)
-    result, written = optimum_result(args, project, problem, paths, progress)
-    optimum = optimum_of(result, problem, args.level)
+    result, restart, written = optimum_result(args, project, problem, paths, progress)
+    optimum = api.profile_optimum(result, problem, args.level, restart)
     with executor(args.jobs, args.scheduler) as pool:
-        source = (LoadedProblem(problem) if pool.workers == 1 and args.scheduler is None
+        source = (api.loaded_problem(problem) if pool.workers == 1 and args.scheduler is None
                   else ProblemShipment.from_project(project_path))
-        tasks = side_tasks(source, optimum, labels, points=args.points,
-                           kkt_tol=args.kkt_tol, rtol=args.tol)
+        tasks = api.profile_tasks(source, optimum, labels, points=args.points,
+                                  kkt_tol=args.kkt_tol, rtol=args.tol)
         done = []
 
         def on_result(index, outcome):
@@ -160,12 +155,12 @@ def run(args, progress) -> tuple[int, str]:
             progress.begin(f"profiles: {len(done)} of {len(tasks)} sides done")
 
         progress.begin(f"profiles: 0 of {len(tasks)} sides done")
-        sides = pool.map(run_side, tasks, on_result)
-    profiles = profiles_of(optimum, labels, sides)
+        sides = pool.map(api.profile_side, tasks, on_result)
+    profiles = api.profiles(optimum, labels, sides)
     folder, stem = paths["m"].parent, paths["m"].stem
     header = (f"qfit {result.version} profiles: project {project_path.name}, model "
               f"{project.model}, level {args.level:g}")
-    document = profile_document(optimum, profiles)
+    document = api.profile_document(optimum, profiles)
     written.append(write_yaml(folder / f"{stem}.profile.yaml", header, document))
     progress.begin("drawing the profiles")
     from qfit.plot_profile import write_profile_figure
