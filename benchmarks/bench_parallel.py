@@ -22,7 +22,7 @@ apart).  Targets: >= 1.7x with 2 workers on the demo tasks, overhead
 <= 50 ms per task.
 
 Run: OMP_NUM_THREADS=1 python benchmarks/bench_parallel.py [--small N] [--demo N]
-     [--demo-iter N] [--skip-dask]
+     [--demo-iter N] [--empty N] [--skip-dask]
 """
 
 from __future__ import annotations
@@ -49,6 +49,10 @@ def timed_fit(payload):
     result = api.fit(problem, api.FitOptions(max_iter=max_iter),
                      start=api.StartPoint(values=values))
     return result.objective, result.converged, time.perf_counter() - started
+
+
+def nothing(payload):
+    return None
 
 
 def warm_up(_):
@@ -130,12 +134,33 @@ def measure(name: str, shipment, starts: list[dict], max_iter: int, pools) -> No
               f"{overhead * 1e3:11.1f} ms  {sum(o[1] for o in outcomes)}/{len(outcomes)}{same}")
 
 
+def measure_empty(count: int, shipment, pools) -> None:
+    """Wall time per task of tasks that do nothing, alone and carrying ``shipment``:
+    the executor's own cost (scheduling, pickling, transfer)."""
+    print(f"\nempty tasks: {count} each; per task, and tasks per second")
+    for label, make in pools:
+        pool, _ = started_pool(make)
+        try:
+            cells = []
+            for payload in (None, shipment):
+                started = time.perf_counter()
+                pool.map(nothing, [payload] * count)
+                wall = time.perf_counter() - started
+                cells.append(f"{wall / count * 1e3:7.2f} ms ({count / wall:6.0f}/s)")
+        finally:
+            pool.close()
+        print(f"{label:24s} empty {cells[0]}   with a {shipment.size / 1e3:.0f} kB shipment "
+              f"{cells[1]}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--small", type=int, default=64, help="oscillator fits (default 64)")
     parser.add_argument("--demo", type=int, default=16, help="demo fits (default 16)")
     parser.add_argument("--demo-iter", type=int, default=3,
                         help="iteration limit of a demo fit (default 3)")
+    parser.add_argument("--empty", type=int, default=0,
+                        help="also time N empty tasks, alone and carrying the demo's files")
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
     from qfit.parallel import ProblemShipment, executor
@@ -153,6 +178,8 @@ def main() -> None:
             small = ProblemShipment.from_project(oscillator_project(Path(folder)))
         if args.small:
             measure("oscillator", small, small_starts(args.small), 30, pools)
+        if args.empty:
+            measure_empty(args.empty, ProblemShipment.from_project(DEMO), pools)
         if args.demo:
             measure("demo (small_powertrain)", ProblemShipment.from_project(DEMO),
                     demo_starts(args.demo), args.demo_iter, pools)
