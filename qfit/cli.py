@@ -3,7 +3,9 @@
 The only module that prints or exits.  Commands: ``fit`` (the default, so
 ``qfit project.qfp`` fits), ``check``, ``simulate``, ``eig``, ``plot``,
 ``diff`` (two result files, no project), ``deps`` (make rules), ``init``
-(a commented project file for a model).  The command
+(a commented project file for a model), ``batch`` (many projects, in
+parallel), ``multistart`` (fits from many starts), ``profile`` (profile
+likelihoods).  The command
 is the first word after the flags every command takes (``-q``, ``-v``,
 ``--debug``, ``-F``: ``qfit -q check p.qfp``); when that word is no command
 name, the command is ``fit`` (``qfit -i 5 p.qfp``, ``qfit -o check p.qfp``).
