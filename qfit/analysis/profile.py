@@ -16,8 +16,10 @@ Profile
 
 Scale
     Reported as :math:`P_i(c) = 2\,(\mathrm{PL}_i(c) - \hat\Phi)/s^2` with
-    :math:`s^2 = \hat\beta^2` when the fit scales its covariance by the
-    variance factor (:mod:`qfit.fit.stats`), else :math:`s^2 = 1`.  In the
+    :math:`s^2 = 2\hat\Phi/(n_r - n_\text{est})`, the objective's own
+    variance factor, when the fit scales its covariance by the variance
+    factor (:mod:`qfit.fit.stats`), else :math:`s^2 = 1`.  Without
+    curvature weights :math:`s^2 = \hat\beta^2`.  In the
     linearised model :math:`\Phi(y) \approx \hat\Phi + \tfrac12 (y-\hat y)^\top
     C^{-1}(y-\hat y)` the minimum over the other unknowns is
     :math:`\tfrac12 (c-\hat\theta_i)^2 / C_{ii}`, so with the reported std dev
@@ -38,8 +40,10 @@ Threshold
     :math:`\Delta = \tfrac12 s^2 t^2`: the same threshold, so for a linear
     model both intervals coincide and a difference measures the model's
     nonlinearity.  (With curvature weights the fit's std devs use the
-    sandwich covariance; the profile is that of the weighted objective, and
-    the two differ even for a linear model.)
+    sandwich covariance and :math:`\hat\beta^2` of :math:`r/w`; the profile
+    is the likelihood-ratio interval of the weighted objective the fit
+    minimises, scaled by that objective's own variance factor, so the two
+    differ even for a linear model.)
 
 Steps
     Each side :math:`d = \pm 1` walks :math:`c_{k+1} = c_k + d\,h_{k+1}` from
@@ -155,9 +159,17 @@ def optimum_of(result, problem, level: float | None = None) -> Optimum:
         units={k: records[k].unit for k in labels},
         scale={k: float(records[k].scale) for k in labels},
         objective=float(result.objective), converged=bool(result.converged),
-        variance_scale=float(result.variance_factor) if scaled else 1.0,
+        variance_scale=_objective_scale(result) if scaled else 1.0,
         quantile=_quantile(result, level, scaled), level=float(level),
         nodes=np.array(result.nodes, dtype=float), q=np.array(result.q, dtype=float))
+
+
+def _objective_scale(result) -> float:
+    """s² of the Scale section: the objective's own variance factor 2Φ̂/(n_r -
+    n_est), which is β̂² unless curvature weights make β̂² that of r/w."""
+    if result.dof and result.dof > 0:
+        return 2.0 * float(result.objective) / float(result.dof)
+    return float(result.variance_factor)
 
 
 def _quantile(result, level: float, scaled: bool) -> float:
