@@ -259,13 +259,15 @@ def profile_optimum(result: FitResult, problem: Problem, level: float | None = N
     return optimum_of(result, problem, level)
 
 
-def profile_tasks(source, optimum, labels, *, points: int, kkt_tol: float, rtol: float):
+def profile_tasks(source, optimum, labels, *, points: int, kkt_tol: float, rtol: float,
+                  max_iter: int = 100, time_limit: float | None = None):
     """One task per side of the profile of each unknown of ``labels``
     (:func:`qfit.analysis.profile.side_tasks`); ``source`` is the problem
     the workers fit (:func:`loaded_problem` or a ProblemShipment)."""
     from qfit.analysis.profile import side_tasks
 
-    return side_tasks(source, optimum, labels, points=points, kkt_tol=kkt_tol, rtol=rtol)
+    return side_tasks(source, optimum, labels, points=points, kkt_tol=kkt_tol, rtol=rtol,
+                      max_iter=max_iter, time_limit=time_limit)
 
 
 def loaded_problem(problem: Problem):

@@ -95,6 +95,25 @@ def test_profile_reuses_an_up_to_date_fit_and_is_deterministic(line):
     assert line.with_suffix(".profile.png").stat().st_size > 0
 
 
+def test_a_side_out_of_time_ends_open(line, capsys):
+    """A side stops at --time-limit: the profile stays open on that side, and
+    the note says why (a time limit this small ends every side at once)."""
+    profile(line, "--points", 4)    # the fit, so that the run below only profiles
+    capsys.readouterr()
+    assert main(["profile", str(line), "-j", "1", "--time-limit", "1e-9"]) == 0
+    out = capsys.readouterr().out
+    doc = yaml.safe_load(line.with_suffix(".profile.yaml").read_text())
+    for label in ("a", "b"):
+        entry = doc["unknowns"][label]
+        assert entry["ends"] == ["time", "time"]
+        assert [pt["value"] for pt in entry["points"]] == [entry["value"]]   # the optimum
+        assert entry["profile_interval"] == [-math.inf, math.inf]
+        assert entry["practically_non_identifiable"]
+    assert (f"a: the lower side of the profile stays below the threshold up to "
+            f"{doc['unknowns']['a']['value']:.6g}, where the side ran out of time (more with "
+            "--time-limit): practically non-identifiable") in out
+
+
 def test_plot_draws_the_profile_only_when_newer_than_the_fit(line, caplog):
     profile(line, "--points", 3)
     figure = line.with_suffix(".profile.png")
@@ -139,6 +158,8 @@ def test_product_of_two_parameters_has_flat_profiles(tmp_path, capsys):
     (["--level", "1"], "--level must lie strictly between 0 and 1, got 1"),
     (["--level", "0"], "--level must lie strictly between 0 and 1, got 0"),
     (["--level", "-0.5"], "--level must lie strictly between 0 and 1, got -0.5"),
+    (["-i", "0"], "-i (iterations per point) must be >= 1, got 0"),
+    (["--time-limit", "0"], "--time-limit must be a number of seconds > 0, got 0"),
 ])
 def test_bad_options_are_one_line_errors(line, capsys, options, message):
     assert main(["profile", str(line), "-j", "1", *options]) == 2

@@ -64,7 +64,8 @@ Stop and interval
     A side stops at the first point above :math:`t^2` (the crossing is the
     root of the quadratic through that point and the two before it, exact on
     a parabola; linear interpolation where that root leaves the bracket), at
-    the bound, after :math:`N` points, or when a fit fails; a crossing point
+    the bound, after :math:`N` points, after ``--time-limit`` seconds, or
+    when a fit fails; a crossing point
     above :math:`3t^2` first gets a point between it and the point before, at
     the predicted crossing (while points remain).  A side that does not cross has an open end (:math:`\mp\infty`) and makes the unknown
     *practically non-identifiable*; when in addition :math:`\max P - \min P
@@ -78,6 +79,7 @@ Stop and interval
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -203,12 +205,14 @@ class SideTask:
     kkt_tol: float
     rtol: float
     max_iter: int
+    #: seconds a side may take (None: no limit); then it ends with "time"
+    time_limit: float | None = None
 
 
 @dataclass(frozen=True)
 class Side:
     points: tuple[ProfilePoint, ...]   # away from the optimum, the optimum excluded
-    end: str                           # "threshold", "bound", "points" or "failed"
+    end: str                           # "threshold", "bound", "points", "time" or "failed"
     message: str = ""
 
 
@@ -229,6 +233,8 @@ def run_side(task: SideTask) -> Side:
     walk = _Walk(task.source.problem(), task)
     threshold = task.optimum.threshold
     while len(walk.points) < task.points:
+        if walk.out_of_time():
+            return walk.side("time")
         above = walk.first_above()
         try:
             if above is None and walk.at_bound():
@@ -258,8 +264,11 @@ class _Walk:
         self.shooting = Shooting(problem, rtol=task.rtol)
         self.box = Box(problem.s0_free, problem.y_lower, problem.y_upper,
                        problem.s_scale, problem.q_scale)
+        self.deadline = (None if task.time_limit is None
+                         else time.monotonic() + task.time_limit)
         self.solve_options = SolveOptions(kkt_tol=task.kkt_tol, max_iter=task.max_iter,
-                                          rtol=self.shooting.rtol, atol=self.shooting.atol)
+                                          rtol=self.shooting.rtol, atol=self.shooting.atol,
+                                          deadline=self.deadline)
         index = problem.labels.index(task.label)
         self.bound = float(problem.y_upper[index] if task.direction > 0
                            else problem.y_lower[index])
@@ -269,6 +278,9 @@ class _Walk:
         self.solutions = [(opt.nodes, opt.q)]
         self.points: list[ProfilePoint] = []
         self.delta = OVERSHOOT * opt.threshold / min(STEPS_TO_THRESHOLD, task.points)
+
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.monotonic() >= self.deadline
 
     def at_bound(self) -> bool:
         return self.values[-1] * self.task.direction >= self.bound * self.task.direction
@@ -466,6 +478,9 @@ def _side_note(optimum: Optimum, label: str, side: Side, name: str) -> str:
     elif side.end == "points":
         why = (f"stays below the threshold over {len(side.points)} points, up to "
                f"{_g(reached)} (more with --points)")
+    elif side.end == "time":
+        why = (f"stays below the threshold up to {_g(reached)}, where the side ran out of "
+               f"time (more with --time-limit)")
     else:
         why = f"stops at {_g(reached)}: a fit failed ({side.message})"
     return f"{label}: the {name} side of the profile {why}: practically non-identifiable"
@@ -505,9 +520,11 @@ def _unknown_entry(p: UnknownProfile) -> dict:
 
 
 def side_tasks(source, optimum: Optimum, labels, *, points: int, kkt_tol: float,
-               rtol: float, max_iter: int = 100) -> list[SideTask]:
+               rtol: float, max_iter: int = 100,
+               time_limit: float | None = None) -> list[SideTask]:
     """The lower and the upper side of every unknown in ``labels``, in that order."""
-    return [SideTask(source, label, direction, optimum, points, kkt_tol, rtol, max_iter)
+    return [SideTask(source, label, direction, optimum, points, kkt_tol, rtol, max_iter,
+                     time_limit)
             for label in labels for direction in (-1, 1)]
 
 

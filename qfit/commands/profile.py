@@ -31,6 +31,8 @@ HELP = ("profile likelihoods: step each free unknown away from the optimum and r
         "others; intervals beside the linearised ones, non-identifiable unknowns flagged; "
         "writes PROJECT.profile.yaml and PROJECT.profile.png")
 
+#: iterations of a warm-started fit at one point of a profile
+DEFAULT_POINT_ITERATIONS = 30
 DEFAULT_POINTS = 20
 
 
@@ -53,6 +55,12 @@ def add_arguments(parser) -> None:
                         "(default 0.95)")
     parser.add_argument("-a", "--kkt-tol", type=float, default=1e-6, metavar="TOL",
                         help="convergence tolerance of the fits at the points (default 1e-6)")
+    parser.add_argument("-i", "--max-iter", type=int, default=DEFAULT_POINT_ITERATIONS,
+                        metavar="N", help="iterations of the fit at each point (default "
+                        f"{DEFAULT_POINT_ITERATIONS}: warm-started fits need few)")
+    parser.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                        help="end a side of a profile after SECONDS (default: no limit); "
+                        "its unknown then counts as practically non-identifiable")
     parser.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
                         help="N local worker processes (default: one per core; 1: in this "
                         "process)")
@@ -68,6 +76,12 @@ def check_options(args) -> None:
         raise OptionError(f"--level must lie strictly between 0 and 1, got {args.level:g}")
     if not (args.kkt_tol > 0 and math.isfinite(args.kkt_tol)):
         raise OptionError(f"-a (KKT tolerance) must be > 0, got {args.kkt_tol:g}")
+    if args.max_iter < 1:
+        raise OptionError(f"-i (iterations per point) must be >= 1, got {args.max_iter}")
+    if args.time_limit is not None and not (args.time_limit > 0
+                                            and math.isfinite(args.time_limit)):
+        raise OptionError(f"--time-limit must be a number of seconds > 0, got "
+                          f"{args.time_limit:g}")
     options.check_integrator_tol(args.tol)
 
 
@@ -147,7 +161,8 @@ def run(args, progress) -> tuple[int, str]:
         source = (api.loaded_problem(problem) if pool.workers == 1 and args.scheduler is None
                   else ProblemShipment.from_project(project_path))
         tasks = api.profile_tasks(source, optimum, labels, points=args.points,
-                                  kkt_tol=args.kkt_tol, rtol=args.tol)
+                                  kkt_tol=args.kkt_tol, rtol=args.tol,
+                                  max_iter=args.max_iter, time_limit=args.time_limit)
         done = []
 
         def on_result(index, outcome):
