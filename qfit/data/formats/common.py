@@ -14,6 +14,7 @@ from qfit.errors import DataError, shown
 
 __all__ = ["read_bytes", "check_readable", "missing_channel",
            "first_bad_time", "describe_time_error", "number_text", "shared_times",
+           "checked_times",
            "reason"]
 
 #: names a "no such channel" message lists when none is close to the one asked for
@@ -93,6 +94,18 @@ def describe_time_error(times: np.ndarray, index: int, problem: str, where: str 
         return f"has no finite time{where} (found {number_text(times[index])})"
     return (f"is not increasing{where}: {number_text(times[index])} after "
             f"{number_text(times[index - 1])} (times must increase strictly)")
+
+
+def checked_times(path, times: np.ndarray, subject: str, where) -> np.ndarray:
+    """``times`` as :func:`shared_times` if they are finite and strictly
+    increasing, else a DataError: ``subject`` (who the times are) and
+    :func:`describe_time_error`, with ``where(index)`` naming the sample."""
+    bad = first_bad_time(times)
+    if bad is not None:
+        index, problem = bad
+        raise DataError(path, f"{subject} "
+                              f"{describe_time_error(times, index, problem, where(index))}")
+    return shared_times(times)
 
 
 def shared_times(times: np.ndarray) -> np.ndarray:

@@ -27,8 +27,7 @@ from math import prod
 import numpy as np
 
 from qfit.data.formats import Channel
-from qfit.data.formats.common import (check_readable, describe_time_error, first_bad_time,
-                                      missing_channel, reason, shared_times)
+from qfit.data.formats.common import check_readable, checked_times, missing_channel, reason
 from qfit.errors import DataError, shown
 
 __all__ = ["read_channels", "channel_names", "TIME_NAMES", "NUMERIC_CLASSES"]
@@ -127,13 +126,8 @@ def _vector(path, name: str, array) -> np.ndarray:
 
 
 def _checked_times(path, name: str, times: np.ndarray) -> np.ndarray:
-    bad = first_bad_time(times)
-    if bad is not None:
-        index, problem = bad
-        where = f" at {name}({index + 1})"
-        raise DataError(path, f"time variable {shown(name)} "
-                              f"{describe_time_error(times, index, problem, where)}")
-    return shared_times(times)
+    return checked_times(path, times, f"time variable {shown(name)}",
+                         lambda index: f" at {name}({index + 1})")
 
 
 # ---------------------------------------------------------------------------

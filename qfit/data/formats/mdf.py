@@ -34,8 +34,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from qfit.data.formats import Channel
-from qfit.data.formats.common import (check_readable, describe_time_error, first_bad_time,
-                                      missing_channel, reason, shared_times)
+from qfit.data.formats.common import check_readable, checked_times, missing_channel, reason
 from qfit.errors import DataError, shown
 
 __all__ = ["read_channels", "channel_names", "INSTALL_HINT"]
@@ -278,10 +277,5 @@ def _group_times(mdf, path, name: str, group: int, signal) -> np.ndarray | None:
     if times.shape != np.shape(signal.samples):
         raise DataError(path, f"{_label(name, group)}: {times.size} times for "
                               f"{np.size(signal.samples)} samples")
-    bad = first_bad_time(times)
-    if bad is not None:
-        index, problem = bad
-        where = f" at sample {index} (counting from 0)"
-        raise DataError(path, f"{_label(name, group)}: time "
-                              f"{describe_time_error(times, index, problem, where)}")
-    return shared_times(times)
+    return checked_times(path, times, f"{_label(name, group)}: time",
+                         lambda index: f" at sample {index} (counting from 0)")
