@@ -36,6 +36,35 @@ TRUTH = dict(T=10, n=10, nstop=0, x0=1, fix_x="n", k=4, c=0.3, c_max=10, d=0.1, 
              data="data", force_sigma=1, force_curvature=0)
 
 
+#: the decay model driven by a control (tests/models/decay.py:DrivenDecay)
+DRIVEN_DECAY = """\
+model = models/decay.py:DrivenDecay
+timing: 1
+  0 {T} {T}
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 1
+  0 c mol 0 {c0} 5 inf 1 y
+params: 2
+  0 k 1/s 0.01 {k} 10 inf 1 {fix}
+  1 b - 0 {b} 10 inf 1 {fix}
+controls: 1
+  0 u {u_unit} {u_file} n {u_dt}
+outputs: 1
+  0 z_c mol z.txt n 0.02 {sigma} 0 y
+{geometry}"""
+
+DRIVEN_DEFAULTS = dict(T=4, c0=0, k=1.0, b=1.0, fix="n", u_unit="-", u_file="u.txt",
+                       u_dt=0.01, sigma=0.001, geometry="")
+
+
+def driven_decay_text(**changes) -> str:
+    """The driven decay project (:data:`DRIVEN_DECAY`) with ``changes``."""
+    values = dict(DRIVEN_DEFAULTS)
+    values.update(changes)
+    return DRIVEN_DECAY.format(**values)
+
+
 def oscillator_text(**changes) -> str:
     values = dict(TRUTH)
     values.update(changes)

@@ -252,30 +252,21 @@ def test_a_timed_control_drives_the_model_as_the_same_samples_in_a_text_file(tmp
     u = np.sin(np.arange(101) * dt * 3.0)
     (tmp_path / "u.txt").write_text("".join(f"{float(v)!r}\n" for v in u))
     write_csv(tmp_path / "u.csv", [("u", np.arange(101) * dt, u)])
-    text = DRIVEN.format(file="u.txt", dt=dt)
+    text = _driven(u_file="u.txt", u_dt=dt)
     plain = api.simulate(api.load_problem(_write(tmp_path / "a.qfp", text), simulation=True))
     timed = api.simulate(api.load_problem(
-        _write(tmp_path / "b.qfp", DRIVEN.format(file="u.csv:u", dt=0)), simulation=True))
+        _write(tmp_path / "b.qfp", _driven(u_file="u.csv:u", u_dt=0)), simulation=True))
     np.testing.assert_allclose(timed.trajectory.states, plain.trajectory.states, rtol=1e-13,
                                atol=1e-15)
 
 
-DRIVEN = """\
-model = models/decay.py:DrivenDecay
-timing: 1
-  0 5 5
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 1
-  0 c - 0 1 5 inf 1 y
-params: 2
-  0 k - 0 0.5 5 inf 1 y
-  1 b - 0 2 5 inf 1 y
-controls: 1
-  0 u - {file} n {dt}
-outputs: 1
-  0 z_c - z.txt n 0.05 1 0 y
-"""
+
+
+def _driven(**control) -> str:
+    """The driven decay, everything fixed, simulated for 5 s from c = 1."""
+    from fitkit import driven_decay_text
+
+    return driven_decay_text(T=5, c0=1, k=0.5, b=2, fix="y", **control)
 
 
 def test_a_table_that_does_not_cover_the_horizon_says_what_it_covers(tmp_path):

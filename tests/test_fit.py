@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from fitkit import copy_models, fit_project, make_data, oscillator_text
+from fitkit import copy_models, driven_decay_text, fit_project, make_data, oscillator_text
 
 
 def test_exact_data_recovers_truth_with_delay_and_offset(tmp_path):
@@ -341,24 +341,8 @@ def test_controls_drive_the_model(tmp_path):
     copy_models(tmp_path)
     t = np.arange(0, 401) * 0.01
     (tmp_path / "u.txt").write_text("".join(f"{float(v)!r}\n" for v in np.sin(3 * t)))
-    text = """\
-model = models/decay.py:DrivenDecay
-timing: 1
-  0 4 4
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 1
-  0 c mol 0 0 5 inf 1 y
-params: 2
-  0 k 1/s 0.01 {k} 10 inf 1 n
-  1 b - 0 {b} 10 inf 1 n
-controls: 1
-  0 u - u.txt n 0.01
-outputs: 1
-  0 z_c mol z.txt n 0.02 0.001 0 y
-"""
-    make_data(tmp_path, text.format(k=2.0, b=1.5))
-    (tmp_path / "fit.qfp").write_text(text.format(k=1.0, b=1.0))
+    make_data(tmp_path, driven_decay_text(k=2.0, b=1.5))
+    (tmp_path / "fit.qfp").write_text(driven_decay_text(k=1.0, b=1.0))
     result = fit_project(tmp_path / "fit.qfp", kkt_tol=1e-10, rtol=1e-11)
     assert result.converged
     assert abs(result.unknown("k").value - 2.0) < 1e-6

@@ -606,24 +606,12 @@ def test_large_correlation_map_lists_the_strongest_pairs():
 
 # ----------------------------------------------------------------------------- project controls
 
-CONTROLLED = """\
-model = models/decay.py:DrivenDecay
-timing: 1
-  0 4 4
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 1
-  0 c mol 0 0 5 inf 1 y
-params: 2
-  0 k 1/s 0.01 {k} 10 inf 1 n
-  1 b - 0 {b} 10 inf 1 n
-controls: 1
-  0 u V u.txt n 0.01
-outputs: 1
-  0 z_c mol z.txt n 0.02 0.01 0 y
-geometry: 1
-  0 -0.1 0 0.1 n -1 0 1 y
-"""
+def controlled_text(k: float, b: float) -> str:
+    """The driven decay project with a control in volts and an estimated delay."""
+    from fitkit import driven_decay_text
+
+    return driven_decay_text(k=k, b=b, u_unit="V", sigma=0.01,
+                             geometry="geometry: 1\n  0 -0.1 0 0.1 n -1 0 1 y\n")
 
 
 @pytest.fixture(scope="module")
@@ -634,8 +622,8 @@ def controlled(tmp_path_factory):
     copy_models(folder)
     t = np.arange(401) * 0.01
     (folder / "u.txt").write_text("".join(f"{float(v)!r}\n" for v in np.sin(3 * t) + (t > 2)))
-    make_data(folder, CONTROLLED.format(k=2.0, b=1.5), noise=0.01, seed=2)
-    (folder / "fit.qfp").write_text(CONTROLLED.format(k=1.0, b=1.0))
+    make_data(folder, controlled_text(k=2.0, b=1.5), noise=0.01, seed=2)
+    (folder / "fit.qfp").write_text(controlled_text(k=1.0, b=1.0))
     return folder / "fit.qfp"
 
 
