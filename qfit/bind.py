@@ -172,11 +172,6 @@ def _check_times(project: Project, block: str, row, series) -> None:
             have = (f"{series.n_samples} samples at {row.sample_time:g} s, covering "
                     f"0 .. {series.t_end:g} s")
         short = "shorter than" if series.t_end - series.t_start < project.horizon else "outside"
+        t0 = f" (t0 = {project.t0:g})" if project.t0 else ""
         raise project.error(row, "file", f"{what}: {series.path} has {have}, {short} the "
-                            f"horizon {_horizon(project)} of the timing block")
-
-
-def _horizon(project: Project) -> str:
-    if project.t0 == 0:
-        return f"{project.horizon:g} s"
-    return f"{project.start:g} .. {project.end:g} s (t0 = {project.t0:g})"
+                            f"horizon {project.horizon_text()}{t0} of the timing block")

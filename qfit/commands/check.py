@@ -60,15 +60,9 @@ def summary(bound, problem=None) -> str:
         gain = f", gain {row.gain:g}" if row.gain != 1 else ""
         lines.append(f"  {kind:7s} {row.name:{width}s}  {row.file}: {series.n_samples} samples "
                      f"{rate}{missing}, {series.t_start + project.t0:g} .. {series.t_end + project.t0:g} s{gain} "
-                     f"(horizon {_horizon(project)})"
+                     f"(horizon {project.horizon_text()})"
                      + _residual_count(n_residuals.get(index - len(project.controls))))
     return "\n".join(lines)
-
-
-def _horizon(project) -> str:
-    if project.t0 == 0:
-        return f"{project.horizon:g} s"
-    return f"{project.start:g} .. {project.end:g} s"
 
 
 def _residual_count(count) -> str:

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -127,9 +127,7 @@ def load_channels(path, requests: list[ChannelRequest], *, force: bool = False,
         built = _read(path, source_format, [requests[i] for i in missed], sigma, progress)
         content, size = digest()
         for i, series in zip(missed, built):
-            key = key_for(requests[i])
-            key = _cache.CacheKey(content, size, key.smooth, key.sigma, key.truncate,
-                                  key.channel, key.source_format)
+            key = replace(key_for(requests[i]), digest=content, size=size)
             where = _cache.write_cache(path, key, series.values, status=status,
                                        times=_stored_times(series))
             if where is not None:

@@ -99,8 +99,8 @@ class StartPoint:
         return replace(box, lower=lower, upper=upper)
 
 
-def _start_point(problem: Problem, start: StartPoint, q_init: np.ndarray,
-                 s_init: np.ndarray | None) -> tuple[np.ndarray, dict[int, float]]:
+def _start_point(problem: Problem, start: StartPoint,
+                 q_init: np.ndarray) -> tuple[np.ndarray, dict[int, float]]:
     """q with the start point's values; the state values to put into node 0."""
     q = np.array(q_init if start.q is None else start.q, dtype=float)
     n_s0 = problem.n_s0_free
@@ -134,7 +134,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     if restart is not None:
         s_init, q_init = restart_point(problem, restart)
     else:
-        q_init, pinned_states = _start_point(problem, start, problem.q_init, None)
+        q_init, pinned_states = _start_point(problem, start, problem.q_init)
         if start.nodes is not None:
             s_init = np.array(start.nodes, dtype=float)
         else:

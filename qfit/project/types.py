@@ -207,6 +207,13 @@ class Project:
         """Where the horizon ends in the recording's time, ``t0`` + the horizon."""
         return self.t0 + self.horizon
 
+    def horizon_text(self) -> str:
+        """The horizon for messages: its length, or where it lies in the
+        recording when it starts at t0 != 0."""
+        if self.t0 == 0:
+            return f"{self.horizon:g} s"
+        return f"{self.start:g} .. {self.end:g} s"
+
     @property
     def n_intervals(self) -> int:
         return sum(s.n_intervals for s in self.timing)
