@@ -119,9 +119,10 @@ def drive(path: Path, T=30.0, dt=0.01, seed=11):
 def make_data(truth: str, noise: float, seed: int, before=None):
     if before:
         before()
-    (DATA / Path(truth).stem.replace("_truth", "")).mkdir(parents=True, exist_ok=True)
+    folder = DATA / Path(truth).stem.replace("_truth", "")
+    folder.mkdir(parents=True, exist_ok=True)
     run(qfit_command() + ["simulate", str(HERE / truth), "-o", str(DATA),
-                          "--write-measurements", str(HERE),
+                          "--write-measurements", str(folder),
                           "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
 
 

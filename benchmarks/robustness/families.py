@@ -47,7 +47,7 @@ def simulate_data(name: str, noise: float, seed: int, env: dict):
     out = DATA / name
     out.mkdir(parents=True, exist_ok=True)
     cmd = qfit_command() + ["simulate", str(HERE / f"{name}_truth.qfp"), "-o", str(out),
-                            "--write-measurements", str(HERE), "--noise", str(noise),
+                            "--write-measurements", str(out), "--noise", str(noise),
                             "--seed", str(seed), "-q", "-t", "1e-11"]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if done.returncode != 0:
