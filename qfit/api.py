@@ -35,7 +35,7 @@ __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
            "observed_states", "result_paths", "write_results", "simulate",
            "write_measurements", "write_measurement_tables", "eig", "StartPoint", "multistart",
            "profile_optimum", "profile_tasks", "loaded_problem", "profile_side", "profiles",
-           "profile_document"]
+           "profile_document", "is_joint"]
 
 
 def load_project(path, check_files: bool = True):
@@ -86,8 +86,25 @@ def load_problem(path_or_project, *, force: bool = False, progress=None,
     output data files may be missing (they carry no residuals then)."""
     from qfit.fit.problem import build_problem
 
-    bound = bind(path_or_project, force=force, progress=progress, simulation=simulation)
+    project = path_or_project
+    if isinstance(project, (str, Path)):
+        project = load_project(project, check_files=not simulation)
+    if is_joint(project):
+        from qfit.fit.joint import build_joint_problem
+
+        bounds = [bind(p, force=force, progress=progress, simulation=simulation)
+                  for p in project.projects]
+        return build_joint_problem(project, bounds, require_outputs=not simulation)
+    bound = bind(project, force=force, progress=progress, simulation=simulation)
     return build_problem(bound, require_outputs=not simulation)
+
+
+def is_joint(project_or_problem) -> bool:
+    """Whether a loaded project (or problem) is a joint one of several experiments."""
+    from qfit.fit.joint import JointProblem
+    from qfit.project.joint import JointProject
+
+    return isinstance(project_or_problem, (JointProject, JointProblem))
 
 
 def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | None = None,
@@ -126,6 +143,8 @@ def write_results(result: FitResult, problem: Problem, paths: dict[str, Path]) -
     .yaml, .plot and .residuals paths."""
     from qfit.io.resultset import write_result_set
 
+    if result.experiments and not any(key.startswith("plot:") for key in paths):
+        raise ValueError("a joint result needs the paths of result_paths(..., experiments=)")
     return write_result_set(result, problem.labels, paths)
 
 

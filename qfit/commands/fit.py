@@ -140,6 +140,11 @@ def format_norms(result) -> str:
     return "\n".join(lines)
 
 
+def experiment_names(project) -> tuple[str, ...]:
+    """The experiments of a joint project (none for one project)."""
+    return tuple(getattr(project, "names", ()))
+
+
 def run(args, progress) -> int:
     from qfit import api
     from qfit.commands.plot import plot_after_fit, wants_plot
@@ -150,7 +155,7 @@ def run(args, progress) -> int:
     progress.begin("reading the project")
     project_path = Path(args.project)
     project = api.load_project(project_path)
-    paths = result_paths(project_path, args.output_dir)
+    paths = result_paths(project_path, args.output_dir, experiment_names(project))
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     restart = read_restart(paths["restart"]) if args.continue_ else None

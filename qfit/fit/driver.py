@@ -121,15 +121,22 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     progress lines: the start, each iteration, the statistics); ``start``
     moves or pins unknowns, or warm-starts (:class:`StartPoint`)."""
     from qfit.fit.gauss_newton import Box, SolveOptions, solve
-    from qfit.fit.start import restart_point, start_nodes
+    from qfit.fit.start import restart_point
     from qfit.fit.simulation import try_model
     from qfit.fit.stats import statistics_of
 
     phase = on_phase or (lambda label: None)
     deadline = options.deadline()
     phase("checking the model")
-    try_model(problem)
-    shooting = Shooting(problem, rtol=options.rtol)
+    joint = _is_joint(problem)
+    if joint:
+        from qfit.fit.joint import JointShooting
+
+        problem.try_model()
+        shooting = JointShooting(problem, rtol=options.rtol)
+    else:
+        try_model(problem)
+        shooting = Shooting(problem, rtol=options.rtol)
     start = start or StartPoint()
     if restart is not None:
         s_init, q_init = restart_point(problem, restart)
@@ -139,7 +146,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
             s_init = np.array(start.nodes, dtype=float)
         else:
             phase(f"start nodes from the {options.start}")
-            s_init = start_nodes(problem, q_init, shooting.rtol, shooting.atol, options.start)
+            s_init = _start_nodes(problem, q_init, shooting, options.start)
         for state, value in pinned_states.items():
             s_init[0, state] = value
     history = []
@@ -169,7 +176,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         # nodes smoothed from noisy data may leave the region where the model is
         # defined (a concentration below 0); the simulated start does not
         history.clear()
-        s_simulated = start_nodes(problem, q_init, shooting.rtol, shooting.atol, "simulation")
+        s_simulated = _start_nodes(problem, q_init, shooting, "simulation")
         for state, value in pinned_states.items():
             s_simulated[0, state] = value
         result = run(s_simulated)
@@ -179,7 +186,12 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     keep = np.flatnonzero(stats.identifiable)
     residuals = shooting.output_residuals(result.s, result.q)
     continuity, solution = _continuity(shooting, result, options.kkt_tol)
-    trajectory = _trajectory(problem, solution, result.s, result.q, options.plot_samples)
+    if joint:
+        trajectory = None
+        experiments = _experiment_results(shooting, solution, result, options.plot_samples)
+    else:
+        trajectory = _trajectory(problem, solution, result.s, result.q, options.plot_samples)
+        experiments = ()
     unknowns = _fitted_unknowns(problem, result.y, stats)
     warnings = fit_warnings(unknowns, stats.variance_factor, stats.goodness_of_fit,
                             stats.null_names(), continuity, _noise_in_variances(result))
@@ -200,7 +212,45 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         outputs=tuple(r.norms() for r in residuals), residuals=residuals,
         trajectory=trajectory, history=tuple(history),
         options={**options.as_dict(), "warm_start": restart is not None},
-        nodes=result.s, node_times=problem.nodes, q=result.q)
+        nodes=result.s, node_times=problem.nodes, q=result.q, experiments=experiments)
+
+
+def _is_joint(problem) -> bool:
+    from qfit.fit.joint import JointProblem
+
+    return isinstance(problem, JointProblem)
+
+
+def _start_nodes(problem, q, shooting, start: str) -> np.ndarray:
+    from qfit.fit.start import start_nodes
+
+    if _is_joint(problem):
+        return problem.start_nodes(q, shooting.rtol, shooting.atol, start)
+    return start_nodes(problem, q, shooting.rtol, shooting.atol, start)
+
+
+def _experiment_results(shooting, solution, result, per_interval: int):
+    """Per experiment of a joint fit: its norms, residuals and trajectory
+    along ``solution`` (the continuous one, or the multiple-shooting one)."""
+    from qfit.fit.result import ExperimentResult
+
+    problem = shooting.problem
+    shared = [u.label for u in problem.unknowns if u.experiment is None]
+    out = []
+    mine = shooting.experiment_shootings(solution)
+    own = shooting.experiment_shootings(shooting.solution_at(result.s, result.q))
+    files = [row.file for row in problem.project.file.experiments]
+    for part, along, at_nodes, file in zip(problem.parts, mine, own, files):
+        s, q = result.s[part.nodes], part.q_of(result.q)
+        residuals = at_nodes.output_residuals(s, q)
+        out.append(ExperimentResult(
+            name=part.name, project=file,
+            labels=tuple(shared + [u.label for u in problem.unknowns
+                                   if u.experiment == part.name]),
+            outputs=tuple(r.norms() for r in residuals), residuals=residuals,
+            trajectory=_trajectory(part.problem, along.view, s, q, per_interval),
+            node_times=part.problem.nodes, nodes=s))
+    return tuple(out)
 
 
 def _continuity(shooting: Shooting, result, tol: float):

@@ -133,8 +133,48 @@ class ResidualSet:
     weight: np.ndarray       # the curvature weight w alone (noise scale of the residual)
 
 
+class UnknownLayout:
+    """The bounded vector y = (free s_0, q) of a problem over its records
+    ``unknowns`` (all, fixed too) and ``y_order`` (y as indices into them);
+    ``s0_free`` masks the free initial states."""
+
+    @property
+    def estimated(self) -> tuple[Unknown, ...]:
+        """The free unknowns in the order of y."""
+        return tuple(self.unknowns[i] for i in self.y_order)
+
+    @property
+    def n_s0_free(self) -> int:
+        return int(self.s0_free.sum())
+
+    @property
+    def nq(self) -> int:
+        return len(self.y_order) - self.n_s0_free
+
+    @property
+    def q_init(self) -> np.ndarray:
+        return np.array([u.init for u in self.estimated[self.n_s0_free:]])
+
+    @property
+    def y_lower(self) -> np.ndarray:
+        return np.array([u.lower for u in self.estimated])
+
+    @property
+    def y_upper(self) -> np.ndarray:
+        return np.array([u.upper for u in self.estimated])
+
+    @property
+    def q_scale(self) -> np.ndarray:
+        return np.array([u.scale for u in self.estimated[self.n_s0_free:]])
+
+    @property
+    def labels(self) -> list[str]:
+        """Labels of the components of y."""
+        return [u.label for u in self.estimated]
+
+
 @dataclass(frozen=True, eq=False)
-class Problem:
+class Problem(UnknownLayout):
     bound: BoundProject
     nodes: np.ndarray                # (m+1,)
     s0_init: np.ndarray              # (nx,) model state order
@@ -156,37 +196,8 @@ class Problem:
         return self.bound.model
 
     @property
-    def estimated(self) -> tuple[Unknown, ...]:
-        """The free unknowns in the order of y."""
-        return tuple(self.unknowns[i] for i in self.y_order)
-
-    @property
     def project(self):
         return self.bound.project
-
-    @property
-    def n_s0_free(self) -> int:
-        return int(self.s0_free.sum())
-
-    @property
-    def nq(self) -> int:
-        return len(self.free_params) + len(self.delay_outputs) + len(self.offset_outputs)
-
-    @property
-    def q_init(self) -> np.ndarray:
-        return np.array([u.init for u in self.estimated[self.n_s0_free:]])
-
-    @property
-    def y_lower(self) -> np.ndarray:
-        return np.array([u.lower for u in self.estimated])
-
-    @property
-    def y_upper(self) -> np.ndarray:
-        return np.array([u.upper for u in self.estimated])
-
-    @property
-    def q_scale(self) -> np.ndarray:
-        return np.array([u.scale for u in self.estimated[self.n_s0_free:]])
 
     # -- views of q -----------------------------------------------------------
     def params(self, q) -> np.ndarray:
@@ -226,10 +237,6 @@ class Problem:
         """The residual sets of the outputs in the objective."""
         return tuple(r for r in self.residual_sets if r.used)
 
-    @property
-    def labels(self) -> list[str]:
-        """Labels of the components of y."""
-        return [u.label for u in self.estimated]
 
 
 def curvature_weights(observed: np.ndarray, factor: float) -> np.ndarray:

@@ -6,7 +6,7 @@ import only this module.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -14,7 +14,7 @@ from qfit.errors import EXIT_NOT_CONVERGED, EXIT_OK, EXIT_WARNINGS
 from qfit.fit.unknowns import Unknown, label_of
 
 #: what the writers and figures use: the result types, the unknown record and its labels
-__all__ = ["FitResult", "IterationRecord", "OutputNorms", "OutputResiduals", "Trajectory",
+__all__ = ["ExperimentResult", "FitResult", "IterationRecord", "OutputNorms", "OutputResiduals", "Trajectory",
            "Unknown", "label_of"]
 
 
@@ -79,6 +79,23 @@ class Trajectory:
     output_units: tuple[str, ...]
 
 
+@dataclass(frozen=True, eq=False)
+class ExperimentResult:
+    """One experiment of a joint fit (:mod:`qfit.fit.joint`): its project
+    file, the labels of the unknowns it depends on (the shared ones and its
+    own), its residual norms and residuals per output (names as in its own
+    project) and its trajectory, on its own clock."""
+
+    name: str
+    project: str
+    labels: tuple[str, ...]
+    outputs: tuple[OutputNorms, ...]
+    residuals: tuple[OutputResiduals, ...]
+    trajectory: Trajectory | None
+    node_times: np.ndarray
+    nodes: np.ndarray
+
+
 @dataclass(frozen=True)
 class IterationRecord:
     iteration: int
@@ -129,6 +146,17 @@ class FitResult:
     #: the summary of the multistart whose best fit this is (qfit.analysis.multistart;
     #: None for an ordinary fit, and then no result file has the section)
     multistart: dict | None = None
+    #: the experiments of a joint fit (empty for a fit of one project)
+    experiments: tuple[ExperimentResult, ...] = ()
+
+    def experiment_result(self, name: str) -> "FitResult":
+        """The joint result seen from experiment ``name``: its trajectory,
+        norms and residuals (for its .plot and figures), the joint unknowns
+        and statistics."""
+        part = next(p for p in self.experiments if p.name == name)
+        return replace(self, project=part.project, trajectory=part.trajectory,
+                       outputs=part.outputs, residuals=part.residuals, nodes=part.nodes,
+                       node_times=part.node_times, experiments=())
 
     def unknown(self, label: str) -> Unknown:
         for u in self.unknowns:

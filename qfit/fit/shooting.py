@@ -61,12 +61,16 @@ class Shooting:
     """The evaluate/linearize callbacks of the Gauss–Newton solver for a Problem."""
 
     def __init__(self, problem: Problem, rtol: float = 1e-8, atol: float | None = None):
+        self.rows = ResidualRows(problem.fitted_sets)
+        self._set_up(problem, rtol, atol, weighted=bool(np.any(self.rows.weight != 1.0)))
+
+    def _set_up(self, problem, rtol, atol, weighted: bool) -> None:
+        """What every kind of shooting keeps: tolerances, priors, the step budget."""
         self.problem = problem
         self.rtol = rtol
         self.atol = rtol if atol is None else atol
         self.n_intervals = len(problem.nodes) - 1
-        self.rows = ResidualRows(problem.fitted_sets)
-        self.weighted = bool(np.any(self.rows.weight != 1.0))
+        self.weighted = weighted
         prior_rows = [i for i, u in enumerate(problem.estimated) if u.has_prior]
         self.prior_index = np.array(prior_rows, dtype=np.int64)
         self.prior_init = np.array([problem.estimated[i].init for i in prior_rows])
@@ -76,6 +80,23 @@ class Shooting:
         self._precise: Shooting | None = None
         self.max_step_budget = step_limit(self.rtol, self.atol)
         self.step_budget = self.max_step_budget
+
+    def _budget_from(self, sol) -> None:
+        """The step budget of the next trial points from a linearization's steps."""
+        steps = int(np.max(sol.steps_per_trajectory, initial=0))
+        self.step_budget = int(np.clip(STEP_BUDGET_FACTOR * steps,
+                                       min(MIN_STEP_BUDGET, self.max_step_budget),
+                                       self.max_step_budget))
+
+    def _prior_jacobians(self):
+        """(d prior / d s_0 (n_prior, nx), d prior / d q (n_prior, nq))."""
+        problem = self.problem
+        n0, nq, nx = problem.n_s0_free, problem.nq, problem.model.n_states
+        prior_y = np.zeros((len(self.prior_index), n0 + nq))
+        prior_y[np.arange(len(self.prior_index)), self.prior_index] = 1.0 / self.prior_sigma
+        prior_ds0 = np.zeros((len(self.prior_index), nx))
+        prior_ds0[:, np.flatnonzero(problem.s0_free)] = prior_y[:, :n0]
+        return prior_ds0, prior_y[:, n0:]
 
     # -- integration ----------------------------------------------------------
     def _integrate(self, s, q, sensitivities: bool):
@@ -123,10 +144,7 @@ class Shooting:
     def linearize(self, s, q) -> ShootingLinearization:
         problem = self.problem
         sol = self._integrate(s, q, sensitivities=True)
-        steps = int(np.max(sol.steps_per_trajectory, initial=0))
-        self.step_budget = int(np.clip(STEP_BUDGET_FACTOR * steps,
-                                       min(MIN_STEP_BUDGET, self.max_step_budget),
-                                       self.max_step_budget))
+        self._budget_from(sol)
         self.last_solution = sol
         self._last_point = (np.array(s, dtype=float), np.array(q, dtype=float))
         t, k = self.residual_times(q)
@@ -159,15 +177,11 @@ class Shooting:
                 and np.isfinite(G).all() and np.isfinite(P).all()):
             # a trial point like any the integrator cannot handle: the search shortens the step
             raise self._not_finite(sol, q, r, t, k, order)
-        n0 = problem.n_s0_free
-        prior_y = np.zeros((len(self.prior_index), n0 + nq))
-        prior_y[np.arange(len(self.prior_index)), self.prior_index] = 1.0 / self.prior_sigma
-        prior_ds0 = np.zeros((len(self.prior_index), nx))
-        prior_ds0[:, np.flatnonzero(problem.s0_free)] = prior_y[:, :n0]
+        prior_ds0, prior_dq = self._prior_jacobians()
         return ShootingLinearization(
             residuals=self._split(r, k), prior=self._prior(s, q), defect=sol.x_end.T - s[1:],
             dr_ds=self._split(dr_ds, k), dr_dq=self._split(dr_dq, k), G=G, P=P,
-            prior_ds0=prior_ds0, prior_dq=prior_y[:, n0:],
+            prior_ds0=prior_ds0, prior_dq=prior_dq,
             noise_scale=self._split(self.rows.weight[order], k) if self.weighted else None)
 
     def _not_finite(self, sol, q, r, t, k, order) -> NotFiniteHere:
@@ -192,7 +206,7 @@ class Shooting:
         the residuals integrated again with tighter tolerances against ``lin``'s.
         0 if that integration fails (no noise floor is claimed then)."""
         if self._precise is None:
-            self._precise = Shooting(self.problem,
+            self._precise = type(self)(self.problem,
                                      rtol=max(self.rtol / NOISE_TIGHTENING, TIGHTEST_TOL),
                                      atol=max(self.atol / NOISE_TIGHTENING, TIGHTEST_TOL))
         try:

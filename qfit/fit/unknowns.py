@@ -20,9 +20,12 @@ from dataclasses import dataclass, replace
 KINDS = ("param", "state", "delay", "offset")
 
 
-def label_of(kind: str, name: str) -> str:
-    """The label of an unknown: its name, or ``kind(output)`` for a delay or offset."""
-    return name if kind in ("param", "state") else f"{kind}({name})"
+def label_of(kind: str, name: str, experiment: str | None = None) -> str:
+    """The label of an unknown: its name, or ``kind(output)`` for a delay or
+    offset; in a joint fit one experiment's own unknown ends in
+    ``[experiment]``."""
+    label = name if kind in ("param", "state") else f"{kind}({name})"
+    return label if experiment is None else f"{label}[{experiment}]"
 
 
 @dataclass(frozen=True)
@@ -52,10 +55,19 @@ class Unknown:
     rel_std_percent: float = math.nan
     ci_lower: float | None = None
     ci_upper: float | None = None
+    #: the experiment of a joint fit this unknown belongs to (None: shared, or
+    #: a fit of one project)
+    experiment: str | None = None
 
     @property
     def label(self) -> str:
-        return label_of(self.kind, self.name)
+        return label_of(self.kind, self.name, self.experiment)
+
+    @property
+    def key(self) -> str:
+        """The result files' key of this unknown within its kind: its name,
+        with ``[experiment]`` for one experiment's own unknown."""
+        return self.name if self.experiment is None else f"{self.name}[{self.experiment}]"
 
     @property
     def output(self) -> str | None:

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from qfit.atomic import PendingFile, remove_orphans
-from qfit.io.runid import KINDS, run_id, with_run_id
+from qfit.io.runid import kind_of, ordered, run_id, with_run_id
 
 
 def result_texts(result, unknowns) -> dict[str, str]:
@@ -50,8 +50,10 @@ def result_texts(result, unknowns) -> dict[str, str]:
     from qfit.io.restart import format_restart
     from qfit.io.summary import format_summary
 
-    return {"m": format_matlab(result), "plot": format_plot(result),
-            "residuals": format_residuals(result),
+    plots = ({f"plot:{part.name}": format_plot(result.experiment_result(part.name))
+              for part in result.experiments} if result.experiments
+             else {"plot": format_plot(result)})
+    return {"m": format_matlab(result), **plots, "residuals": format_residuals(result),
             "restart": format_restart(result, unknowns), "yaml": format_summary(result)}
 
 
@@ -60,27 +62,29 @@ def write_result_set(result, unknowns, paths: dict[str, Path]) -> list[Path]:
     as the module doc describes; returns the .m, .yaml, .plot and .residuals paths."""
     texts = result_texts(result, unknowns)
     ident = run_id(texts)
-    names = {paths[kind].name for kind in KINDS}
+    kinds = ordered(texts)
+    names = {paths[kind].name for kind in kinds}
     remove_orphans(paths["yaml"].parent, legacy_targets=names.__contains__)
     pending = {}
     try:
-        for kind in KINDS:
+        for kind in kinds:
             text = with_run_id(kind, texts[kind], ident)
             pending[kind] = PendingFile(paths[kind])
             pending[kind].write(lambda handle, text=text: handle.write(text))
             pending[kind].set_mtime(0)
-        for kind in KINDS:
+        for kind in kinds:
             _set_mtime(paths[kind], 0)
-        for kind in KINDS:
+        for kind in kinds:
             pending[kind].commit()
             del pending[kind]
     finally:
         for left in pending.values():
             left.discard()
     now = time.time_ns()
-    for kind in KINDS:
+    for kind in kinds:
         _set_mtime(paths[kind], now)
-    return [paths["m"], paths["yaml"], paths["plot"], paths["residuals"]]
+    plots = [paths[kind] for kind in kinds if kind_of(kind) == "plot"]
+    return [paths["m"], paths["yaml"], *plots, paths["residuals"]]
 
 
 def _set_mtime(path: Path, ns: int) -> None:

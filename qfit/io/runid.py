@@ -40,10 +40,24 @@ class MixedResultsError(QfitError):
     """The result files beside each other come from different fits (exit status 2)."""
 
 
+def kind_of(key: str) -> str:
+    """The kind of a set's file: ``plot:<experiment>`` (one .plot per
+    experiment of a joint fit) is a ``plot``."""
+    return key.partition(":")[0]
+
+
+def ordered(keys) -> list[str]:
+    """The keys of a set's files in the order of :data:`KINDS` (the plots of
+    the experiments of a joint fit in their order, in the place of ``plot``)."""
+    keys = list(keys)
+    return [key for kind in KINDS for key in keys if kind_of(key) == kind]
+
+
 def run_id(texts: dict[str, str]) -> str:
-    """The run id of a set: ``texts`` maps each of :data:`KINDS` to its text without an id."""
+    """The run id of a set: ``texts`` maps each file (:data:`KINDS`, or
+    :func:`ordered` keys) to its text without an id."""
     digest = hashlib.sha256(b"qfit-result-set-1")
-    for kind in KINDS:
+    for kind in ordered(texts):
         data = texts[kind].encode("utf-8")
         digest.update(f"\0{kind}\0{len(data)}\0".encode("ascii"))
         digest.update(data)
@@ -52,7 +66,7 @@ def run_id(texts: dict[str, str]) -> str:
 
 def with_run_id(kind: str, text: str, ident: str) -> str:
     """``text`` (a file of ``kind``) with its id line inserted."""
-    anchor, line = ID_LINES[kind]
+    anchor, line = ID_LINES[kind_of(kind)]
     if anchor is None:
         at = text.index("\n") + 1
     elif text.startswith(anchor + "\n"):
@@ -106,8 +120,9 @@ def set_paths(path) -> dict[str, Path] | None:
 def check_result_set(paths: dict[str, Path], advice: str) -> None:
     """Raise :class:`MixedResultsError` (ending with ``advice``) if the result
     files present at ``paths`` do not all carry the same run id."""
-    present = {kind: paths[kind] for kind in _SHOWN if paths[kind].is_file()}
-    ids = {kind: read_run_id(kind, path) for kind, path in present.items()}
+    shown = [key for kind in _SHOWN for key in paths if kind_of(key) == kind]
+    present = {key: paths[key] for key in shown if paths[key].is_file()}
+    ids = {key: read_run_id(kind_of(key), path) for key, path in present.items()}
     ids = {kind: ident for kind, ident in ids.items() if ident != UNREADABLE}
     if len(set(ids.values())) <= 1:
         return

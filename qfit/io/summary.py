@@ -12,12 +12,16 @@ fields a result file holds::
     objective, objective_continuous, chi2, n_residuals, n_estimated, dof
     variance_factor, variance_factor_applied, goodness_of_fit, confidence_level
     options: {integrator_tol, kkt_tol, levenberg, max_iter, ...}   # sorted
-    params / states / delays / offsets:  # keyed by the project's name (delay/offset: the output's)
+    params / states / delays / offsets:  # keyed by the project's name (delay/offset: the output's;
+                                       # NAME[experiment] for one experiment's own in a joint fit)
       NAME: {unit, value, init, bounds: [lo, hi], fixed, at_bound, identifiable,
              std, rel_std_percent, ci: [lo, hi]}
     outputs:
-      NAME: {unit, used, n, sample_rate, weighted_l1, weighted_l1_per_sample, weighted_l2,
+      NAME: {unit, used, n, sample_rate, weighted_l1, weighted_l1_per_sample, weighted_l2,  # NAME[experiment]
              weighted_l2_per_sample, unweighted_l1, ..., unweighted_l2_per_sample}
+    experiments:                       # only for a joint project (qfit.fit.joint)
+      NAME: {project, unknowns: [...], outputs: {NAME: {...}}}   # its own project file,
+                                       # the labels of the unknowns it depends on, its norms
     covariance_names: [...]            # the estimated unknowns covariance/correlation refer to
     covariance: [[...], ...]
     correlation: [[...], ...]
@@ -107,10 +111,22 @@ def _attributes(entry: dict, table) -> dict:
     return out
 
 
-def summary_dict(result) -> dict:
-    """The summary of a :class:`qfit.fit.result.FitResult` as plain Python data."""
+def _norms(outputs) -> dict:
+    """The outputs table: per output its fields and norms (with per sample)."""
     from qfit.fit.result import OutputNorms
 
+    table = {}
+    for o in outputs:
+        entry = table[o.name] = _fields(o, OUTPUT)
+        for key in NORM_KEYS:
+            entry[key] = value = float(getattr(o, key))
+            entry[f"{key}_per_sample"] = float(OutputNorms.per_sample(value, o.n,
+                                                                      key.endswith("l2")))
+    return table
+
+
+def summary_dict(result) -> dict:
+    """The summary of a :class:`qfit.fit.result.FitResult` as plain Python data."""
     top = _fields(result, TOP)
     data = {}
     for key, value in top.items():
@@ -120,14 +136,13 @@ def summary_dict(result) -> dict:
     data["options"] = {key: value if isinstance(value, (bool, int, str)) else _number(value)
                        for key, value in sorted(result.options.items())}
     for kind, group in GROUPS:
-        data[group] = {e.name: _fields(e, UNKNOWN) for e in result.unknowns if e.kind == kind}
-    data["outputs"] = {}
-    for o in result.outputs:
-        entry = data["outputs"][o.name] = _fields(o, OUTPUT)
-        for key in NORM_KEYS:
-            entry[key] = value = float(getattr(o, key))
-            entry[f"{key}_per_sample"] = float(OutputNorms.per_sample(value, o.n,
-                                                                      key.endswith("l2")))
+        data[group] = {e.key: _fields(e, UNKNOWN) for e in result.unknowns if e.kind == kind}
+    data["outputs"] = _norms(result.outputs)
+    if result.experiments:
+        data["experiments"] = {part.name: {
+            "project": part.project,
+            "unknowns": [label for label in part.labels],
+            "outputs": _norms(part.outputs)} for part in result.experiments}
     data["covariance_names"] = [str(n) for n in result.covariance_names]
     for key in ("covariance", "correlation"):
         data[key] = Matrix([float(v) for v in row] for row in getattr(result, key))
@@ -217,15 +232,28 @@ def result_from_summary(data: dict, trajectory=None, path=""):
                            f"wrong type: {exc})") from None
 
 
+def _name_and_experiment(key: str) -> dict:
+    """An unknown's key (:attr:`Unknown.key`) split into name and experiment."""
+    if key.endswith("]") and "[" in key:
+        name, _, experiment = key[:-1].rpartition("[")
+        return {"name": name, "experiment": experiment}
+    return {"name": key}
+
+
 def _result_from_summary(data: dict, trajectory=None):
     import numpy as np
 
-    from qfit.fit.result import FitResult, OutputNorms, Unknown
+    from qfit.fit.result import ExperimentResult, FitResult, Unknown
 
-    unknowns = tuple(Unknown(kind=kind, name=name, **_attributes(entry, UNKNOWN))
-                     for kind, group in GROUPS for name, entry in (data.get(group) or {}).items())
-    outputs = tuple(OutputNorms(name=name, **_attributes(entry, OUTPUT + NORMS))
-                    for name, entry in (data.get("outputs") or {}).items())
+    unknowns = tuple(Unknown(kind=kind, **_name_and_experiment(key), **_attributes(entry, UNKNOWN))
+                     for kind, group in GROUPS for key, entry in (data.get(group) or {}).items())
+    outputs = _read_norms(data.get("outputs"))
+    experiments = tuple(ExperimentResult(
+        name=name, project=str(entry.get("project", "")),
+        labels=tuple(str(u) for u in entry.get("unknowns") or ()),
+        outputs=_read_norms(entry.get("outputs")), residuals=(), trajectory=None,
+        node_times=np.zeros(0), nodes=np.zeros((0, 0)))
+        for name, entry in (data.get("experiments") or {}).items())
     names = tuple(data.get("covariance_names") or ())
     n = len(names)
 
@@ -241,4 +269,12 @@ def _result_from_summary(data: dict, trajectory=None):
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),
         warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs,
         trajectory=trajectory, history=(),
-        options=dict(data.get("options") or {}), multistart=data.get("multistart"))
+        options=dict(data.get("options") or {}), multistart=data.get("multistart"),
+        experiments=experiments)
+
+
+def _read_norms(table) -> tuple:
+    from qfit.fit.result import OutputNorms
+
+    return tuple(OutputNorms(name=name, **_attributes(entry, OUTPUT + NORMS))
+                 for name, entry in (table or {}).items())

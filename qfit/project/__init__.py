@@ -1,7 +1,8 @@
 """Project files: parse (lark) -> transform -> types -> validate.
 
 ``load_project(path)`` is the one entry point: it returns a validated,
-frozen :class:`Project` or raises :class:`qfit.errors.ProjectError` with the
+frozen :class:`Project` (or, for a file with an ``experiments`` block, a
+:class:`qfit.project.joint.JointProject` of several) or raises :class:`qfit.errors.ProjectError` with the
 file, line and column of the offending token.
 """
 
@@ -10,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from qfit.errors import ProjectError
-from qfit.project.types import (Control, Geometry, Objective, Output, Param, Project, Span,
-                                State, TimeSlice)
+from qfit.project.types import (Control, Geometry, JointFile, Objective, Output, Param,
+                                Project, Span, State, TimeSlice)
 
 __all__ = ["load_project", "parse_project", "Project", "TimeSlice", "Objective", "State",
            "Param", "Control", "Output", "Geometry", "Span"]
@@ -23,6 +24,11 @@ def parse_project(text: str, path="<string>", check_files: bool = True) -> Proje
     from qfit.project.validate import validate
 
     project = build_project(text, path)
+    if isinstance(project, JointFile):
+        from qfit.project.joint import load_joint, validate_joint
+
+        validate_joint(project)
+        return load_joint(project, check_files=check_files)
     validate(project, check_files=check_files)
     return project
 

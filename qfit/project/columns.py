@@ -74,6 +74,8 @@ BLOCKS: dict[str, BlockSpec] = {
             ("min_o", "offset_min", DOUBLE), ("init_o", "offset_init", DOUBLE),
             ("max_o", "offset_max", DOUBLE), ("fix_o", "offset_fix", BOOL)),
             False, "geometry row"),
+        BlockSpec("experiments", t.Experiment, _cols(
+            ("name", "name", STRING), ("file", "file", STRING)), False, "experiment"),
     )
 }
 

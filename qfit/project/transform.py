@@ -419,6 +419,8 @@ def build_project(text: str, path) -> t.Project:
     parse_lines(text, path, asm.take)
     asm.close_current()
 
+    if "experiments" in asm.blocks:
+        return _joint_file(asm, path, text)
     for key, required in KEYS.items():
         if required and key not in asm.keys:
             raise asm.fail(_end_span(asm.lines), f"missing key '{key} = ...' (the name of the "
@@ -448,6 +450,39 @@ def build_project(text: str, path) -> t.Project:
         residual_grid=grid.value.text if grid else t.RESIDUAL_GRIDS[0],
         t0=asm.start_time(t0) if t0 else 0.0, model_span=model.span,
         key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
+        block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
+        source=text)
+
+
+def _joint_file(asm: _Assembler, path: Path, text: str) -> t.JointFile:
+    """A file with an ``experiments`` block: the model key, the shared
+    parameters and the experiments; every other block or key belongs to
+    the experiment files."""
+    for name, block in asm.blocks.items():
+        if name not in t.JOINT_BLOCKS:
+            raise asm.fail(block.header.name.span, f"block '{name}:' does not belong in a joint "
+                           f"project (one with 'experiments:'): it holds only the model, the "
+                           f"experiments and the shared params; put '{name}:' in the "
+                           f"experiment files")
+    for key, item in asm.keys.items():
+        if key != "model":
+            raise asm.fail(item.key.span, f"key '{key}' does not belong in a joint project: "
+                           f"each experiment file sets its own")
+    if "model" not in asm.keys:
+        raise asm.fail(_end_span(asm.lines), "missing key 'model = ...' (the model all the "
+                       "experiments share, a built-in name or 'file.py:ClassName')")
+    if "params" not in asm.blocks:
+        raise asm.fail(_end_span(asm.lines), "missing block 'params:' (the parameters the "
+                       "experiments share; it may be 'params: 0')")
+    asm.check_references()
+    experiments = asm.objects("experiments")
+    if not experiments:
+        raise asm.fail(asm.blocks["experiments"].count_span,
+                       "block 'experiments:' needs at least one experiment (object 0)")
+    model = asm.keys["model"].value
+    return t.JointFile(
+        path=path, model=model.text, params=asm.objects("params"), experiments=experiments,
+        model_span=model.span,
         block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
         source=text)
 

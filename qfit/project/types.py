@@ -145,12 +145,43 @@ class Geometry(Row):
     offset_fix: bool = True
 
 
+@dataclass(frozen=True)
+class Experiment(Row):
+    """One row of a joint project's ``experiments`` block: a name and the
+    experiment's own project file, relative to the joint file."""
+
+    name: str = ""
+    file: str = ""
+
+
 #: values of the ``residual_grid`` key (:mod:`qfit.fit.problem`); the first is the default
 RESIDUAL_GRIDS = ("samples", "equidistant")
 
 
+class _SourceErrors:
+    """Errors that point into the file's text (``path``, ``source``)."""
+
+    def error(self, row: Row | None, column: str | None, message: str):
+        """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""
+        span = None
+        if row is not None:
+            span = row.span(column) if column else None
+            if span is None:
+                span = row.span("number")
+        return self.error_at(span, message)
+
+    def error_at(self, span: Span | None, message: str):
+        from qfit.errors import ProjectError
+
+        if span is None:
+            return ProjectError(self.path, None, None, message)
+        lines = self.source.split("\n")
+        text = lines[span.line - 1] if 0 < span.line <= len(lines) else None
+        return ProjectError(self.path, span.line, span.col, message, text, span.width)
+
+
 @dataclass(frozen=True)
-class Project:
+class Project(_SourceErrors):
     """A whole project file.  Tuples are ordered by object number.
 
     ``geometry`` has one entry per output (outputs without a geometry row get
@@ -232,20 +263,28 @@ class Project:
         pieces.append(np.array([start]))
         return np.concatenate(pieces)
 
-    def error(self, row: Row | None, column: str | None, message: str):
-        """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""
-        span = None
-        if row is not None:
-            span = row.span(column) if column else None
-            if span is None:
-                span = row.span("number")
-        return self.error_at(span, message)
 
-    def error_at(self, span: Span | None, message: str):
-        from qfit.errors import ProjectError
 
-        if span is None:
-            return ProjectError(self.path, None, None, message)
-        lines = self.source.split("\n")
-        text = lines[span.line - 1] if 0 < span.line <= len(lines) else None
-        return ProjectError(self.path, span.line, span.col, message, text, span.width)
+#: the blocks of a joint project file; everything else belongs to its experiments
+JOINT_BLOCKS = ("experiments", "params")
+
+
+@dataclass(frozen=True)
+class JointFile(_SourceErrors):
+    """A joint project file as written: the model, the shared parameter rows
+    and the experiment rows (:mod:`qfit.project.joint` loads the experiments)."""
+
+    path: Path
+    model: str
+    params: tuple[Param, ...]
+    experiments: tuple[Experiment, ...]
+    model_span: Span | None = field(default=None, compare=False, repr=False)
+    block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
+    source: str = field(default="", compare=False, repr=False)
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent
+
+    def resolve(self, relative: str) -> Path:
+        return self.base_dir / relative

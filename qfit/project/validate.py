@@ -76,16 +76,8 @@ def validate(project: Project, check_files: bool = True) -> None:
                   f"measurement sample), found {project.objective.nstop}")
     _check_residual_grid(project, total)
 
-    for block, rows in (("state", project.states), ("parameter", project.params)):
-        for row in rows:
-            _check_range(project, row, "min", "init", "max", row.min, row.init, row.max,
-                         f"{block} '{row.name}'")
-            if not row.sigma > 0:
-                raise err(row, "sigma", f"sigma of {block} '{row.name}' must be > 0 "
-                          f"(inf switches the prior off), found {row.sigma:g}")
-            if not (row.scale > 0 and math.isfinite(row.scale)):
-                raise err(row, "sca", f"scale of {block} '{row.name}' must be a finite number "
-                          f"> 0, found {row.scale:g}")
+    check_unknown_rows(project, "state", project.states)
+    check_unknown_rows(project, "parameter", project.params)
 
     for out, geo in zip(project.outputs, project.geometry):
         _check_range(project, geo, "min_d", "init_d", "max_d", geo.delay_min, geo.delay_init,
@@ -113,6 +105,29 @@ def validate(project: Project, check_files: bool = True) -> None:
                 problem = data_file_problem(block, row.name, project.resolve(row.data_file))
                 if problem:
                     raise err(row, "file", problem)
+
+
+def check_unknown_rows(project, block: str, rows) -> None:
+    """Bounds, prior sigma and scale of state or parameter rows (``block``),
+    and names that are unique and not too long."""
+    err = project.error
+    seen = {}
+    for row in rows:
+        if len(row.name) > MAX_NAME_CHARS:
+            raise err(row, "name", f"the name of {block} {row.number} is {len(row.name)} "
+                      f"characters long (at most {MAX_NAME_CHARS}): {shown(row.name)}")
+        _check_range(project, row, "min", "init", "max", row.min, row.init, row.max,
+                     f"{block} '{row.name}'")
+        if not row.sigma > 0:
+            raise err(row, "sigma", f"sigma of {block} '{row.name}' must be > 0 "
+                      f"(inf switches the prior off), found {row.sigma:g}")
+        if not (row.scale > 0 and math.isfinite(row.scale)):
+            raise err(row, "sca", f"scale of {block} '{row.name}' must be a finite number "
+                      f"> 0, found {row.scale:g}")
+        if row.name in seen:
+            raise err(row, "name", f"{block} name '{row.name}' is used twice (first as "
+                      f"{block} {seen[row.name]})")
+        seen[row.name] = row.number
 
 
 def _check_signal(project: Project, block: str, row) -> None:

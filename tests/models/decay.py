@@ -45,3 +45,21 @@ class Broken(Model):
 
     def output(self, t, x, p, u):
         return [x[0]]
+
+
+class ForcedDecay(Model):
+    """c' = -k c + b u + a cos(t), observed z = c + w: a model that reads its
+    clock (joint fits must give it each experiment's own time)."""
+
+    states = ("c",)
+    params = ("k", "b", "a")
+    controls = ("u",)
+    outputs = ("z_c",)
+
+    def rhs(self, t, x, p, u):
+        import numpy as np
+
+        return [-p[0] * x[0] + p[1] * u[0] + p[2] * np.cos(t)]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
