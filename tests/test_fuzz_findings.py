@@ -131,7 +131,7 @@ _CUT = "'" + "{0}" * 40 + "'..."
 @pytest.mark.parametrize("old, new, first_line", [
     ("timing:", "s" * L + ":",
      "case.qfp:2:1: unknown block " + _CUT.format("s") + " (blocks: timing, objective, states, "
-     "params, cntrls, controls, outputs, geometry)"),
+     "params, cntrls, controls, outputs, geometry, experiments)"),
     ("model = DeadZoneOscillator", "k" * L + " =\nmodel = DeadZoneOscillator",
      f"case.qfp:1:{L + 3}: missing value after " + _CUT.format("k") + "; write 'key = value'"),
     ("states: 2", "states: 2 " + "1" * L,

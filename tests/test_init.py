@@ -150,7 +150,7 @@ def test_the_help_and_the_column_lists_agree_with_the_registry_and_the_format():
     assert command.BUILTIN_NAMES == tuple(BUILTIN_MODELS)
     assert command.COLUMNS == {name: tuple(c.name for c in BLOCKS[name].columns)
                                for name in command.COLUMNS}
-    assert set(command.COLUMNS) == set(BLOCKS) - {"cntrls"}
+    assert set(command.COLUMNS) == set(BLOCKS) - {"cntrls", "experiments"}   # init writes one project, not a joint one
 
 
 def test_the_objective_columns_other_than_nstop_are_unused(tmp_path):
