@@ -76,7 +76,30 @@ def run(args, progress_factory) -> tuple[int, str]:
     """Exit status and the text to print."""
     from qfit import api
 
-    bound = api.bind(args.project, force=args.force,
-                     progress=lambda label: progress_factory(label, not args.quiet))
+    progress = lambda label: progress_factory(label, not args.quiet)   # noqa: E731
+    project = api.load_project(args.project)
+    if api.is_joint(project):
+        return 0, joint_summary(project, args.force, progress)
+    bound = api.bind(project, force=args.force, progress=progress)
     problem = api.check_model(bound)
     return 0, summary(bound, problem)
+
+
+def joint_summary(joint, force: bool, progress) -> str:
+    """The summary of a joint project: its unknowns, then each experiment's."""
+    from qfit import api
+    from qfit.fit.joint import build_joint_problem
+
+    bounds = [api.bind(p, force=force, progress=progress) for p in joint.projects]
+    problems = [api.check_model(bound) for bound in bounds]
+    problem = build_joint_problem(joint, bounds, require_outputs=False)
+    shared = [u for u in problem.unknowns if u.experiment is None]
+    lines = [f"project  {joint.path} (joint: {len(joint.projects)} experiments)",
+             f"model    {joint.model}",
+             f"shared   {_free_fixed(u.fixed for u in shared)} parameters",
+             f"unknowns {len(problem.y_order)} estimated in all "
+             f"({len(problem.unknowns) - len(shared)} of the experiments' own, fixed too)"]
+    for name, row, bound, own in zip(joint.names, joint.file.experiments, bounds, problems):
+        lines += ["", f"experiment {name} ({row.file})"]
+        lines += ["  " + line for line in summary(bound, own).split("\n")]
+    return "\n".join(lines)

@@ -120,15 +120,11 @@ def _check_model(file: JointFile, row: Experiment, project: Project) -> None:
 
 def _with_shared_rows(project: Project, file: JointFile) -> Project:
     """The experiment's project with the joint file's parameter rows in place
-    of its rows of the same names (shared rows the experiment lacks are
-    added, so each experiment lists every shared parameter)."""
+    of its rows of the same names (their numbers the experiment's)."""
     shared = {row.name: row for row in file.params}
-    own = {row.name for row in project.params}
-    params = [shared.get(row.name, row) for row in project.params]
-    params += [row for row in file.params if row.name not in own]
-    params = [replace(row, number=i) if row.number != i else row
-              for i, row in enumerate(params)]
-    return replace(project, params=tuple(params))
+    params = tuple(replace(shared[row.name], number=row.number) if row.name in shared else row
+                   for row in project.params)
+    return replace(project, params=params)
 
 
 def validate_joint(file: JointFile) -> None:
