@@ -139,4 +139,4 @@ def test_a_shared_parameter_the_model_lacks_is_an_error_at_its_row(tmp_path, exp
             "params: 1\n  0 kk 1/s 0 1 10 inf 1 n\n")
     line = _joint_error(tmp_path, experiments, text)
     assert line.endswith("bad.qfp:5:5: shared parameter 'kk' is not a parameter of model "
-                         "ForcedDecay (did you mean 'k'?)")
+                         "ForcedDecay; did you mean 'k'?")
