@@ -166,6 +166,40 @@ CHANNEL_COMMENTS = {
 }
 
 
+class Drive(NamedTuple):
+    """One synthetic drive: where its files go (relative to this folder), its
+    length, start speed, gear, torque phases (tip-in time, duration, torque,
+    overrun time after it), its true signal geometry and its noise seed."""
+    name: str
+    folder: str
+    duration: float
+    v0: float
+    gear: float
+    phases: tuple
+    delays: dict
+    offsets: dict
+    seed: int
+
+
+#: the demo's drive: four tip-ins in 3rd gear
+TIPIN = Drive("tipin", ".", DURATION, V0, TRUE_PARAMS["p_i_g"],
+              tuple(phase + (OVERRUN_TIME,) for phase in PHASES), TRUE_DELAYS, TRUE_OFFSETS,
+              SEED)
+#: the second drive of the joint demo (projects/two_drives.qfp): 2nd gear from
+#: 40 km/h, two tip-ins, then 10 s of coasting in overrun; its own sensor lags
+#: and torque-sensor offset (a different day, another logger setup)
+COAST = Drive("coast", "coast", 20.0, 11.0, 2.3,
+              ((1.5, 2.5, 90.0, OVERRUN_TIME), (6.0, 3.0, 140.0, 11.0)),
+              {**TRUE_DELAYS, "z_v_car": -0.005, "z_v_wh": -0.045},
+              {**TRUE_OFFSETS, "z_M_ss": 8.0}, SEED + 10)
+DRIVES = {drive.name: drive for drive in (TIPIN, COAST)}
+
+
+def drive_params(drive: Drive) -> dict[str, float]:
+    """The true parameters of a drive: the car's, in the drive's gear."""
+    return {**TRUE_PARAMS, "p_i_g": drive.gear}
+
+
 class Channel(NamedTuple):
     """One channel of the drive as its text file holds it (a NamedTuple: the
     tests load this script without registering it in ``sys.modules``)."""
@@ -182,34 +216,35 @@ def _smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-def engine_torque(duration: float = DURATION, ripple: bool = True) -> np.ndarray:
+def engine_torque(duration: float = DURATION, ripple: bool = True,
+                  drive: Drive = TIPIN) -> np.ndarray:
     """Engine torque samples [Nm] at 0, CONTROL_DT, ..., duration."""
     t = np.arange(int(round(duration / CONTROL_DT)) + 1) * CONTROL_DT
     m = np.full(t.size, NEUTRAL)
-    for start, length, level in PHASES:
+    for start, length, level, overrun_time in drive.phases:
         # the torque sags a little over each phase (rising engine speed)
         hold = level * (1.0 - 0.04 * np.clip((t - start) / length, 0.0, 1.0))
         on = _smoothstep((t - start) / RAMP) - _smoothstep((t - start - length) / RAMP)
         m += (hold - NEUTRAL) * on
         off = (_smoothstep((t - start - length) / RAMP)
-               - _smoothstep((t - start - length - OVERRUN_TIME) / (4 * RAMP)))
+               - _smoothstep((t - start - length - overrun_time) / (4 * RAMP)))
         m += (OVERRUN - NEUTRAL) * off
     if ripple:
-        rng = np.random.Generator(np.random.PCG64(SEED + 1))
+        rng = np.random.Generator(np.random.PCG64(drive.seed + 1))
         m += rng.normal(0.0, RIPPLE, t.size)
     return m
 
 
-def initial_state(m0: float) -> dict[str, float]:
-    """Quasi-steady operating point at V0 under engine torque m0."""
+def initial_state(m0: float, drive: Drive = TIPIN) -> dict[str, float]:
+    """Quasi-steady operating point at the drive's start speed under engine torque m0."""
     from qfit.models.powertrain import SmallPowertrain
 
     model = SmallPowertrain()
-    x, _ = model.quasi_steady_state(V0, m0, model.param_vector(**TRUE_PARAMS))
+    x, _ = model.quasi_steady_state(drive.v0, m0, model.param_vector(**drive_params(drive)))
     return dict(zip(model.states, (float(v) for v in x)))
 
 
-def truth_project_text(duration: float, states: dict[str, float]) -> str:
+def truth_project_text(duration: float, states: dict[str, float], drive: Drive = TIPIN) -> str:
     """The truth project: every unknown fixed at its true value."""
     from qfit.models.powertrain import SmallPowertrain
 
@@ -228,7 +263,7 @@ def truth_project_text(duration: float, states: dict[str, float]) -> str:
         lines.append(f"   {i} {name} {units[name]} {v!r} {v!r} {v!r} inf 1 y")
     lines += ["", f"params: {len(model.params)}"]
     for i, name in enumerate(model.params):
-        v = TRUE_PARAMS[name]
+        v = drive_params(drive)[name]
         lines.append(f"   {i} {name} {units[name].replace(' ', '')} {v!r} {v!r} {v!r} inf "
                      f"{v!r} y")
     lines += ["", "controls: 1", f"   0 u_M_mot Nm {CONTROL_FILE} n {CONTROL_DT!r}", "",
@@ -236,7 +271,8 @@ def truth_project_text(duration: float, states: dict[str, float]) -> str:
     for i, (name, (unit, file, dt, noise, _, _)) in enumerate(OUTPUTS.items()):
         lines.append(f"   {i} {name} {unit} {file} n {dt!r} {noise!r} 0 y")
     lines += ["", f"geometry: {len(OUTPUTS)}"]
-    for i, (name, (_, _, _, _, d, o)) in enumerate(OUTPUTS.items()):
+    for i, name in enumerate(OUTPUTS):
+        d, o = drive.delays[name], drive.offsets[name]
         lines.append(f"   {i} {d!r} {d!r} {d!r} y {o!r} {o!r} {o!r} y")
     return "\n".join(lines) + "\n"
 
@@ -255,26 +291,28 @@ def write_values(path: Path, values) -> np.ndarray:
     return np.array([float(v) for v in text.split()])
 
 
-def generate(out: Path = HERE, duration: float = DURATION, noise: bool = True,
-             rtol: float = 1e-10, forms=()) -> dict[str, np.ndarray]:
-    """Write control, truth project and measurements into ``out``, and the
-    multi-channel ``forms`` (of :data:`FORMS`); return {output name: values
-    written}."""
+def generate(out: Path = HERE, duration: float | None = None, noise: bool = True,
+             rtol: float = 1e-10, forms=(), drive: Drive = TIPIN) -> dict[str, np.ndarray]:
+    """Write the control, truth project and measurements of ``drive`` into
+    ``out``, and the multi-channel ``forms`` (of :data:`FORMS`); return
+    {output name: values written}.  ``duration``: the drive's own by default."""
     from qfit import api
     from qfit.atomic import write_text_atomic
 
     out = Path(out)
-    torque = engine_torque(duration, ripple=True)
+    out.mkdir(parents=True, exist_ok=True)
+    duration = drive.duration if duration is None else duration
+    torque = engine_torque(duration, ripple=True, drive=drive)
     channels = [Channel(Path(CONTROL_FILE).stem, "Nm", CONTROL_DT,
                         write_values(out / CONTROL_FILE, torque),
                         float(f"{torque[0]:.7g}"), RIPPLE if noise else 0.0)]
     # the initial state sees the control file's value (7 digits) at t = 0
-    states = initial_state(float(f"{torque[0]:.7g}"))
-    write_text_atomic(out / TRUTH_PROJECT, truth_project_text(duration, states))
+    states = initial_state(float(f"{torque[0]:.7g}"), drive)
+    write_text_atomic(out / TRUTH_PROJECT, truth_project_text(duration, states, drive))
     project = api.load_project(out / TRUTH_PROJECT, check_files=False)
     problem = api.load_problem(project, simulation=True)
     clean = api.simulate(problem, rtol=rtol, per_interval=1).measurements(problem, noise=0.0)
-    rng = np.random.Generator(np.random.PCG64(SEED))
+    rng = np.random.Generator(np.random.PCG64(drive.seed))
     written = {}
     for i, row in enumerate(project.outputs):
         values = clean[i]
@@ -363,7 +401,11 @@ def write_drive_mdf(path: Path, channels: list[Channel]) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(HERE), help="folder for the files (default: here)")
-    parser.add_argument("--duration", type=float, default=DURATION, help="seconds (default 37)")
+    parser.add_argument("--drive", choices=(*DRIVES, "all"), default="all",
+                        help="which drive to write (default all; each into its folder "
+                             "below --out)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="seconds (default: the drive's own, 37 and 20)")
     parser.add_argument("--no-noise", action="store_true", help="write noise-free data")
     parser.add_argument("--forms", default=",".join(FORMS),
                         help=f"multi-channel files to write besides the text files, of "
@@ -377,9 +419,14 @@ def main(argv=None) -> int:
         print(f"note: asammdf is not installed, so {MDF_FILE} is not written "
               "(pip install 'asammdf>=7.4')")
         forms.remove("mf4")
-    written = generate(Path(args.out), args.duration, noise=not args.no_noise, forms=forms)
-    for name, values in written.items():
-        print(f"{name}: {OUTPUTS[name][1]}, {values.size} samples")
+    drives = DRIVES.values() if args.drive == "all" else [DRIVES[args.drive]]
+    for drive in drives:
+        folder = Path(args.out) / drive.folder
+        written = generate(folder, args.duration, noise=not args.no_noise,
+                           forms=forms if drive is TIPIN else (), drive=drive)
+        for name, values in written.items():
+            print(f"{drive.name}: {name}: {drive.folder}/{OUTPUTS[name][1]}, "
+                  f"{values.size} samples")
     for form in forms:
         path = Path(args.out) / (CSV_FILE if form == "csv" else MDF_FILE)
         print(f"{path.name}: {path.stat().st_size} bytes")

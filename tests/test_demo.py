@@ -199,3 +199,66 @@ def test_make_drive_writes_the_committed_files_byte_for_byte(tmp_path, drive):
     for path in sorted(MEASUREMENTS.iterdir()):
         if path.suffix in (".txt", ".csv", ".mf4", ".qfp"):
             assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+# -- the two drives of the joint demo ---------------------------------------------
+
+def test_the_second_drive_is_the_coast_down_in_second_gear(drive):
+    """measurements/coast holds drive COAST: its truth project has the car's
+    parameters in 2nd gear and its own sensor geometry."""
+    from qfit import api
+
+    truth = api.load_project(MEASUREMENTS / "coast" / "drive_truth.qfp", check_files=False)
+    assert {p.name: p.init for p in truth.params} == {**drive.TRUE_PARAMS, "p_i_g": 2.3}
+    delays = {o.name: g.delay_init for o, g in zip(truth.outputs, truth.geometry)}
+    assert delays["z_v_wh"] == -0.045 and delays["z_v_car"] == -0.005
+    joint = api.load_project(PROJECTS / "two_drives.qfp")
+    assert joint.names == ("tipin", "coast")
+    assert "p_i_g" not in joint.shared
+    gears = [next(p.init for p in project.params if p.name == "p_i_g")
+             for project in joint.projects]
+    assert gears == [1.6, 2.3]
+
+
+@pytest.mark.slow
+def test_make_drive_writes_the_second_drive_byte_for_byte(tmp_path, drive):
+    drive.generate(tmp_path, drive=drive.COAST)
+    for path in sorted((MEASUREMENTS / "coast").iterdir()):
+        assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+@pytest.fixture(scope="module")
+def demo_fits():
+    from qfit import api
+
+    options = api.FitOptions(plot_samples=2)
+    return {name: api.fit(api.load_problem(PROJECTS / f"{name}.qfp"), options)
+            for name in ("two_drives", "small_powertrain", "coast")}
+
+
+@pytest.mark.slow
+def test_the_joint_demo_recovers_the_truth_within_three_sigma(demo_fits, drive):
+    result = demo_fits["two_drives"]
+    assert result.converged, result.message
+    geometry = {"tipin": drive.TIPIN, "coast": drive.COAST}
+    for u in result.unknowns:
+        if u.fixed:
+            continue
+        if u.kind == "param":
+            truth = drive.TRUE_PARAMS[u.name]
+        elif u.kind == "delay":
+            truth = geometry[u.experiment].delays[u.name]
+        else:
+            continue   # initial states: the quasi-steady truth is checked by the single fits
+        assert abs(u.value - truth) < 3 * u.std, (u.label, u.value, truth, u.std)
+
+
+@pytest.mark.slow
+def test_the_joint_demo_determines_the_shared_parameters_better_than_either_drive(demo_fits):
+    joint = demo_fits["two_drives"]
+    for u in joint.unknowns:
+        if u.kind != "param" or u.fixed:
+            continue
+        for name in ("small_powertrain", "coast"):
+            alone = demo_fits[name].unknown(u.name)
+            assert u.std < alone.std, (u.name, name, u.std, alone.std)

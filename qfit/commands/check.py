@@ -98,7 +98,7 @@ def joint_summary(joint, force: bool, progress) -> str:
              f"model    {joint.model}",
              f"shared   {_free_fixed(u.fixed for u in shared)} parameters",
              f"unknowns {len(problem.y_order)} estimated in all "
-             f"({len(problem.unknowns) - len(shared)} of the experiments' own, fixed too)"]
+             f"({len(problem.unknowns) - len(shared)} unknowns of the experiments' own, fixed ones too)"]
     for name, row, bound, own in zip(joint.names, joint.file.experiments, bounds, problems):
         lines += ["", f"experiment {name} ({row.file})"]
         lines += ["  " + line for line in summary(bound, own).split("\n")]
