@@ -101,7 +101,7 @@ def up_to_date(project_path: Path, output_dir: str | None) -> bool:
 
     project = api.load_project(project_path, check_files=False)
     try:
-        oldest = min(p.stat().st_mtime_ns for p in targets(project_path, output_dir))
+        oldest = min(p.stat().st_mtime_ns for p in targets(project_path, output_dir, project))
         newest = max(p.stat().st_mtime_ns for p in inputs(project))
     except OSError:   # a result file missing, or an input (the fit says which)
         return False
@@ -159,7 +159,8 @@ class Batch:
         result = outcome.result
         try:
             write_result_set(result, outcome.labels,
-                             result_paths(self.projects[index], self.args.output_dir))
+                             result_paths(self.projects[index], self.args.output_dir,
+                                          tuple(part.name for part in result.experiments)))
         except OSError as exc:
             return self.fail(index, EXIT_FAILURE, f"cannot write the results "
                              f"({exc.filename}: {exc.strerror or exc})")

@@ -5,7 +5,10 @@ Prints one rule whose targets are the result files the fit writes
 named exactly as ``qfit -o DIR project.qfp`` names them) and whose
 prerequisites are the fit's inputs: the project file, every control and
 output data file, and the model file when the model is given as
-``file.py:Class``.  Paths are relative to the current folder when the
+``file.py:Class``.  For a joint project the targets have one
+``PROJECT.<experiment>.plot`` per experiment, and the prerequisites are the
+joint file and every experiment's file, data files and model file, so make
+refits when one drive changes.  Paths are relative to the current folder when the
 project path is (they are joined as the fit joins them).
 
 ``--depfile FILE`` writes the rules to FILE atomically instead of printing
@@ -71,27 +74,48 @@ def model_file(project) -> Path | None:
 
 
 def inputs(project) -> list[Path]:
-    """The project file, then data files in project order, then the model file; no repeats."""
+    """The project file, then data files in project order, then the model
+    file; for a joint project its file, its model file, then each
+    experiment's inputs; no repeats."""
+    if hasattr(project, "projects"):   # a joint project
+        paths = [project.path]
+        model = model_file(project.file)
+        paths += [model] if model is not None else []
+        for experiment in project.projects:
+            paths += inputs(experiment)
+        return _distinct(paths)
     paths = [project.path]
     paths += [project.resolve(row.data_file) for row in project.controls]
     paths += [project.resolve(row.data_file) for row in project.outputs]
     model = model_file(project)
     if model is not None:
         paths.append(model)
+    return _distinct(paths)
+
+
+def _distinct(paths) -> list[Path]:
+    """``paths`` without repeats; two spellings of one path (``a/../b``
+    beside ``b``, as experiments in subfolders name a shared model file)
+    count once, as the first."""
+    import os
+
     seen, out = set(), []
     for p in paths:
-        key = str(p)
+        key = os.path.normpath(str(p))
         if key not in seen:
             seen.add(key)
             out.append(p)
     return out
 
 
-def targets(project_path: Path, output_dir: str | None) -> list[Path]:
+def targets(project_path: Path, output_dir: str | None, project=None) -> list[Path]:
+    """The result files a fit of the project writes (one .plot per
+    experiment of a joint ``project``)."""
     from qfit.io.paths import result_paths
 
-    paths = result_paths(project_path, output_dir)
-    return [paths["m"], paths["plot"], paths["yaml"], paths["residuals"]]
+    paths = result_paths(project_path, output_dir, getattr(project, "names", ()))
+    plots = [path for key, path in paths.items() if key.partition(":")[0] == "plot"]
+    return [paths["m"], *plots, paths["yaml"], paths["residuals"]]
 
 
 def _wrap(head: str, words: list[str]) -> str:
@@ -110,7 +134,7 @@ def rules(project_path, output_dir=None, depfile=None, phony=False) -> str:
 
     project_path = Path(project_path)
     project = load_project(project_path, check_files=False)
-    goals = [make_escape(p) for p in targets(project_path, output_dir)]
+    goals = [make_escape(p) for p in targets(project_path, output_dir, project)]
     if depfile:
         goals.append(make_escape(depfile))
     prereqs = inputs(project)

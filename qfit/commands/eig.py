@@ -102,10 +102,7 @@ def _columns(rows) -> list[str]:
 
 
 def run(args, progress_factory) -> tuple[int, str]:
-    import numpy as np
-
     from qfit import api
-    from qfit.io.eigfile import write_eig
 
     _check_options(args)
 
@@ -129,13 +126,30 @@ def run(args, progress_factory) -> tuple[int, str]:
         restart = read_restart(found, advice=f"run 'qfit {project_path}' again to rewrite it, "
                                              f"or drop --from-fit")
         source = f"fitted ({found.name})"
+    if not api.is_joint(problem):
+        return 0, _analyse(args, problem, restart, folder / f"{project_path.stem}.eig.yaml",
+                           f"project {project_path.name}, model {project.model}", source)
+    texts = []
+    restarts = problem.experiment_restarts(restart) if restart else [None] * len(problem.parts)
+    for part, own in zip(problem.parts, restarts):
+        texts.append(_analyse(args, part.problem, own,
+                              folder / f"{project_path.stem}.{part.name}.eig.yaml",
+                              f"project {project_path.name}, experiment {part.name}, model "
+                              f"{project.model}", source))
+    return 0, "\n\n".join(texts)
+
+
+def _analyse(args, problem, restart, path: Path, what: str, source: str) -> str:
+    """The eigenvalues of one project's problem along its trajectory, written to ``path``."""
+    import numpy as np
+
+    from qfit import api
+    from qfit.io.eigfile import write_eig
+
+    project = problem.project
     times = (np.linspace(0.0, project.horizon, args.times) if args.times > 1 else np.zeros(1))
     lin, summary = api.eig(problem, times, rtol=args.tol, restart=restart, gap=args.gap)
-    header = (f"qfit eig: project {project_path.name}, model {project.model}, "
-              f"{args.times} time{'s' if args.times != 1 else ''} in {project.start:g} .. "
-              f"{project.end:g} s, "
-              f"trajectory {source}")
-    path = folder / f"{project_path.stem}.eig.yaml"
+    header = (f"qfit eig: {what}, {args.times} time{'s' if args.times != 1 else ''} in "
+              f"{project.start:g} .. {project.end:g} s, trajectory {source}")
     write_eig(path, header, lin, summary)
-    text = "\n".join([header, "", format_table(summary), "", f"wrote {path}"])
-    return 0, text
+    return "\n".join([header, "", format_table(summary), "", f"wrote {path}"])

@@ -180,7 +180,12 @@ def run(args, progress) -> int:
         from qfit.io.gnuplot import write_gnuplot
 
         title = f"project {result.project}, model {result.model}, {result.status}"
-        written.append(write_gnuplot(result.trajectory, paths["plot"], title))
+        if result.experiments:
+            for part in result.experiments:
+                written.append(write_gnuplot(part.trajectory, paths[f"plot:{part.name}"],
+                                             f"{title}, experiment {part.name}"))
+        else:
+            written.append(write_gnuplot(result.trajectory, paths["plot"], title))
     figures = []
     if wants_plot(args):
         progress.begin("drawing the figures")

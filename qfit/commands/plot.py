@@ -13,6 +13,8 @@ residuals the fit computed.  Writes ``PROJECT.outputs-1.png``, ``-2``, ...,
 ``PROJECT.residuals-1.png``, ..., ``PROJECT.correlation.png`` and
 ``PROJECT.eig.png``, or with ``--format pdf`` one multi-page
 ``PROJECT.outputs.pdf`` and ``PROJECT.residuals.pdf`` (see :mod:`qfit.plot`).
+For a joint project each experiment gets its own set,
+``PROJECT.<experiment>.outputs-1.png`` ..., from its ``PROJECT.<experiment>.plot``.
 
 The fit's ``--plot`` option uses the same code (:func:`plot_after_fit`).
 matplotlib is imported only when figures are drawn.
@@ -137,20 +139,45 @@ def _check_windows(windows, trajectory) -> None:
 
 
 def plot_after_fit(args, result, paths) -> list[Path]:
-    """Figures of a fit that has just run (``qfit fit --plot``)."""
+    """Figures of a fit that has just run (``qfit fit --plot``); for a joint
+    fit one set per experiment, ``PROJECT.<experiment>.outputs-1.png`` ..."""
     from qfit.plot import write_figures
 
     folder = paths["m"].parent
     stem = paths["m"].stem
-    windows = []
-    for w in args.window:  # the results are written already: skip a bad window, don't fail
-        try:
-            _check_windows([w], result.trajectory)
-            windows.append(w)
-        except OptionError as exc:
-            log.warning(f"{exc}; not plotted")
-    return write_figures(result, folder, stem, windows=windows, fmt=args.plot_format or "png",
-                         eig=_eig(folder, stem, paths["m"]), controls=read_controls(args.project))
+    written = []
+    for own, own_stem, project in _views(result, stem, Path(args.project)):
+        windows = []
+        for w in args.window:  # the results are written already: skip a bad window, don't fail
+            try:
+                _check_windows([w], own.trajectory)
+                windows.append(w)
+            except OptionError as exc:
+                log.warning(f"{exc}; not plotted")
+        written += write_figures(own, folder, own_stem, windows=windows,
+                                 fmt=args.plot_format or "png",
+                                 eig=_eig(folder, own_stem, paths["m"]),
+                                 controls=read_controls(project))
+    return written
+
+
+def _views(result, stem: str, project_path: Path):
+    """(result, file stem, project file) of each figure set: the fit's own,
+    or one per experiment of a joint fit (its trajectory, residuals and
+    norms, the joint unknowns)."""
+    if not result.experiments:
+        return [(result, stem, project_path)]
+    return [(result.experiment_result(part.name), f"{stem}.{part.name}",
+             project_path.parent / part.project) for part in result.experiments]
+
+
+def _experiment_residuals(residuals, name: str) -> tuple:
+    """The residuals ``output[name]`` of a joint fit's file, named ``output``."""
+    from dataclasses import replace
+
+    suffix = f"[{name}]"
+    return tuple(replace(r, name=r.name[:-len(suffix)]) for r in residuals
+                 if r.name.endswith(suffix))
 
 
 def run(args, progress_factory):
@@ -161,30 +188,55 @@ def run(args, progress_factory):
     from qfit.io.summary import read_summary, result_from_summary
 
     project_path = Path(args.project)
-    paths = result_paths(project_path, args.output_dir)
+    names = _experiment_names(project_path)
+    paths = result_paths(project_path, args.output_dir, names)
     folder, stem = paths["m"].parent, paths["m"].stem
     summary_path = paths["yaml"] if paths["yaml"].is_file() else paths["m"]
-    needed = (summary_path, paths["plot"], paths["residuals"])
+    plots = [path for key, path in paths.items() if key.partition(":")[0] == "plot"]
+    needed = (summary_path, *plots, paths["residuals"])
     if not all(p.is_file() for p in needed):
+        shown = ", ".join(p.name for p in plots)
         raise OptionError(f"no results of a fit in {folder} ({stem}.yaml or {stem}.m, "
-                          f"{stem}.plot and {stem}.residuals); run 'qfit {project_path}' first")
+                          f"{shown} and {stem}.residuals); run 'qfit {project_path}' first")
     from qfit.io.runid import check_result_set
 
     check_result_set(paths, f"run 'qfit {project_path}' again")
     from qfit.plot import read_trajectory, write_figures
 
-    trajectory = read_trajectory(paths["plot"])
-    result = result_from_summary(read_summary(summary_path), trajectory, summary_path)
+    result = result_from_summary(read_summary(summary_path), None, summary_path)
     try:
-        result = replace(result, residuals=read_residuals(paths["residuals"]))
+        residuals = read_residuals(paths["residuals"])
     except ResidualFileError as exc:
         raise QfitError(f"{exc}; run 'qfit {project_path}' again") from None
-    _check_windows(args.window, trajectory)
-    written = write_figures(result, folder, stem, windows=args.window,
-                            fmt=args.plot_format or "png", eig=_eig(folder, stem, summary_path),
-                            dpi=args.dpi, controls=read_controls(project_path))
+    if names:
+        result = replace(result, experiments=tuple(
+            replace(part, trajectory=read_trajectory(paths[f"plot:{part.name}"]),
+                    residuals=_experiment_residuals(residuals, part.name))
+            for part in result.experiments))
+    else:
+        result = replace(result, trajectory=read_trajectory(paths["plot"]), residuals=residuals)
+    views = _views(result, stem, project_path)
+    for own, _, _ in views:
+        _check_windows(args.window, own.trajectory)
+    written = []
+    for own, own_stem, project in views:
+        written += write_figures(own, folder, own_stem, windows=args.window,
+                                 fmt=args.plot_format or "png",
+                                 eig=_eig(folder, own_stem, summary_path), dpi=args.dpi,
+                                 controls=read_controls(project))
     written += _profile_figure(folder, stem, summary_path, args.plot_format or "png", args.dpi)
     return 0, "wrote " + ", ".join(str(p) for p in written)
+
+
+def _experiment_names(project_path: Path) -> tuple[str, ...]:
+    """The experiments of a joint project (none for one project, or one
+    that cannot be read: the result files say what there is)."""
+    from qfit import api
+
+    try:
+        return tuple(getattr(api.load_project(project_path, check_files=False), "names", ()))
+    except QfitError:
+        return ()
 
 
 def _profile_figure(folder: Path, stem: str, results: Path, fmt: str, dpi: int) -> list[Path]:

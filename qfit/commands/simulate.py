@@ -22,7 +22,8 @@ def parents() -> list:
 def add_arguments(simulate) -> None:
     simulate.add_argument("--write-measurements", metavar="DIR", type=options.folder_name,
                           help="write synthetic measurement files into DIR, each named as "
-                          "the last part of its file in the outputs block")
+                          "the last part of its file in the outputs block (a joint "
+                          "project: each experiment's into DIR/EXPERIMENT)")
     simulate.add_argument("--format", choices=("text", "csv"), default="text",
                           help="measurement files: text (one value per line, the default) or "
                           "csv (tables with a time column t)")
@@ -37,8 +38,6 @@ def add_arguments(simulate) -> None:
 
 def run(args, progress_factory) -> tuple[int, str]:
     from qfit import api
-    from qfit.atomic import write_text_atomic
-    from qfit.io.plotfile import format_plot_trajectory
 
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise OptionError(f"--noise must be a finite number >= 0, got {args.noise:g}")
@@ -47,18 +46,36 @@ def run(args, progress_factory) -> tuple[int, str]:
     project = api.load_project(project_path, check_files=False)
     problem = api.load_problem(project, force=args.force, simulation=True,
                                progress=lambda label: progress_factory(label, not args.quiet))
-    simulation = api.simulate(problem, rtol=args.tol)
     folder = Path(args.output_dir) if args.output_dir else project_path.parent
-    plot_path = folder / f"{project_path.stem}.sim.plot"
-    title = f"project {project_path.name}, model {project.model}, simulation"
+    if not api.is_joint(problem):
+        return 0, "\n".join(_simulate(args, problem, folder / f"{project_path.stem}.sim.plot",
+                                      f"project {project_path.name}", args.write_measurements))
+    lines = []
+    for part in problem.parts:
+        target = args.write_measurements and str(Path(args.write_measurements) / part.name)
+        lines += _simulate(args, part.problem,
+                           folder / f"{project_path.stem}.{part.name}.sim.plot",
+                           f"project {project_path.name}, experiment {part.name}", target)
+    return 0, "\n".join(lines)
+
+
+def _simulate(args, problem, plot_path: Path, what: str, measurements) -> list[str]:
+    """Simulate one project's problem: its .sim.plot (and gnuplot script),
+    and its synthetic measurements in the folder ``measurements``."""
+    from qfit import api
+    from qfit.atomic import write_text_atomic
+    from qfit.io.plotfile import format_plot_trajectory
+
+    simulation = api.simulate(problem, rtol=args.tol)
+    title = f"{what}, model {problem.project.model}, simulation"
     write_text_atomic(plot_path, format_plot_trajectory(simulation.trajectory, title))
     lines = [f"wrote {plot_path}"]
     if args.gnuplot:
         from qfit.io.gnuplot import write_gnuplot
 
         lines.append(f"wrote {write_gnuplot(simulation.trajectory, plot_path, title)}")
-    if args.write_measurements:
-        target = Path(args.write_measurements)
+    if measurements:
+        target = Path(measurements)
         if args.format == "csv":
             data = simulation.measurement_series(problem, noise=args.noise, seed=args.seed,
                                                  table=True)
@@ -68,4 +85,4 @@ def run(args, progress_factory) -> tuple[int, str]:
             data = simulation.measurements(problem, noise=args.noise, seed=args.seed)
             for path, n in api.write_measurements(problem, data, target):
                 lines.append(f"wrote {path} ({n} samples)")
-    return 0, "\n".join(lines)
+    return lines

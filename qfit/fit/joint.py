@@ -289,6 +289,26 @@ class JointProblem(UnknownLayout):
         return np.concatenate(pieces)
 
 
+    def experiment_restarts(self, restart: dict) -> list[dict]:
+        """A joint restart file (:func:`qfit.io.restart.read_restart`) as one
+        restart dict per experiment, for its own problem (checked against
+        this problem first)."""
+        from qfit.fit.start import restart_point
+
+        nodes, q = restart_point(self, restart)
+        out = []
+        for part in self.parts:
+            own = part.problem
+            own_nodes = nodes[part.nodes].copy()
+            if part.first_node:
+                own_nodes[0] = part.initial_state(q)
+            out.append({**restart, "project": own.project.path.name,
+                        "model": own.project.model, "unknowns": own.labels,
+                        "nodes": own_nodes.tolist(), "q": part.q_of(q).tolist(),
+                        "node_times": [float(t) for t in own.nodes]})
+        return out
+
+
 def build_joint_problem(joint, bounds, require_outputs: bool = True) -> JointProblem:
     """The joint problem of a :class:`qfit.project.joint.JointProject` whose
     experiments are bound (``bounds``, one BoundProject each, in order)."""

@@ -98,7 +98,8 @@ class ProblemShipment:
             moved = {name: str(root / relative) for name, relative in self.absolute}
             relocated = _relocated(project, moved)
             problem = api.load_problem(relocated)
-        if relocated.model != project.model:
+        if relocated is not project and not hasattr(project, "projects") \
+                and relocated.model != project.model:
             # the results name the model as the project file does
             bound = dataclasses.replace(problem.bound, project=dataclasses.replace(
                 problem.project, model=project.model))
@@ -108,6 +109,9 @@ class ProblemShipment:
 
 def _absolute_names(project) -> list[str]:
     from qfit.commands.deps import model_file
+
+    if hasattr(project, "projects"):   # a joint project: its experiments' names
+        return sorted({name for p in project.projects for name in _absolute_names(p)})
 
     names = [row.data_file for row in (*project.controls, *project.outputs)
              if Path(row.data_file).is_absolute()]
@@ -122,6 +126,9 @@ def _relocated(project, moved: dict[str, str]):
     """``project`` with the absolute file names of ``moved`` replaced."""
     if not moved:
         return project
+    if hasattr(project, "projects"):   # a joint project
+        return dataclasses.replace(project, projects=tuple(_relocated(p, moved)
+                                                           for p in project.projects))
 
     def row_moved(row):
         if row.data_file not in moved:
