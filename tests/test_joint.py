@@ -140,3 +140,49 @@ def test_a_shared_parameter_the_model_lacks_is_an_error_at_its_row(tmp_path, exp
     line = _joint_error(tmp_path, experiments, text)
     assert line.endswith("bad.qfp:5:5: shared parameter 'kk' is not a parameter of model "
                          "ForcedDecay; did you mean 'k'?")
+
+
+def test_deps_lists_every_experiment_file_and_data_file(experiments):
+    out = run_qfit("deps", "joint.qfp", cwd=experiments.parent)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == (
+        "joint.m joint.one.plot joint.two.plot joint.yaml joint.residuals: joint.qfp \\\n"
+        " models/decay.py one/fit.qfp one/u.txt one/z.txt two/fit.qfp two/u.txt \\\n"
+        " two/z.txt\n")
+
+
+def test_simulate_eig_and_plot_work_per_experiment(experiments, tmp_path):
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    project = folder / "joint.qfp"
+    sim = run_qfit("simulate", project, "--write-measurements", tmp_path / "data", "-q")
+    assert sim.returncode == 0, sim.stderr
+    for name, (T, *_rest) in EXPERIMENTS.items():
+        table = np.loadtxt(folder / f"joint.{name}.sim.plot")
+        assert table[-1, 0] == T
+        assert len((tmp_path / "data" / name / "z.txt").read_text().split()) == 50 * T + 1
+    assert run_qfit(project, "-q").returncode == 0
+    eig = run_qfit("eig", project, "--from-fit", "--times", "3")
+    assert eig.returncode == 0, eig.stderr
+    from qfit.io.eigfile import read_eigenvalues
+
+    for name in EXPERIMENTS:   # lambda = -k, the shared estimate
+        values = read_eigenvalues(folder / f"joint.{name}.eig.yaml")
+        assert np.allclose(values["eigenvalues"].real, -TRUTH["k"], rtol=1e-2)
+    plot = run_qfit("plot", project)
+    assert plot.returncode == 0, plot.stderr
+    for name in EXPERIMENTS:
+        assert (folder / f"joint.{name}.outputs-1.png").stat().st_size > 0
+        assert (folder / f"joint.{name}.residuals-1.png").stat().st_size > 0
+
+
+def test_batch_fits_a_joint_project_as_qfit_does(experiments, tmp_path):
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    assert run_qfit(folder / "joint.qfp", "-q", "-o", tmp_path / "alone").returncode == 0
+    out = run_qfit("batch", folder / "joint.qfp", "-j", "1", "-o", tmp_path / "batch")
+    assert out.returncode == 0, out.stderr
+    for name in ("joint.yaml", "joint.one.plot", "joint.two.plot"):
+        assert (tmp_path / "batch" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes()
+    again = run_qfit("batch", folder / "joint.qfp", "-j", "1", "-o", tmp_path / "batch")
+    assert "1 up to date" in again.stdout
