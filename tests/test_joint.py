@@ -186,3 +186,28 @@ def test_batch_fits_a_joint_project_as_qfit_does(experiments, tmp_path):
         assert (tmp_path / "batch" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes()
     again = run_qfit("batch", folder / "joint.qfp", "-j", "1", "-o", tmp_path / "batch")
     assert "1 up to date" in again.stdout
+
+
+@pytest.mark.slow
+def test_profile_and_multistart_take_a_joint_project(experiments, tmp_path):
+    """The shared rate's profile interval is its linearised one (the model is
+    nearly linear in it), and a multistart finds the joint optimum."""
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    project = folder / "joint.qfp"
+    out = run_qfit("profile", project, "--unknowns", "k", "--points", "3", "-j", "1", "-q")
+    assert out.returncode == 0, out.stderr
+    from qfit.io.summary import read_summary
+    import yaml
+
+    profile = yaml.safe_load((folder / "joint.profile.yaml").read_text())
+    entry = profile["unknowns"]["k"]
+    fitted = read_summary(folder / "joint.yaml")["params"]["k"]
+    low, high = entry["profile_interval"]
+    assert low == pytest.approx(fitted["ci"][0], rel=1e-3)
+    assert high == pytest.approx(fitted["ci"][1], rel=1e-3)
+    multi = run_qfit("multistart", project, "-n", "3", "-j", "1", "-q")
+    assert multi.returncode == 0, multi.stderr
+    best = read_summary(folder / "joint.yaml")
+    assert best["multistart"]["n_starts"] == 3
+    assert best["params"]["k"]["value"] == pytest.approx(fitted["value"], rel=1e-6)

@@ -258,10 +258,10 @@ class _Walk:
 
     def __init__(self, problem, task: SideTask):
         from qfit.fit.gauss_newton import Box, SolveOptions
-        from qfit.fit.shooting import Shooting
+        from qfit.fit.shooting import shooting_for
 
         self.problem, self.task, self.optimum = problem, task, task.optimum
-        self.shooting = Shooting(problem, rtol=task.rtol)
+        self.shooting = shooting_for(problem, rtol=task.rtol)
         self.box = Box(problem.s0_free, problem.y_lower, problem.y_upper,
                        problem.s_scale, problem.q_scale)
         self.deadline = (None if task.time_limit is None

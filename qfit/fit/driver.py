@@ -23,7 +23,7 @@ from qfit.errors import IntegrationError
 from qfit.fit.checks import ContinuityCheck, fit_warnings
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, IterationRecord, Trajectory
-from qfit.fit.shooting import Shooting
+from qfit.fit.shooting import Shooting, shooting_for
 from qfit.fit.unknowns import Unknown
 
 #: samples per shooting interval in the .plot trajectory (seed A.4.2)
@@ -130,13 +130,10 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     phase("checking the model")
     joint = _is_joint(problem)
     if joint:
-        from qfit.fit.joint import JointShooting
-
         problem.try_model()
-        shooting = JointShooting(problem, rtol=options.rtol)
     else:
         try_model(problem)
-        shooting = Shooting(problem, rtol=options.rtol)
+    shooting = shooting_for(problem, rtol=options.rtol)
     start = start or StartPoint()
     if restart is not None:
         s_init, q_init = restart_point(problem, restart)
