@@ -258,7 +258,7 @@ class _Walk:
 
     def __init__(self, problem, task: SideTask):
         from qfit.fit.gauss_newton import Box, SolveOptions
-        from qfit.fit.shooting import shooting_for
+        from qfit.fit.joint import shooting_for
 
         self.problem, self.task, self.optimum = problem, task, task.optimum
         self.shooting = shooting_for(problem, rtol=task.rtol)

@@ -88,11 +88,11 @@ def run(args, progress_factory) -> tuple[int, str]:
 def joint_summary(joint, force: bool, progress) -> str:
     """The summary of a joint project: its unknowns, then each experiment's."""
     from qfit import api
-    from qfit.fit.joint import build_joint_problem
 
-    bounds = [api.bind(p, force=force, progress=progress) for p in joint.projects]
-    problems = [api.check_model(bound) for bound in bounds]
-    problem = build_joint_problem(joint, bounds, require_outputs=False)
+    problem = api.load_problem(joint, force=force, progress=progress, simulation=True)
+    problem.try_model()
+    problems = [part.problem for part in problem.parts]
+    bounds = [own.bound for own in problems]
     shared = [u for u in problem.unknowns if u.experiment is None]
     lines = [f"project  {joint.path} (joint: {len(joint.projects)} experiments)",
              f"model    {joint.model}",

@@ -23,7 +23,7 @@ from qfit.errors import IntegrationError
 from qfit.fit.checks import ContinuityCheck, fit_warnings
 from qfit.fit.problem import Problem
 from qfit.fit.result import FitResult, IterationRecord, Trajectory
-from qfit.fit.shooting import Shooting, shooting_for
+from qfit.fit.shooting import Shooting
 from qfit.fit.unknowns import Unknown
 
 #: samples per shooting interval in the .plot trajectory (seed A.4.2)
@@ -128,6 +128,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     phase = on_phase or (lambda label: None)
     deadline = options.deadline()
     phase("checking the model")
+    from qfit.fit.joint import shooting_for
+
     joint = _is_joint(problem)
     if joint:
         problem.try_model()

@@ -650,6 +650,13 @@ class JointShooting(Shooting):
         return tuple(out)
 
 
+def shooting_for(problem, rtol: float = 1e-8, atol: float | None = None) -> Shooting:
+    """The solver's callbacks for a problem: a :class:`Shooting`, or for a
+    joint problem of several experiments a :class:`JointShooting`."""
+    kind = JointShooting if isinstance(problem, JointProblem) else Shooting
+    return kind(problem, rtol=rtol, atol=atol)
+
+
 class _ExperimentShooting(Shooting):
     """One experiment's own Shooting reading a joint solution (its residuals
     are formed by its own rows, exactly as in a fit of it alone)."""
@@ -674,5 +681,5 @@ def experiment_interval_of(part: ExperimentPart, t) -> np.ndarray:
     return interval_of(part.problem.nodes, t)
 
 
-__all__ = ["JointProblem", "JointShooting", "ExperimentPart", "ExperimentView",
+__all__ = ["JointProblem", "JointShooting", "shooting_for", "ExperimentPart", "ExperimentView",
            "on_joint_clock", "build_joint_problem", "clock_offsets", "IntegrationError"]

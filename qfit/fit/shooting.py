@@ -50,15 +50,6 @@ NOISE_TIGHTENING = 100.0
 TIGHTEST_TOL = 1e-14
 
 
-def shooting_for(problem, rtol: float = 1e-8, atol: float | None = None) -> "Shooting":
-    """The solver's callbacks for a problem: a :class:`Shooting`, or for a
-    joint problem of several experiments a :class:`qfit.fit.joint.JointShooting`."""
-    from qfit.fit.joint import JointProblem, JointShooting
-
-    kind = JointShooting if isinstance(problem, JointProblem) else Shooting
-    return kind(problem, rtol=rtol, atol=atol)
-
-
 class NotFiniteHere(IntegrationError):
     """The model's outputs or sensitivities are not finite at a point (a trial
     point of the search is shortened; at the start the model is to blame)."""
