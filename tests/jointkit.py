@@ -47,7 +47,10 @@ TRUTH = {"k": 2.0, "a": 0.7}
 EXPERIMENTS = {
     "one": (4, 0.5, 1.5, 0.05, lambda t: np.sin(3 * t)),
     "two": (3, 2.0, 0.8, -0.1, lambda t: (t > 1).astype(float)),
+    "three": (5, 1.0, 1.2, 0.02, lambda t: np.cos(2 * t) ** 2),
 }
+#: the experiments of the joint project the tests share
+PAIR = ("one", "two")
 
 
 def experiment_text(T, c0, b, o, *, start: bool) -> str:
@@ -60,7 +63,7 @@ def experiment_text(T, c0, b, o, *, start: bool) -> str:
                              fix_o="y", **TRUTH)
 
 
-def make_experiments(root: Path, names=("one", "two"), noise=0.001) -> Path:
+def make_experiments(root: Path, names=PAIR, noise=0.001) -> Path:
     """The experiments' folders (data, fit.qfp) and joint.qfp in ``root``."""
     root.mkdir(parents=True, exist_ok=True)
     copy_models(root)

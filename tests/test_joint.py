@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fitkit import fit_project, run_qfit
-from jointkit import EXPERIMENTS, TRUTH, make_experiments
+from jointkit import EXPERIMENTS, PAIR, TRUTH, make_experiments
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,8 @@ def test_the_joint_fit_recovers_the_truth_within_three_sigma(joint_fit):
     result = joint_fit
     assert result.converged
     truth = dict(TRUTH)
-    for name, (T, c0, b, o, _) in EXPERIMENTS.items():
+    for name in PAIR:
+        T, c0, b, o, _ = EXPERIMENTS[name]
         truth.update({f"b[{name}]": b, f"c[{name}]": c0, f"offset(z_c)[{name}]": o})
     for label, value in truth.items():
         u = result.unknown(label)
@@ -39,7 +40,7 @@ def test_the_joint_fit_recovers_the_truth_within_three_sigma(joint_fit):
 def test_shared_parameters_are_better_determined_than_by_either_experiment(experiments,
                                                                            joint_fit):
     alone = {name: fit_project(experiments.parent / name / "fit.qfp", kkt_tol=1e-8,
-                               rtol=1e-10) for name in EXPERIMENTS}
+                               rtol=1e-10) for name in PAIR}
     for label in TRUTH:
         joint_std = joint_fit.unknown(label).std
         for name, result in alone.items():
@@ -157,7 +158,8 @@ def test_simulate_eig_and_plot_work_per_experiment(experiments, tmp_path):
     project = folder / "joint.qfp"
     sim = run_qfit("simulate", project, "--write-measurements", tmp_path / "data", "-q")
     assert sim.returncode == 0, sim.stderr
-    for name, (T, *_rest) in EXPERIMENTS.items():
+    for name in PAIR:
+        T = EXPERIMENTS[name][0]
         table = np.loadtxt(folder / f"joint.{name}.sim.plot")
         assert table[-1, 0] == T
         assert len((tmp_path / "data" / name / "z.txt").read_text().split()) == 50 * T + 1
@@ -166,12 +168,12 @@ def test_simulate_eig_and_plot_work_per_experiment(experiments, tmp_path):
     assert eig.returncode == 0, eig.stderr
     from qfit.io.eigfile import read_eigenvalues
 
-    for name in EXPERIMENTS:   # lambda = -k, the shared estimate
+    for name in PAIR:   # lambda = -k, the shared estimate
         values = read_eigenvalues(folder / f"joint.{name}.eig.yaml")
         assert np.allclose(values["eigenvalues"].real, -TRUTH["k"], rtol=1e-2)
     plot = run_qfit("plot", project)
     assert plot.returncode == 0, plot.stderr
-    for name in EXPERIMENTS:
+    for name in PAIR:
         assert (folder / f"joint.{name}.outputs-1.png").stat().st_size > 0
         assert (folder / f"joint.{name}.residuals-1.png").stat().st_size > 0
 
@@ -211,3 +213,18 @@ def test_profile_and_multistart_take_a_joint_project(experiments, tmp_path):
     best = read_summary(folder / "joint.yaml")
     assert best["multistart"]["n_starts"] == 3
     assert best["params"]["k"]["value"] == pytest.approx(fitted["value"], rel=1e-6)
+
+
+def test_three_experiments_are_linked_and_recovered(tmp_path):
+    """The links of the chain hold for every experiment after the first:
+    each starts from its own initial state."""
+    result = fit_project(make_experiments(tmp_path, names=("one", "two", "three")),
+                         kkt_tol=1e-8, rtol=1e-10)
+    assert result.converged
+    truth = dict(TRUTH)
+    for name in ("one", "two", "three"):
+        _, c0, b, o, _ = EXPERIMENTS[name]
+        truth.update({f"b[{name}]": b, f"c[{name}]": c0, f"offset(z_c)[{name}]": o})
+    for label, value in truth.items():
+        u = result.unknown(label)
+        assert abs(u.value - value) < 3 * u.std, (label, u.value, value, u.std)
