@@ -62,11 +62,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from qfit.errors import IntegrationError
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem, UnknownLayout, build_problem
 from qfit.fit.shooting import NotFiniteHere, ResidualRows, Shooting
-from qfit.fit.simulation import interval_name, interval_of
+from qfit.fit.simulation import interval_name
 from qfit.integrate.control import step_limit
 
 #: the gap between two experiments' windows on the joint clock, in units of
@@ -344,7 +343,6 @@ def build_joint_problem(joint, bounds, require_outputs: bool = True) -> JointPro
 
 
 def _check_shared_names(joint, model) -> None:
-    from qfit.errors import ProjectError  # noqa: F401  (joint.error makes one)
     from qfit.project.transform import suggest
 
     for row in joint.file.params:
@@ -525,7 +523,6 @@ class JointShooting(Shooting):
                                   defect=self._defect(sol, s, q))
 
     def linearize(self, s, q) -> ShootingLinearization:
-        problem = self.problem
         sol = self._integrate(s, q, sensitivities=True)
         self._budget_from(sol)
         self.last_solution = sol
@@ -676,10 +673,5 @@ class _ExperimentShooting(Shooting):
         return self.view
 
 
-def experiment_interval_of(part: ExperimentPart, t) -> np.ndarray:
-    """The experiment's shooting interval of each of its model times."""
-    return interval_of(part.problem.nodes, t)
-
-
 __all__ = ["JointProblem", "JointShooting", "shooting_for", "ExperimentPart", "ExperimentView",
-           "on_joint_clock", "build_joint_problem", "clock_offsets", "IntegrationError"]
+           "on_joint_clock", "build_joint_problem", "clock_offsets"]

@@ -25,7 +25,7 @@ import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from qfit.errors import ProjectError, shown
+from qfit.errors import shown
 from qfit.project.types import Experiment, JointFile, Project
 
 #: experiment names become part of labels (``c_roll[coast]``): one word
@@ -142,4 +142,4 @@ def validate_joint(file: JointFile) -> None:
                              f"a file name: {shown(row.file[:80])}")
 
 
-__all__ = ["JointProject", "load_joint", "validate_joint", "model_identity", "ProjectError"]
+__all__ = ["JointProject", "load_joint", "validate_joint", "model_identity"]
