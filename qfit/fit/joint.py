@@ -86,46 +86,49 @@ def clock_offsets(horizons, spans) -> np.ndarray:
     return np.array(offsets)
 
 
-class ClockShift:
-    """Mixed into the model's own class by :func:`on_joint_clock`: every call
-    of the integrator at joint time T reaches the model at its experiment's
-    own time T - c_e (module doc); everything else is the model's."""
+def _local_time(offsets: np.ndarray, T) -> np.ndarray:
+    """The experiment's own time T - c_e of joint times T."""
+    T = np.asarray(T, dtype=float)
+    index = np.clip(np.searchsorted(offsets, T, side="right") - 1, 0, None)
+    return T - offsets[index]
 
-    _offsets: np.ndarray
 
-    def local_time(self, T):
-        T = np.asarray(T, dtype=float)
-        index = np.clip(np.searchsorted(self._offsets, T, side="right") - 1, 0, None)
-        return T - self._offsets[index]
+def _shifted(method, position: int):
+    """``method`` with its argument ``t`` (at ``position``) moved onto the
+    experiment's own clock."""
+    import functools
 
-    def eval_rhs(self, t, x, p, u, sign=None):
-        return super().eval_rhs(self.local_time(t), x, p, u, sign)
+    @functools.wraps(method)
+    def on_own_clock(self, *args, **options):
+        args = list(args)
+        args[position] = _local_time(self._clock_offsets, args[position])
+        return method(self, *args, **options)
 
-    def eval_output(self, t, x, p, u, sign=None):
-        return super().eval_output(self.local_time(t), x, p, u, sign)
-
-    def eval_switch(self, t, x, p, u):
-        return super().eval_switch(self.local_time(t), x, p, u)
-
-    def eval_jump(self, index, t, x, p, u, sign):
-        return super().eval_jump(index, self.local_time(t), x, p, u, sign)
-
-    def eval_jacobian(self, t, *args, **options):
-        return super().eval_jacobian(self.local_time(t), *args, **options)
+    return on_own_clock
 
 
 def on_joint_clock(model, offsets):
-    """A copy of ``model`` on the joint clock (:class:`ClockShift`): an
-    instance of a subclass of its own class, named as it, so that what the
-    integrator asks of the class (its jump(), its source file) is the model's."""
+    """A copy of ``model`` on the joint clock: every ``eval_*`` call of the
+    integrator at joint time T reaches the model at its experiment's own
+    time T - c_e (module doc).  It is an instance of a subclass of the
+    model's own class, named as it, so that what the integrator asks of the
+    class (its jump(), its source file) is the model's."""
     import copy
+    import inspect
 
     cls = type(model)
-    shifted = type(cls.__name__, (ClockShift, cls), {"__module__": cls.__module__,
-                                                     "__qualname__": cls.__qualname__})
+    namespace = {"__module__": cls.__module__, "__qualname__": cls.__qualname__}
+    for name in dir(cls):
+        method = getattr(cls, name)
+        if not (name.startswith("eval_") and callable(method)):
+            continue
+        parameters = list(inspect.signature(method).parameters)[1:]
+        if "t" in parameters:
+            namespace[name] = _shifted(method, parameters.index("t"))
+    shifted = type(cls.__name__, (cls,), namespace)
     clone = copy.copy(model)
     clone.__class__ = shifted
-    clone._offsets = np.asarray(offsets, dtype=float)
+    clone._clock_offsets = np.asarray(offsets, dtype=float)
     return clone
 
 
