@@ -2,7 +2,8 @@
 
 Makes ``--drives`` synthetic drives of the demo car (measurements/make_drive.py,
 each a variant of its coast-down drive: ``--seconds`` long, its own start
-speed, noise seed and sensor lags, in 2nd or 3rd gear), one project per
+speed, noise seed and sensor lags, in 2nd gear from 40 km/h or 3rd gear
+from 50 km/h), one project per
 drive (as projects/coast.qfp, initial states as read off its data), and
 joint projects of the first 1, 2, 4, 8 drives with the car's parameters
 shared.  It times, in one run and in this process (the data cache warm):
@@ -14,7 +15,7 @@ and prints wall time, iterations and the ratio to the single fit, beside
 the ratio E (what E separate fits would cost).  Target (issue 16): 8 drives
 jointly <= 3x the single fit.
 
-Run: OMP_NUM_THREADS=1 python benchmarks/bench_joint.py [--drives 1,2,4,8] [--seconds 10]
+Run: OMP_NUM_THREADS=1 python benchmarks/bench_joint.py [--drives 1,2,4,8] [--seconds 20]
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def drive_variant(md, index: int, seconds: float):
                    for start, length, level, overrun in base.phases)
     return base._replace(
         name=f"drive{index + 1}", folder=f"drive{index + 1}", duration=seconds,
-        v0=10.0 + 0.5 * index, gear=(2.3, 1.6)[index % 2], phases=phases,
+        v0=(11.0 if index % 2 == 0 else 14.0) + 0.3 * index, gear=(2.3, 1.6)[index % 2],
+        phases=phases,
         delays={**base.delays, "z_v_wh": -0.030 - 0.002 * index,
                 "z_v_car": -0.002 - 0.0005 * index},
         seed=base.seed + 100 * (index + 1))
@@ -99,7 +101,7 @@ def timed_fit(path: Path):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--drives", default="1,2,4,8", help="joint sizes (default 1,2,4,8)")
-    parser.add_argument("--seconds", type=float, default=10.0, help="length of each drive")
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of each drive")
     args = parser.parse_args(argv)
     sizes = [int(n) for n in args.drives.split(",")]
     md = make_drive_module()
