@@ -144,10 +144,24 @@ class Solution:
         self.n_steps = int(end.accepted.sum())
         self.steps_per_trajectory = end.accepted
         self.n_attempts = int(end.attempts.sum())
+        #: accepted steps of each trajectory made by the implicit method (N,)
+        self.rodas_steps_per_trajectory = end.rodas_accepted
         self.n_rhs = batch.rhs.n_calls
         self._dense = store is not None
         if store is not None:
             self._build_dense(store, self.t0.shape[0])
+
+    @property
+    def steps_by_method(self) -> dict:
+        """Accepted steps summed over the trajectories, per stepper:
+        {"rkf45": ..., "rodas": ...}."""
+        rodas = int(self.rodas_steps_per_trajectory.sum())
+        return {"rkf45": self.n_steps - rodas, "rodas": rodas}
+
+    @property
+    def method_per_trajectory(self) -> list:
+        """The stepper each trajectory ended with: "rkf45" or "rodas"."""
+        return ["rodas" if k else "rkf45" for k in self.rodas_steps_per_trajectory]
 
     # -- dense output ----------------------------------------------------------
     def _build_dense(self, store, N):

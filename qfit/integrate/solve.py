@@ -58,13 +58,17 @@ from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import SwitchContext
 from qfit.integrate.working import Batch, EndValues, Step, WorkingSet
 
+#: the steppers integrate() takes: explicit RKF4(5), the linearly implicit
+#: method, or a per-trajectory choice between them by a stiffness test
+METHODS = ("rkf45", "rodas", "auto")
+
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
 
 
 def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e-8,
               sensitivities=False, sens_params=None, max_steps=None, h_min=None,
-              dense=True, controller=StepSizeController()):
+              dense=True, controller=StepSizeController(), method="rkf45"):
     """Integrate N trajectories of ``model`` from t0 to t1 (see module doc).
 
     t0, t1: (N,); x0: (n_states, N); p: (n_params, N); control: callable
@@ -74,9 +78,13 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     ``max_steps``: steps per trajectory (None: :func:`step_limit` at rtol,
     atol), plus KINK_STEPS per kink of the controls in its interval;
     ``h_min``: the collapse floor (None: :func:`default_h_min`).
+    ``method``: one of :data:`METHODS`, the stepper (module doc).
     Returns a :class:`Solution`; raises TrajectoryError (an IntegrationError)
     on failure.
     """
+    method = _checked_method(method)
+    if method != "rkf45":
+        raise NotImplementedError(f"integrate(method={method!r}) is not implemented yet")
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
     limits = _step_limits(batch, control, rtol, atol, max_steps)
     # overflow and NaN in a trial step are the error control's business (the step
@@ -91,6 +99,13 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits)
         loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
+
+
+def _checked_method(method) -> str:
+    if method not in METHODS:
+        raise ValueError(f"integrate: method must be one of {', '.join(METHODS)}, "
+                         f"got {method!r}")
+    return method
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:

@@ -65,6 +65,7 @@ class EndValues:
         self.x, self.sign, self.D = x, sign, D
         self.accepted = np.zeros(x.shape[1], dtype=np.int64)
         self.attempts = np.zeros(x.shape[1], dtype=np.int64)
+        self.rodas_accepted = np.zeros(x.shape[1], dtype=np.int64)
 
 
 class WorkingSet:
