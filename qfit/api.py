@@ -79,15 +79,19 @@ def check_model(bound) -> Problem:
 
 
 def load_problem(path_or_project, *, force: bool = False, progress=None,
-                 simulation: bool = False) -> Problem:
+                 simulation: bool = False, integrator: str | None = None) -> Problem:
     """The estimation problem of a project: model and data bound, unknowns
     and residuals laid out.  ``force`` rebuilds the data cache; ``progress``
     is the callback factory of :func:`qfit.bind.bind`.  With ``simulation``
-    output data files may be missing (they carry no residuals then)."""
+    output data files may be missing (they carry no residuals then).
+    ``integrator`` overrides the project's stepper (None: the project's)."""
+    from dataclasses import replace
+
     from qfit.fit.problem import build_problem
 
     bound = bind(path_or_project, force=force, progress=progress, simulation=simulation)
-    return build_problem(bound, require_outputs=not simulation)
+    problem = build_problem(bound, require_outputs=not simulation)
+    return problem if integrator is None else replace(problem, integrator=integrator)
 
 
 def fit(problem: Problem, options: FitOptions | None = None, *, restart: dict | None = None,

@@ -181,7 +181,7 @@ def test_error_unknown_block_suggests():
 def test_error_unknown_key_suggests():
     err = error_of(MINIMAL.replace("model = Decay", "modle = Decay"))
     assert where(err) == (1, 1)
-    assert err.detail == "unknown key 'modle'; did you mean 'model'? (keys: model, residual_grid, t0)"
+    assert err.detail == "unknown key 'modle'; did you mean 'model'? (keys: model, residual_grid, t0, integrator)"
 
 
 def test_error_missing_model_key():

@@ -43,7 +43,7 @@ SEVERITY = (EXIT_OK, EXIT_WARNINGS, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_FAI
 def parents() -> list:
     return [options.output_dir("folder for the result files of every project (default: beside "
                                "each project file)"),
-            options.integrator_tol(), options.parallel()]
+            options.integrator_tol(), options.integrator_choice(), options.parallel()]
 
 
 def add_arguments(parser) -> None:
@@ -194,7 +194,7 @@ def run(args, progress):
         check_output_dir(Path(args.output_dir))
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
                                  levenberg=args.levenberg, rtol=args.tol, start=args.start,
-                                 time_limit=args.time_limit)
+                                 time_limit=args.time_limit, integrator=args.integrator)
     batch = Batch(projects, args)
     todo, tasks = [], []
     progress.begin("reading the projects")

@@ -33,7 +33,7 @@ DEFAULT_TIMES = 100
 def parents() -> list:
     return [options.project(), options.force(),
             options.output_dir("folder for PROJECT.eig.yaml (default: beside the project)"),
-            options.integrator_tol()]
+            options.integrator_tol(), options.integrator_choice()]
 
 
 def add_arguments(parser) -> None:
@@ -112,6 +112,7 @@ def run(args, progress_factory) -> tuple[int, str]:
     project_path = Path(args.project)
     project = api.load_project(project_path, check_files=False)
     problem = api.load_problem(project, force=args.force, simulation=True,
+                               integrator=args.integrator,
                                progress=lambda label: progress_factory(label, not args.quiet))
     folder = Path(args.output_dir) if args.output_dir else project_path.parent
     restart = None

@@ -27,7 +27,7 @@ not converged), 4 converged with warnings and --strict was given, 2 bad input
 def parents() -> list:
     return [options.project(), options.force(),
             options.output_dir("folder for the result files (default: beside the project file)"),
-            options.integrator_tol()]
+            options.integrator_tol(), options.integrator_choice()]
 
 
 def add_arguments(fit) -> None:
@@ -125,6 +125,16 @@ def format_estimates(result) -> str:
     return "\n".join(lines)
 
 
+def format_integrator(report: dict) -> str:
+    """The -v line on the stepper: its name and the accepted steps per method of
+    the last linearization."""
+    steps = report.get("steps") or {}
+    total = sum(steps.values())
+    per_method = ", ".join(f"{name} {count}" for name, count in steps.items())
+    return (f"integrator {report['method']}: {total} accepted steps in the last "
+            f"linearization ({per_method})")
+
+
 def format_norms(result) -> str:
     from qfit.fit.result import OutputNorms
 
@@ -156,7 +166,8 @@ def run(args, progress) -> int:
     restart = read_restart(paths["restart"]) if args.continue_ else None
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter,
                                  levenberg=args.levenberg, rtol=args.tol,
-                                 start=args.start, time_limit=args.time_limit, started=started)
+                                 start=args.start, time_limit=args.time_limit, started=started,
+                                 integrator=args.integrator)
     out = sys.stdout
 
     def on_iteration(info):
@@ -191,6 +202,8 @@ def run(args, progress) -> int:
                   f"{result.n_residuals} residuals, {result.dof} degrees of freedom, "
                   f"variance factor {vf}, Q {q}\n\n")
         out.write(format_estimates(result) + "\n")
+        if args.verbose and result.integrator is not None:
+            out.write("\n" + format_integrator(result.integrator) + "\n")
     if args.residuals:
         out.write("\n" + format_norms(result) + "\n")
     if not args.quiet:

@@ -45,7 +45,7 @@ class AllStartsFailed(QfitError):
 def parents() -> list:
     return [options.project(), options.force(),
             options.output_dir("folder for the result files (default: beside the project file)"),
-            options.integrator_tol()]
+            options.integrator_tol(), options.integrator_choice()]
 
 
 def add_arguments(parser) -> None:
@@ -115,7 +115,7 @@ def run(args, progress):
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter, rtol=args.tol,
-                                 start=args.start)
+                                 start=args.start, integrator=args.integrator)
     on_result = StartsProgress(progress, args.starts)
     shipment = ProblemShipment.from_project(project_path)
     with executor(args.jobs, args.scheduler) as pool:

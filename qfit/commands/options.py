@@ -91,6 +91,19 @@ def integrator_tol() -> argparse.ArgumentParser:
     return parent
 
 
+#: the values of --integrator (qfit.integrate.solve.METHODS; the numerics are not imported here)
+INTEGRATORS = ("rkf45", "rodas", "auto")
+
+
+def integrator_choice() -> argparse.ArgumentParser:
+    parent = _parent()
+    parent.add_argument("--integrator", choices=INTEGRATORS, default=None,
+                        help="the stepper: rkf45 (explicit), rodas (linearly implicit, for "
+                        "stiff models and algebraic states) or auto (rodas where a stiffness "
+                        "test says so); default: the project's 'integrator' key, else rkf45")
+    return parent
+
+
 def check_integrator_tol(tol: float) -> None:
     from qfit.errors import OptionError
 

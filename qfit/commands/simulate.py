@@ -16,7 +16,7 @@ HELP = ("integrate with the initial values, write PROJECT.sim.plot and optionall
 def parents() -> list:
     return [options.project(), options.force(),
             options.output_dir("folder for PROJECT.sim.plot (default: beside the project)"),
-            options.integrator_tol()]
+            options.integrator_tol(), options.integrator_choice()]
 
 
 def add_arguments(simulate) -> None:
@@ -46,6 +46,7 @@ def run(args, progress_factory) -> tuple[int, str]:
     project_path = Path(args.project)
     project = api.load_project(project_path, check_files=False)
     problem = api.load_problem(project, force=args.force, simulation=True,
+                               integrator=args.integrator,
                                progress=lambda label: progress_factory(label, not args.quiet))
     simulation = api.simulate(problem, rtol=args.tol)
     folder = Path(args.output_dir) if args.output_dir else project_path.parent

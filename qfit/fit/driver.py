@@ -45,6 +45,9 @@ class FitOptions:
     #: after max_iter, with status TIME_LIMIT (qfit.fit.gauss_newton)
     time_limit: float | None = None
     started: float | None = None
+    #: the stepper, overriding the project's ``integrator`` key (None: the
+    #: project's; qfit.integrate.solve.METHODS)
+    integrator: str | None = None
 
     def as_dict(self) -> dict:
         limit = {} if self.time_limit is None else {"time_limit": self.time_limit}
@@ -127,6 +130,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
 
     phase = on_phase or (lambda label: None)
     deadline = options.deadline()
+    if options.integrator is not None:
+        problem = replace(problem, integrator=options.integrator)
     phase("checking the model")
     try_model(problem)
     shooting = Shooting(problem, rtol=options.rtol)
@@ -200,7 +205,15 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         outputs=tuple(r.norms() for r in residuals), residuals=residuals,
         trajectory=trajectory, history=tuple(history),
         options={**options.as_dict(), "warm_start": restart is not None},
-        nodes=result.s, node_times=problem.nodes, q=result.q)
+        nodes=result.s, node_times=problem.nodes, q=result.q,
+        integrator=_integrator_report(problem, shooting))
+
+
+def _integrator_report(problem: Problem, shooting: Shooting) -> dict:
+    """The stepper and the accepted steps per method of the last linearization."""
+    solution = shooting.last_solution
+    steps = {} if solution is None else solution.steps_by_method
+    return {"method": problem.integrator, "steps": {k: int(v) for k, v in steps.items()}}
 
 
 def _continuity(shooting: Shooting, result, tol: float):

@@ -150,6 +150,9 @@ class Problem:
     y_order: tuple[int, ...]         # y = (free s_0, q) as indices into unknowns
     residual_sets: tuple[ResidualSet, ...]
     control: object = field(repr=False)
+    #: the stepper of every integration (qfit.integrate.solve.METHODS): the
+    #: project's ``integrator`` key, or an override (dataclasses.replace)
+    integrator: str = "rkf45"
 
     @property
     def model(self):
@@ -484,4 +487,4 @@ def build_problem(bound: BoundProject, require_outputs: bool = True) -> Problem:
         delays=np.array([g.delay_init for g in geometry]),
         offsets=np.array([g.offset_init for g in geometry]), unknowns=unknowns,
         y_order=tuple(y_order), residual_sets=_residual_sets(bound, require_outputs),
-        control=control)
+        control=control, integrator=project.integrator)

@@ -129,6 +129,10 @@ class FitResult:
     #: the summary of the multistart whose best fit this is (qfit.analysis.multistart;
     #: None for an ordinary fit, and then no result file has the section)
     multistart: dict | None = None
+    #: the stepper the fit integrated with and the accepted steps per method of its
+    #: last linearization, {"method": "rodas", "steps": {"rkf45": 0, "rodas": 812}}
+    #: (None: a result read from a file that lacks it)
+    integrator: dict | None = None
 
     def unknown(self, label: str) -> Unknown:
         for u in self.unknowns:

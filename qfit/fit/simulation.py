@@ -32,7 +32,8 @@ def simulate_horizon(problem, s0, p, *, rtol: float, atol: float, **options):
     try:
         return integrate(problem.model, nodes[:1], nodes[-1:],
                          np.asarray(s0, dtype=float)[:, None], np.asarray(p, dtype=float)[:, None],
-                         control=problem.control, rtol=rtol, atol=atol, **options)
+                         control=problem.control, rtol=rtol, atol=atol,
+                         method=problem.integrator, **options)
     except TrajectoryError as exc:
         raise exc.named(f"the simulation over the horizon (t = {nodes[0]:g} .. "
                         f"{nodes[-1]:g})") from None
@@ -53,7 +54,7 @@ def integrate_intervals(problem, s, p, *, rtol: float, atol: float, sensitivitie
                          np.repeat(p[:, None], m, axis=1), control=problem.control,
                          rtol=rtol, atol=atol, sensitivities=sensitivities,
                          sens_params=problem.free_params if sensitivities else None,
-                         max_steps=max_steps)
+                         max_steps=max_steps, method=problem.integrator)
     except TrajectoryError as exc:
         raise exc.named(interval_name(nodes, exc.trajectory)) from None
 

@@ -177,7 +177,7 @@ def initial_nodes(problem: Problem, q, rtol: float, atol: float) -> np.ndarray:
         try:
             sol = integrate(problem.model, nodes[k:k + 1], nodes[k + 1:k + 2], s[k][:, None],
                             p[:, None], control=problem.control, sign0=sign, rtol=rtol,
-                            atol=atol, dense=False)
+                            atol=atol, dense=False, method=problem.integrator)
             s[k + 1] = sol.x_end[:, 0]
             sign = sol.sign_end if problem.model.n_switches else None
         except IntegrationError as exc:

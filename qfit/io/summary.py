@@ -12,6 +12,8 @@ fields a result file holds::
     objective, objective_continuous, chi2, n_residuals, n_estimated, dof
     variance_factor, variance_factor_applied, goodness_of_fit, confidence_level
     options: {integrator_tol, kkt_tol, levenberg, max_iter, ...}   # sorted
+    integrator: {method, steps: {rkf45, rodas}}   # the stepper and the accepted steps
+                                       # per method of the last linearization
     params / states / delays / offsets:  # keyed by the project's name (delay/offset: the output's)
       NAME: {unit, value, init, bounds: [lo, hi], fixed, at_bound, identifiable,
              std, rel_std_percent, ci: [lo, hi]}
@@ -119,6 +121,10 @@ def summary_dict(result) -> dict:
             data["warnings"] = Lines(str(w) for w in result.warnings)
     data["options"] = {key: value if isinstance(value, (bool, int, str)) else _number(value)
                        for key, value in sorted(result.options.items())}
+    if result.integrator is not None:
+        data["integrator"] = {"method": str(result.integrator["method"]),
+                              "steps": {str(k): int(v)
+                                        for k, v in result.integrator["steps"].items()}}
     for kind, group in GROUPS:
         data[group] = {e.name: _fields(e, UNKNOWN) for e in result.unknowns if e.kind == kind}
     data["outputs"] = {}
@@ -241,4 +247,5 @@ def _result_from_summary(data: dict, trajectory=None):
         null_directions=tuple(tuple(d) for d in data.get("null_directions") or ()),
         warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs,
         trajectory=trajectory, history=(),
-        options=dict(data.get("options") or {}), multistart=data.get("multistart"))
+        options=dict(data.get("options") or {}), multistart=data.get("multistart"),
+        integrator=data.get("integrator"))

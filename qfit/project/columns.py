@@ -78,7 +78,7 @@ BLOCKS: dict[str, BlockSpec] = {
 }
 
 #: Keys of key/value pairs and whether they are required.
-KEYS = {"model": True, "residual_grid": False, "t0": False}
+KEYS = {"model": True, "residual_grid": False, "t0": False, "integrator": False}
 
 KIND_DESCRIPTION = {
     INT: "an integer",

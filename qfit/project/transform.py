@@ -441,12 +441,15 @@ def build_project(text: str, path) -> t.Project:
     model = asm.keys["model"].value
     grid = asm.keys.get("residual_grid")
     t0 = asm.keys.get("t0")
+    integrator = asm.keys.get("integrator")
     return t.Project(
         path=path, model=model.text, timing=asm.objects("timing"), objective=objective_rows[0],
         states=asm.objects("states"), params=asm.objects("params"),
         controls=asm.objects("controls"), outputs=outputs, geometry=geometry,
         residual_grid=grid.value.text if grid else t.RESIDUAL_GRIDS[0],
-        t0=asm.start_time(t0) if t0 else 0.0, model_span=model.span,
+        t0=asm.start_time(t0) if t0 else 0.0,
+        integrator=integrator.value.text if integrator else t.INTEGRATORS[0],
+        model_span=model.span,
         key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
         block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
         source=text)

@@ -148,6 +148,9 @@ class Geometry(Row):
 #: values of the ``residual_grid`` key (:mod:`qfit.fit.problem`); the first is the default
 RESIDUAL_GRIDS = ("samples", "equidistant")
 
+#: values of the ``integrator`` key (qfit.integrate.solve.METHODS); the first is the default
+INTEGRATORS = ("rkf45", "rodas", "auto")
+
 
 @dataclass(frozen=True)
 class Project:
@@ -161,7 +164,8 @@ class Project:
     recording's time: the time slices' end times count from it, so the
     horizon is [t0, t0 + t_end of the last slice] of the recording and
     [0, t_end] on the model's clock (data times are moved by -t0 when they
-    are loaded).
+    are loaded).  ``integrator`` (optional key, one of :data:`INTEGRATORS`)
+    is the stepper the model is integrated with.
     """
 
     path: Path
@@ -175,6 +179,7 @@ class Project:
     geometry: tuple[Geometry, ...]
     residual_grid: str = RESIDUAL_GRIDS[0]
     t0: float = 0.0
+    integrator: str = INTEGRATORS[0]
     model_span: Span | None = field(default=None, compare=False, repr=False)
     key_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)

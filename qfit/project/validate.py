@@ -12,6 +12,7 @@
 * ``residual_grid``: ``samples`` or ``equidistant``; ``equidistant`` needs
   nstop >= 1 and at most MAX_GRID_POINTS residuals per output, ``samples``
   at most MAX_GRID_POINTS grid times (shooting intervals times nstop);
+* ``integrator``: ``rkf45``, ``rodas`` or ``auto``;
 * names unique within states, params, controls and outputs;
 * every referenced data file exists (paths relative to the project file);
 * names have at most MAX_NAME_CHARS characters, file names and the model
@@ -25,7 +26,7 @@ import math
 
 from qfit.errors import shown
 from qfit.filekind import data_file_problem
-from qfit.project.types import RESIDUAL_GRIDS, Project
+from qfit.project.types import INTEGRATORS, RESIDUAL_GRIDS, Project
 
 
 #: limits that catch typos before they exhaust memory
@@ -75,6 +76,7 @@ def validate(project: Project, check_files: bool = True) -> None:
         raise err(project.objective, "nstop", f"nstop must be >= 0 (0: one residual per "
                   f"measurement sample), found {project.objective.nstop}")
     _check_residual_grid(project, total)
+    _check_integrator(project)
 
     for block, rows in (("state", project.states), ("parameter", project.params)):
         for row in rows:
@@ -199,6 +201,16 @@ def _check_residual_grid(project: Project, n_intervals: int) -> None:
                             f"nstop {nstop} over {n_intervals} shooting intervals takes "
                             f"{n_intervals * (nstop + 1)} residuals per output (at most "
                             f"{MAX_GRID_POINTS}); lower nstop")
+
+
+def _check_integrator(project: Project) -> None:
+    from qfit.project.transform import suggest
+
+    name = project.integrator
+    if name not in INTEGRATORS:
+        raise project.error_at(project.key_span("integrator"), f"unknown integrator "
+                               f"{shown(name)}{suggest(name, INTEGRATORS)} (integrator is "
+                               f"{', '.join(INTEGRATORS[:-1])} or {INTEGRATORS[-1]})")
 
 
 def _check_range(project, row, c_min, c_init, c_max, lo, init, hi, what):

@@ -5,7 +5,7 @@ read back bit for bit."""
 from __future__ import annotations
 
 from qfit.project.columns import BLOCKS, BOOL, DOUBLE, GAIN
-from qfit.project.types import RESIDUAL_GRIDS, Project
+from qfit.project.types import INTEGRATORS, RESIDUAL_GRIDS, Project
 
 
 def _field(value, kind: str) -> str:
@@ -37,6 +37,8 @@ def format_project(project: Project) -> str:
         lines.append(f"residual_grid = {project.residual_grid}")
     if project.t0:
         lines.append(f"t0 = {project.t0!r}")
+    if project.integrator != INTEGRATORS[0]:
+        lines.append(f"integrator = {project.integrator}")
     lines.append("")
     lines += _block("timing", project.timing)
     lines += _block("objective", (project.objective,))
