@@ -38,6 +38,11 @@ class IntegrationStatus(enum.Enum):
              f"{NO_STIFF_SOLVER}: a mode this fast can often be replaced by its quasi-steady "
              "state in the model, or check the parameter values")
     NOT_FINITE = "{what}; check the model and the parameter values there"
+    ALGEBRAIC_START = ("the algebraic states {names} of model {model} cannot be made consistent "
+                       "with the states: Newton's method on constraint() {why}; at the start of "
+                       "a trajectory they must solve g(t, x, z, p, u) = 0: check constraint() "
+                       "and the values below, or start Newton nearer the root in the model's "
+                       "algebraic_guess()")
     VANISHING_DERIVATIVE = ("switch '{switch}' is touched tangentially (its time "
                             "derivative vanishes, seed eq. 4.33); cannot decide the crossing")
     BIFURCATION = ("switch '{switch}' is a bifurcation (both modes leave the switching "

@@ -1,4 +1,4 @@
-"""The Model API: what a user implements to put an ODE model into qfit.
+r"""The Model API: what a user implements to put an ODE model into qfit.
 
 A model is a class with four tuples of names and two methods::
 
@@ -41,6 +41,34 @@ output is then taken as ``z = a x_i + b`` with ``a != 0``, and
 measurements (:mod:`qfit.fit.start`, which also detects such outputs when a
 model does not declare them).  The names are checked when the model is
 loaded (:func:`qfit.models.registry.check_observes`).
+
+Algebraic states (index-1 DAEs)
+-------------------------------
+A model may also declare algebraic states ``algebraic = ("z1", ...)`` that
+follow from a constraint instead of an equation of motion,
+
+.. math::  \dot x = f(t, x, z, p, u), \qquad 0 = g(t, x, z, p, u),
+
+where the Jacobian g_z (n_algebraic x n_algebraic) must be regular (index
+1).  Such a model implements ``constraint(t, x, z, p, u)`` returning g
+(n_algebraic, N), and its ``rhs``, ``output`` and ``switch`` receive the
+algebraic states as an extra argument right after the states:
+``rhs(t, x, z, p, u)`` (n_states rows, the derivatives of the states only),
+``output(t, x, z, p, u)``, ``switch(t, x, z, p, u)``, and
+``jump(index, t, x, z, p, u, sign)`` returning new states x (z then
+follows from the constraint); switched models take ``sign`` last in
+``rhs``, ``constraint`` and ``output`` as usual.  ``states`` stay the
+differential states: they are what a project's states block, the
+shooting nodes and the initial values are about.  The algebraic states are
+found by Newton's method on g at every start (:mod:`qfit.integrate.dae`),
+from ``algebraic_guess(t, x, p, u)`` (default 0), and are integrated with
+the linearly implicit method (``integrator = rodas`` or ``auto``).
+
+Called with the states alone, :meth:`Model.eval_rhs` and
+:meth:`Model.eval_output` of such a model evaluate the state-space form,
+f(t, x, z(x), p, u) with z(x) solved from g = 0 (NaN where Newton's method
+fails), so that code that looks at a model through its states (the start
+from the data, the eigenvalue analysis) sees the ODE in x the DAE defines.
 """
 
 from __future__ import annotations
@@ -66,6 +94,9 @@ class Model:
     #: optional, output name -> the state it observes (z = a x + b, a != 0);
     #: outputs not named here are detected by evaluating output()
     observes: dict[str, str] = {}
+    #: optional, names of algebraic states (see the module doc); a model with
+    #: them implements constraint()
+    algebraic: tuple[str, ...] = ()
 
     @property
     def n_states(self) -> int:
@@ -86,6 +117,10 @@ class Model:
     @property
     def n_switches(self) -> int:
         return len(self.switches)
+
+    @property
+    def n_algebraic(self) -> int:
+        return len(self.algebraic)
 
     @property
     def name(self) -> str:
@@ -111,8 +146,19 @@ class Model:
         """States right after switch ``index`` fired (default: continuous)."""
         return x
 
+    def constraint(self, t, x, z, p, u, sign=None):  # pragma: no cover - abstract
+        """The algebraic equations g(t, x, z, p, u) = 0, shape (n_algebraic, N)."""
+        raise NotImplementedError(f"model {self.name} declares algebraic states but does not "
+                                  f"implement constraint(t, x, z, p, u)")
+
+    def algebraic_guess(self, t, x, p, u):
+        """Where Newton's method starts for the algebraic states (n_algebraic, N)."""
+        return np.zeros((self.n_algebraic, np.shape(t)[0]))
+
     # -- what qfit calls: normalised to float arrays of fixed shape ----------
     def eval_rhs(self, t, x, p, u, sign=None) -> np.ndarray:
+        if self.algebraic:
+            return self._state_space("rhs", t, x, p, u, sign)
         if self.switches:
             value = self.rhs(t, x, p, u, sign)
         else:
@@ -120,6 +166,8 @@ class Model:
         return self._rows(value, self.n_states, t, "rhs")
 
     def eval_output(self, t, x, p, u, sign=None) -> np.ndarray:
+        if self.algebraic:
+            return self._state_space("output", t, x, p, u, sign)
         if self.switches:
             value = self.output(t, x, p, u, sign)
         else:
@@ -127,12 +175,38 @@ class Model:
         return self._rows(value, self.n_outputs, t, "output")
 
     def eval_switch(self, t, x, p, u) -> np.ndarray:
+        if self.algebraic:
+            return self._state_space("switch", t, x, p, u, None)
         value = self.switch(t, x, p, u)
         return self._rows(value, self.n_switches, t, "switch")
 
     def eval_jump(self, index, t, x, p, u, sign) -> np.ndarray:
         value = self.jump(index, t, x, p, u, sign)
         return self._rows(value, self.n_states, t, "jump")
+
+    def eval_algebraic(self, what: str, t, x, z, p, u, sign=None) -> np.ndarray:
+        """``rhs``, ``constraint``, ``output`` or ``switch`` of a model with
+        algebraic states at the states x and the algebraic states z."""
+        if what == "switch":
+            value = self.switch(t, x, z, p, u)
+        elif self.switches:
+            value = getattr(self, what)(t, x, z, p, u, sign)
+        else:
+            value = getattr(self, what)(t, x, z, p, u)
+        rows = {"rhs": self.n_states, "constraint": self.n_algebraic,
+                "output": self.n_outputs, "switch": self.n_switches}[what]
+        return self._rows(value, rows, t, what)
+
+    def eval_algebraic_jump(self, index, t, x, z, p, u, sign) -> np.ndarray:
+        """The states x after switch ``index`` of a model with algebraic states."""
+        return self._rows(self.jump(index, t, x, z, p, u, sign), self.n_states, t, "jump")
+
+    def _state_space(self, what, t, x, p, u, sign) -> np.ndarray:
+        """``what`` at the states alone: z solved from the constraint (module doc)."""
+        from qfit.integrate.dae import solve_algebraic
+
+        z = solve_algebraic(self, t, x, p, u, sign).z
+        return self.eval_algebraic(what, t, x, z, p, u, sign)
 
     def _rows(self, value, n_rows: int, t, what: str) -> np.ndarray:
         from qfit.errors import ModelError
@@ -143,9 +217,10 @@ class Model:
             raise ModelError(f"{exc}{self._expected_rows(what)}; {self.where(what)}") from None
 
     def _expected_rows(self, what: str) -> str:
-        names = {"rhs": self.states, "jump": self.states, "output": self.outputs}.get(what)
-        return f" (one per {'output' if what == 'output' else 'state'}: {', '.join(names)})" \
-            if names else ""
+        names = {"rhs": self.states, "jump": self.states, "output": self.outputs,
+                 "constraint": self.algebraic}.get(what)
+        kind = {"output": "output", "constraint": "algebraic state"}.get(what, "state")
+        return f" (one per {kind}: {', '.join(names)})" if names else ""
 
     def where(self, what: str) -> str:
         """Where the model's method ``what`` is defined: 'models/spring.py:12 in

@@ -1,0 +1,257 @@
+"""Algebraic states (index-1 DAEs): consistent starts by Newton's method,
+integration in mass-matrix form by the linearly implicit method, total
+sensitivities by the implicit function theorem, the clear errors, and a
+fit of a DAE model."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qfit.errors import ModelError
+from qfit.integrate import integrate
+from qfit.integrate.dae import (NEWTON_TOL, AlgebraicSystem, solve_algebraic,
+                                start_sensitivities)
+from qfit.integrate.status import IntegrationStatus, TrajectoryError
+from qfit.models.registry import load_model
+
+HERE = Path(__file__).parent
+
+
+def model(name):
+    return load_model(f"models/dae.py:{name}", HERE)
+
+
+@pytest.fixture(scope="module")
+def cubic():
+    return model("CubicDecay")
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return model("Pendulum")
+
+
+def pendulum_start(theta, omega=0.0, length=1.0):
+    """Consistent states on the circle: q = L (sin, -cos), v = L omega (cos, sin)."""
+    return np.array([length * np.sin(theta), -length * np.cos(theta),
+                     length * omega * np.cos(theta), length * omega * np.sin(theta)])
+
+
+# -- Newton's method -----------------------------------------------------------------
+
+def test_newton_finds_the_root_of_a_nonlinear_constraint_for_every_column(cubic):
+    rng = np.random.default_rng(1)
+    n = 40
+    x = rng.uniform(-3, 3, (1, n))
+    p = np.vstack([np.full(n, 0.5), rng.uniform(0.5, 4, n)])
+    t = np.zeros(n)
+    solved = solve_algebraic(cubic, t, x, p, np.zeros((0, n)))
+    assert solved.converged.all()
+    np.testing.assert_allclose(solved.z[0], p[1] * x[0], rtol=10 * NEWTON_TOL, atol=1e-14)
+    assert np.all(solved.g_norm < 1e-12)
+
+
+def test_newton_marks_the_columns_it_cannot_solve_and_keeps_the_others():
+    root = model("RootDecay")
+    x = np.array([[4.0, -1.0, 0.25, -0.5]])
+    solved = solve_algebraic(root, np.zeros(4), x, np.ones((1, 4)), np.zeros((0, 4)))
+    assert solved.converged.tolist() == [True, False, True, False]
+    np.testing.assert_allclose(solved.z[0, [0, 2]], [2.0, 0.5], rtol=1e-13)
+    assert np.isnan(solved.z[0, [1, 3]]).all()
+    assert set(solved.reasons) == {1, 3}
+
+
+def test_start_sensitivities_are_the_implicit_function_theorems(cubic):
+    x = np.array([[0.7, -1.3]])
+    p = np.array([[0.5, 0.5], [2.0, 3.0]])
+    t = np.zeros(2)
+    z = solve_algebraic(cubic, t, x, p, np.zeros((0, 2))).z
+    zx, zp = start_sensitivities(cubic, t, x, z, p, np.zeros((0, 2)), None, [0, 1])
+    # z = a x: dz/dx = a, dz/dk = 0, dz/da = x
+    np.testing.assert_allclose(zx[0, 0], p[1], rtol=1e-6)
+    np.testing.assert_allclose(zp[0, 0], 0.0, atol=1e-6)
+    np.testing.assert_allclose(zp[0, 1], x[0], rtol=1e-6)
+
+
+def test_the_state_space_form_solves_z_for_code_that_sees_the_states_only(cubic, pendulum):
+    x = np.array([[0.5, 2.0]])
+    p = np.array([[0.8, 0.8], [2.0, 2.0]])
+    u = np.zeros((0, 2))
+    np.testing.assert_allclose(cubic.eval_rhs(np.zeros(2), x, p, u), -0.8 * x, rtol=1e-12)
+    np.testing.assert_allclose(cubic.eval_output(np.zeros(2), x, p, u), [2 * x[0], x[0]],
+                               rtol=1e-12)
+    # the pendulum at rest at the bottom: the rod carries gravity
+    y = pendulum_start(0.0)[:, None]
+    tension = pendulum.eval_output(np.zeros(1), y, np.array([[0.0], [9.81]]), np.zeros((0, 1)))
+    assert tension[1, 0] == pytest.approx(9.81, rel=1e-12)
+
+
+# -- the clear errors --------------------------------------------------------------------
+
+def test_rkf45_on_a_model_with_algebraic_states_is_an_error(cubic):
+    with pytest.raises(ModelError) as info:
+        integrate(cubic, [0.0], [1.0], [[1.0]], [[1.0], [2.0]], method="rkf45")
+    assert str(info.value) == (
+        "model CubicDecay has algebraic states (z): the explicit rkf45 cannot solve its "
+        "constraint(); integrate it with the linearly implicit method (integrator = rodas "
+        "or auto in the project, or --integrator rodas)")
+
+
+def test_inconsistent_values_newton_cannot_fix_name_the_model_time_and_trajectory():
+    root = model("RootDecay")
+    with pytest.raises(TrajectoryError) as info:
+        integrate(root, [0.0, 0.5, 0.5], [1.0, 1.0, 1.0], [[1.0, 4.0, -1.0]], [[1.0] * 3],
+                  method="rodas")
+    err = info.value
+    assert err.status is IntegrationStatus.ALGEBRAIC_START
+    assert (err.trajectory, err.time) == (2, 0.5)
+    text = str(err)
+    assert text.startswith(
+        "trajectory 2 at t = 0.5: the algebraic states s of model RootDecay cannot be made "
+        "consistent with the states: Newton's method on constraint() ")
+    assert "algebraic_guess()" in text and "states x = -1" in text
+    assert "(|g| = " in text and "at the last iterate, s = " in text
+    assert err.named("shooting interval 3 of 3 (t = 0.5 .. 1)").args[0].startswith(
+        "shooting interval 3 of 3 (t = 0.5 .. 1) at t = 0.5: the algebraic states s")
+
+
+def test_a_constraint_of_the_wrong_shape_is_a_model_error(cubic):
+    wrong = model("WrongRows")
+    with pytest.raises(ModelError) as info:
+        integrate(wrong, [0.0], [1.0], [[1.0]], [[1.0], [2.0]], method="rodas")
+    text = str(info.value)
+    assert "constraint() returned 2 rows, expected 1 (one per algebraic state: z)" in text
+    assert "dae.py" in text and "WrongRows.constraint" in text
+
+
+# -- integration (the linearly implicit method) ------------------------------------------
+
+def _cubic_run(cubic, sensitivities=False, **options):
+    t1 = np.array([1.0, 2.0, 0.5])
+    x0 = np.array([[1.0, -0.4, 2.0]])
+    p = np.array([[0.7, 1.3, 0.2], [2.0, 0.5, 1.5]])
+    sol = integrate(cubic, np.zeros(3), t1, x0, p, method="rodas", rtol=1e-9, atol=1e-9,
+                    sensitivities=sensitivities, **options)
+    return sol, t1, x0, p
+
+
+def test_a_nonlinear_constraint_follows_its_analytic_solution(cubic):
+    sol, t1, x0, p = _cubic_run(cubic)
+    exact = x0[0] * np.exp(-p[0] * t1)
+    np.testing.assert_allclose(sol.x_end[0], exact, rtol=1e-6)
+    np.testing.assert_allclose(sol.z_end[0], p[1] * exact, rtol=1e-6)
+    # dense output and the outputs, which use the algebraic state
+    t = np.linspace(0, 1, 9)
+    traj = np.zeros(9, dtype=np.int64)
+    y = sol.outputs(t, traj)
+    np.testing.assert_allclose(y[1], np.exp(-0.7 * t), rtol=1e-6)
+    np.testing.assert_allclose(y[0], 2.0 * np.exp(-0.7 * t), rtol=1e-6)
+    assert sol.steps_by_method["rodas"] > 0 and sol.steps_by_method["rkf45"] == 0
+
+
+def test_the_algebraic_states_stay_consistent_at_the_start_and_at_every_output_time(pendulum):
+    theta0 = np.array([0.3, 1.2, 2.5])
+    x0 = np.stack([pendulum_start(th, 0.4) for th in theta0], axis=1)
+    p = np.array([[0.2] * 3, [9.81] * 3])
+    # inconsistent starts for lam: made consistent first
+    y0 = np.vstack([x0, [[-50.0, 0.0, 80.0]]])
+    sol = integrate(pendulum, np.zeros(3), np.full(3, 3.0), y0, p, method="rodas",
+                    rtol=1e-8, atol=1e-8)
+    u = np.zeros((0, 3))
+    g0 = pendulum.eval_algebraic("constraint", np.zeros(3), x0, sol.z0, p, u)
+    assert np.abs(g0).max() < 1e-12
+    t = np.tile(np.linspace(0, 3, 61), 3)
+    traj = np.repeat(np.arange(3), 61)
+    x, z = sol.states(t, traj), sol.algebraic(t, traj)
+    g = pendulum.eval_algebraic("constraint", t, x, z, p[:, traj], np.zeros((0, t.size)))
+    scale = np.max(np.abs(x[2:]) ** 2 + 9.81 * np.abs(x[1]))
+    assert np.abs(g).max() < 1e-5 * scale
+
+
+def test_the_pendulum_follows_a_tight_reference_of_its_angle(pendulum):
+    from scipy.integrate import solve_ivp
+
+    c, grav, theta0 = 0.3, 9.81, 1.0
+    t = np.linspace(0, 4, 41)
+    ref = solve_ivp(lambda _, y: [y[1], -grav * np.sin(y[0]) - c * y[1]], (0, 4), [theta0, 0.0],
+                    t_eval=t, rtol=1e-12, atol=1e-12, method="DOP853")
+    theta = ref.y[0]
+    sol = integrate(pendulum, [0.0], [4.0], pendulum_start(theta0)[:, None],
+                    [[c], [grav]], method="rodas", rtol=1e-9, atol=1e-9)
+    y = sol.outputs(t, np.zeros(t.size, dtype=np.int64))
+    np.testing.assert_allclose(y[0], np.sin(theta), atol=2e-6)
+    # tension = L omega^2 + grav cos(theta) on the circle
+    tension = ref.y[1] ** 2 + grav * np.cos(theta)
+    np.testing.assert_allclose(y[1], tension, atol=2e-5 * grav)
+
+
+def _fd_end(run, base, h):
+    """Central differences of run(values) (rows, N) in each of the values."""
+    columns = []
+    for i in range(len(base)):
+        up, down = list(base), list(base)
+        up[i] += h * max(1.0, abs(base[i]))
+        down[i] -= h * max(1.0, abs(base[i]))
+        columns.append((run(up) - run(down)) / (up[i] - down[i]))
+    return np.stack(columns, axis=-1)
+
+
+def test_end_and_output_sensitivities_match_finite_differences(pendulum):
+    x0 = pendulum_start(0.9, 0.5)
+    p0 = np.array([0.25, 9.81])
+    t_out = np.array([0.4, 1.1, 1.9])
+    opts = dict(method="rodas", rtol=1e-11, atol=1e-11)
+    sol = integrate(pendulum, [0.0], [2.0], x0[:, None], p0[:, None], sensitivities=True,
+                    **opts)
+    traj = np.zeros(3, dtype=np.int64)
+    y, hx, hp, dydt = sol.outputs(t_out, traj, sensitivities=True, time_derivative=True)
+
+    def run_end(values):
+        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
+                        np.array(values[4:])[:, None], **opts)
+        return one.x_end[:, 0]
+
+    def run_outputs(values):
+        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
+                        np.array(values[4:])[:, None], **opts)
+        return one.outputs(t_out, traj)
+
+    base = list(x0) + list(p0)
+    fd = _fd_end(run_end, base, 1e-6)
+    np.testing.assert_allclose(sol.Gx_end[:, :, 0], fd[:, :4], atol=2e-5)
+    np.testing.assert_allclose(sol.Gp_end[:, :, 0], fd[:, 4:], atol=2e-5)
+    fd_y = _fd_end(run_outputs, base, 1e-6)                 # (ny, M, 6)
+    np.testing.assert_allclose(np.moveaxis(hx, 2, 1), fd_y[..., :4], atol=1e-4)
+    np.testing.assert_allclose(np.moveaxis(hp, 2, 1), fd_y[..., 4:], atol=1e-4)
+    # dy/dt of both outputs against a difference of the dense output
+    dt = 1e-5
+    fd_t = (sol.outputs(t_out + dt, traj) - sol.outputs(t_out - dt, traj)) / (2 * dt)
+    np.testing.assert_allclose(dydt, fd_t, atol=1e-4)
+
+
+def test_sensitivities_in_a_parameter_of_the_constraint(cubic):
+    sol, t1, x0, p = _cubic_run(cubic, sensitivities=True)
+    exact = x0[0] * np.exp(-p[0] * t1)
+    np.testing.assert_allclose(sol.Gx_end[0, 0], np.exp(-p[0] * t1), rtol=1e-5)
+    np.testing.assert_allclose(sol.Gp_end[0, 0], -t1 * exact, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(sol.Gp_end[0, 1], 0.0, atol=1e-6)
+    # the output z = a x depends on a directly and through nothing else
+    t = np.array([0.5])
+    y, hx, hp = sol.outputs(t, [0], sensitivities=True)
+    x_t = math.exp(-0.7 * 0.5)
+    np.testing.assert_allclose(hx[:, 0, 0], [2.0 * x_t, x_t], rtol=1e-5)
+    np.testing.assert_allclose(hp[:, :, 0], [[-0.5 * 2 * x_t, x_t], [-0.5 * x_t, 0.0]],
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_the_augmented_system_is_the_mass_matrix_form(cubic):
+    system = AlgebraicSystem(cubic)
+    assert system.states == ("x", "z") and system.name == "CubicDecay"
+    assert system.mass_diagonal.tolist() == [1.0, 0.0]
+    y = np.array([[1.0], [2.0]])
+    F = system.eval_rhs(np.zeros(1), y, np.array([[0.5], [2.0]]), np.zeros((0, 1)))
+    np.testing.assert_allclose(F[:, 0], [-0.5, 0.0], atol=1e-15)
