@@ -255,3 +255,87 @@ def test_the_augmented_system_is_the_mass_matrix_form(cubic):
     y = np.array([[1.0], [2.0]])
     F = system.eval_rhs(np.zeros(1), y, np.array([[0.5], [2.0]]), np.zeros((0, 1)))
     np.testing.assert_allclose(F[:, 0], [-0.5, 0.0], atol=1e-15)
+
+
+def test_a_bad_declaration_is_a_model_error(cubic):
+    from qfit.integrate.dae import check_declaration
+
+    class Clash(type(cubic)):
+        algebraic = ("x",)
+
+    class NoConstraint(type(cubic)):
+        constraint = __import__("qfit").Model.constraint
+
+    with pytest.raises(ModelError, match=r"model Clash: algebraic = \('x',\): x is also a state"):
+        check_declaration(Clash())
+    with pytest.raises(ModelError, match=r"model NoConstraint declares algebraic states \(z\) "
+                                         r"but does not implement constraint\(t, x, z, p, u\)"):
+        check_declaration(NoConstraint())
+
+
+# -- a fit ---------------------------------------------------------------------------------
+
+PENDULUM = """\
+model = models/dae.py:Pendulum
+integrator = {integrator}
+timing: 1
+  0 4 8
+objective: 1
+  0 LSQ - 0 1 1 0
+states: 4
+  0 q1 m -2 0.8414709848078965 2 inf 1 y
+  1 q2 m -2 -0.5403023058681398 2 inf 1 y
+  2 v1 m/s -10 0 10 inf 1 y
+  3 v2 m/s -10 0 10 inf 1 y
+params: 2
+  0 c 1/s 0 {c} 5 inf 0.1 n
+  1 grav m/s^2 1 {grav} 30 inf 1 n
+outputs: 2
+  0 x_pos m data/x_pos.txt n 0.02 0.002 0 y
+  1 tension m/s^2 data/tension.txt n 0.02 0.05 0 y
+"""
+
+
+@pytest.mark.slow
+def test_a_fit_of_a_dae_model_recovers_its_parameters(tmp_path):
+    import shutil
+
+    from fitkit import make_data
+
+    from qfit import api
+
+    shutil.copytree(HERE / "models", tmp_path / "models")
+    make_data(tmp_path, PENDULUM.format(integrator="rodas", c=0.3, grav=9.81), noise=0.002,
+              seed=7)
+    start = tmp_path / "fit.qfp"
+    start.write_text(PENDULUM.format(integrator="rodas", c=0.1, grav=8.0))
+    result = api.fit(api.load_problem(start), api.FitOptions(plot_samples=10))
+    assert result.converged, result.message
+    for label, truth in (("c", 0.3), ("grav", 9.81)):
+        u = result.unknown(label)
+        assert abs(u.value - truth) < 4 * u.std, (label, u.value, u.std)
+        assert u.std < 0.05 * truth
+    assert result.integrator["method"] == "rodas" and result.integrator["steps"]["rodas"] > 0
+    # rkf45 cannot fit it: the clear error, not a traceback
+    with pytest.raises(ModelError, match="the explicit rkf45 cannot solve its constraint"):
+        api.fit(api.load_problem(start), api.FitOptions(integrator="rkf45"))
+
+
+def test_the_fit_names_the_shooting_interval_whose_start_newton_cannot_fix(tmp_path):
+    from qfit.fit.simulation import integrate_intervals
+
+    root = model("RootDecay")
+    nodes = np.array([0.0, 1.0, 2.0, 3.0])
+
+    class Stub:
+        """The fields of a Problem that integrate_intervals reads."""
+
+    problem = Stub()
+    problem.model, problem.nodes, problem.control = root, nodes, None
+    problem.free_params, problem.integrator = np.array([0]), "rodas"
+    s = np.array([[1.0], [0.5], [-0.2], [0.1]])
+    with pytest.raises(TrajectoryError) as info:
+        integrate_intervals(problem, s, np.array([1.0]), rtol=1e-8, atol=1e-8)
+    assert str(info.value).startswith("shooting interval 3 of 3 (t = 2 .. 3) at t = 2: the "
+                                      "algebraic states s of model RootDecay cannot be made "
+                                      "consistent")

@@ -79,6 +79,10 @@ def try_model(problem) -> None:
     sign = None
     if model.n_switches:   # the modes the integrator starts in
         sign = np.where(model.eval_switch(t, x, p, u) < 0.0, -1.0, 1.0)
+    if getattr(model, "n_algebraic", 0):
+        from qfit.integrate.dae import check_start
+
+        check_start(model, t, x, p, u, sign)
     with np.errstate(all="ignore"):   # what is not finite is reported below, by name
         values = (("rhs", model.states, model.eval_rhs(t, x, p, u, sign)),
                   ("output", model.outputs, model.eval_output(t, x, p, u, sign)))

@@ -235,6 +235,34 @@ def consistent_start(model, t, x, p, u, sign=None, z_start=None) -> np.ndarray:
     return solved.z
 
 
+def check_declaration(model) -> None:
+    """A ModelError unless the algebraic names are new and distinct and the
+    model implements constraint()."""
+    names = list(model.algebraic)
+    clash = [n for n in names if n in model.states]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if clash or twice or not all(isinstance(n, str) and n for n in names):
+        what = (f"{', '.join(clash)} {'is' if len(clash) == 1 else 'are'} also a state"
+                if clash else f"{', '.join(twice)} given more than once" if twice
+                else "names must be non-empty strings")
+        raise ModelError(f"model {model.name}: algebraic = {tuple(names)!r}: {what}")
+    if type(model).constraint is Model.constraint:
+        raise ModelError(f"model {model.name} declares algebraic states ({', '.join(names)}) "
+                         f"but does not implement constraint(t, x, z, p, u)")
+
+
+def check_start(model, t, x, p, u, sign=None) -> None:
+    """Raise the error of :func:`consistent_start` at a model's initial values,
+    naming them "the start (the initial values)"."""
+    from qfit.integrate.status import TrajectoryError
+
+    check_declaration(model)
+    try:
+        consistent_start(model, t, x, p, u, sign)
+    except TrajectoryError as exc:
+        raise exc.named("the start (the initial values)") from None
+
+
 def _fail_start(model, solved, k, t, x, p, u):
     from qfit.integrate.failure import point_context
 
@@ -352,6 +380,7 @@ def integrate_algebraic(model, t0, t1, x0, p, *, method, control=None, sign0=Non
     method (module doc).  Returns an :class:`AlgebraicSolution`."""
     from qfit.integrate.solve import integrate
 
+    check_declaration(model)
     if method == "rkf45":
         raise ModelError(
             f"model {model.name} has algebraic states ({', '.join(model.algebraic)}): the "

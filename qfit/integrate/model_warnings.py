@@ -42,7 +42,12 @@ def _evaluations() -> dict:
     from qfit.models.base import Model
 
     return {Model.eval_rhs.__code__: "rhs", Model.eval_output.__code__: "output",
-            Model.eval_switch.__code__: "switch", Model.eval_jump.__code__: "jump"}
+            Model.eval_switch.__code__: "switch", Model.eval_jump.__code__: "jump",
+            Model.eval_algebraic.__code__: _BY_NAME, Model.eval_algebraic_jump.__code__: "jump"}
+
+
+#: the function of an evaluation that names it in its argument ``what``
+_BY_NAME = "by name"
 
 
 class Registry:
@@ -102,6 +107,8 @@ def _model_call(frame, evaluations):
         function = evaluations.get(frame.f_code)
         if function is not None:
             local = frame.f_locals
+            if function == _BY_NAME:
+                function = local.get("what", "a function")
             return local.get("self"), function, local.get("t")
         frame = frame.f_back
     return None
