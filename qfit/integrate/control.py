@@ -12,7 +12,8 @@ New step (Algorithm 4.2, "adjust step size"):
     h_new = h * clip(safety * err**(-1/5), factor_min, factor_max).
 
 The exponent is 1/5 because est is the local error of the embedded 4th-order
-solution, O(h^5).  After a rejection the step is not allowed to grow.
+solution, O(h^5); for the implicit method (:mod:`qfit.integrate.rodas`,
+embedded order 2, est = O(h^3)) it is 1/3 (:meth:`StepSizeController.for_order`).  After a rejection the step is not allowed to grow.
 Only the nominal trajectory of a group is controlled; its sensitivity
 directions follow its steps (internal numerical differentiation, seed 4.4.2).
 
@@ -36,7 +37,7 @@ blows up or goes round a limit cycle far faster than its interval, and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -80,6 +81,11 @@ class StepSizeController:
     factor_min: float = 0.2
     factor_max: float = 5.0
     exponent: float = 1.0 / 5.0
+
+    def for_order(self, order_low: int) -> "StepSizeController":
+        """This controller for an error estimate of order ``order_low``
+        (local error O(h^(order_low + 1))): exponent 1/(order_low + 1)."""
+        return replace(self, exponent=1.0 / (order_low + 1))
 
     def factor(self, err: np.ndarray, accepted: np.ndarray, all_accepted=None) -> np.ndarray:
         """Factor for the next step size from the error norms err (N,);

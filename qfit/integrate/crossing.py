@@ -12,7 +12,9 @@ simultaneous and fire in index order; a switch within ``sim_tol`` of t1 fires
 at t1.  The step is recomputed with the shortened length t_s - t_k ("compute
 and perform step for new step length"), stored for dense output, then the
 switches fire (jump, mode flip, sensitivity update, seed 4.47-4.48) and k1 is
-evaluated at the post-switch state for the next step.
+evaluated at the post-switch state for the next step.  The recomputed step
+is made by the stepper that made the crossing one (RKF4(5) or ROS34PW2,
+:mod:`qfit.integrate.rodas`, with its J at the step start).
 
 More than MAX_BURST consecutive switches of one trajectory, each within
 BURST_WINDOW (times the interval length) of the previous one, is chattering
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from qfit.integrate import rodas
 from qfit.integrate.rkf45 import rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import brent_roots, fire_switches
@@ -182,11 +185,10 @@ def _shorten(rhs, start, end, ts, hs):
     if redo.size:
         r = redo
         cols, sign = start.cols[r], start.sign[:, r]
-        Dr0 = start.D[:, :, r] if nd else None
-        KDr0 = start.KD1[:, :, r] if nd else None
-        xr, Dr, _, x35r, D35r = rk_step(rhs, cols, end.t_start[r], hs[r], start.x[:, r],
-                                        start.k1[:, r], Dr0, KDr0, sign)
+        xr, Dr, x35r, D35r, implicit = _redo_steps(rhs, start, r, end.t_start[r], hs[r])
         k1r, KDr = rhs(cols, ts[r], xr, Dr, sign)
+        if implicit is not None:
+            _implicit_mid(start, r, implicit, hs[r], xr, k1r, Dr, KDr, x35r, D35r)
         xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
         if nd:
             Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
@@ -200,6 +202,47 @@ def _shorten(rhs, start, end, ts, hs):
     if nd:
         end.D, end.KD1, end.D35 = Dm, KDm, D35m
     end.t, end.length = ts, np.maximum(hs, 0.0)
+
+
+def _redo_steps(rhs, start, r, t, h):
+    """(x, D, x35, D35, implicit) of the steps of length h from the columns
+    ``r`` of ``start``, each by the stepper that made it: RKF4(5), or
+    ROS34PW2 for the ``implicit`` ones (indices into r, None if none; their
+    x35 and D35 are filled by :func:`_implicit_mid` once f at the end is
+    known).  ROS34PW2 reuses J at the step start."""
+    nd = start.nd
+    imp = start.implicit[r]
+    if not imp.any():
+        xr, Dr, _, x35r, D35r = rk_step(rhs, start.cols[r], t, h, start.x[:, r],
+                                        start.k1[:, r], start.D[:, :, r] if nd else None,
+                                        start.KD1[:, :, r] if nd else None, start.sign[:, r])
+        return xr, Dr, x35r, D35r, None
+    nx, n = start.x.shape[0], r.size
+    xr, x35r = np.empty((nx, n)), np.empty((nx, n))
+    Dr = D35r = None
+    if nd:
+        Dr, D35r = np.empty((nx, nd, n)), np.empty((nx, nd, n))
+    ex, im = np.flatnonzero(~imp), np.flatnonzero(imp)
+    if ex.size:
+        xe, De, x35e, D35e, _ = _redo_steps(rhs, start, r[ex], t[ex], h[ex])
+        xr[:, ex], x35r[:, ex] = xe, x35e
+        if nd:
+            Dr[:, :, ex], D35r[:, :, ex] = De, D35e
+    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], t[im], h[im], rodas.mass_of(rhs.model))
+    xr[:, im] = xi
+    if nd:
+        Dr[:, :, im] = Di
+    return xr, Dr, x35r, D35r, im
+
+
+def _implicit_mid(start, r, im, h, x, k1, D, KD, x35, D35):
+    """eta_3/5 (and its directions) of the implicit recomputed steps ``im``."""
+    ri, hi = r[im], h[im]
+    x35[:, im] = rodas.hermite_mid(start.x[:, ri], hi * start.k1[:, ri], x[:, im],
+                                   hi * k1[:, im])
+    if D is not None:
+        D35[:, :, im] = rodas.hermite_mid(start.D[:, :, ri], hi * start.KD1[:, :, ri],
+                                          D[:, :, im], hi * KD[:, :, im])
 
 
 def _fire(ctx, events, start, end, fire, slope):

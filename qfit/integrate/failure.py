@@ -40,7 +40,10 @@ non-stiff steps in a row) confirm it.  A confirmed trajectory stops if at its
 current step size the rest of its interval would take more steps than its
 limit allows (``max_steps``).  One whose rest fits in the limit goes on (a
 mildly stiff problem is solved, only slowly), and so does the burst that
-runs out; no test follows for :data:`BACKOFF` iterations.
+runs out; no test follows for :data:`BACKOFF` iterations.  With
+``integrate(method="auto")`` a confirmed trajectory is not stopped but
+continues with the implicit method (:mod:`qfit.integrate.rodas`), and the
+test runs every :data:`AUTO_TEST_EVERY` iterations.
 """
 
 from __future__ import annotations
@@ -66,6 +69,8 @@ CALM = 6
 #: the longest burst of tests, and the pause after a burst that ends without a stop
 MAX_BURST = 60
 BACKOFF = 1000
+#: with integrate(method="auto"): a test every AUTO_TEST_EVERY iterations
+AUTO_TEST_EVERY = 4
 
 
 def default_h_min(t0, t1, span):
@@ -267,12 +272,21 @@ class StiffnessWatch:
     that runs out, is followed by BACKOFF iterations without a test (so a
     mildly stiff problem, which is solved, pays for few tests)."""
 
-    def __init__(self, n_trajectories: int, max_steps):
+    def __init__(self, n_trajectories: int, max_steps, to_implicit=False):
+        """``to_implicit``: a confirmed trajectory is handed to the implicit
+        method (``integrate(method="auto")``, :attr:`confirmed`) instead of
+        being judged; the test then runs on every AUTO_TEST_EVERY-th
+        iteration and pauses as briefly after a burst."""
+        self.to_implicit = to_implicit
+        self.test_every = AUTO_TEST_EVERY if to_implicit else TEST_EVERY
+        self.backoff = AUTO_TEST_EVERY if to_implicit else BACKOFF
+        #: working-set columns confirmed stiff by the last test (to_implicit), or None
+        self.confirmed = None
         self.stiff = np.zeros(n_trajectories, dtype=np.int64)
         self.calm = np.zeros(n_trajectories, dtype=np.int64)
         self.max_steps = max_steps          # (N,) limits
         self.burst = 0                      # tests in the current burst (0: none)
-        self.next_test = TEST_EVERY         # the iteration of the next burst
+        self.next_test = self.test_every    # the iteration of the next burst
         self.iteration = 0
         self.probe = StiffnessProbe()
 
@@ -289,6 +303,7 @@ class StiffnessWatch:
         accepted steps; stop a confirmed stiff trajectory whose rest does not
         fit in its limit."""
         probe = self.probe
+        self.confirmed = None
         if probe.g5 is None:
             return
         df, dx = step.k1 - probe.k5, step.x - probe.g5
@@ -307,17 +322,22 @@ class StiffnessWatch:
         counts = np.where(calm >= CALM, 0, counts)
         self.stiff[cols], self.calm[cols] = counts, calm
         confirmed = counts >= CONFIRM
-        if confirmed.any():
+        if self.to_implicit and confirmed.any():
+            self.confirmed = np.flatnonzero(confirmed)
+            counts = np.where(confirmed, 0, counts)
+            self.stiff[cols] = counts
+        elif confirmed.any():
             with np.errstate(all="ignore"):
                 rho = np.sqrt(df2 / dx2)
             self._judge(ws, step, rhs, np.flatnonzero(confirmed), rho)
-            self._end_burst(BACKOFF)       # affordable: solved, only slowly
-        elif not counts.any():
-            self._end_burst(TEST_EVERY)
+            self._end_burst(self.backoff)       # affordable: solved, only slowly
+            return
+        if not counts.any():
+            self._end_burst(self.test_every)
         else:
             self.burst += 1
             if self.burst > MAX_BURST:
-                self._end_burst(BACKOFF)
+                self._end_burst(self.backoff)
 
     def _end_burst(self, pause: int):
         self.stiff[:] = 0

@@ -45,6 +45,7 @@ from __future__ import annotations
 import numpy as np
 
 from qfit.errors import ModelError
+from qfit.integrate import rodas
 from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step,
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
@@ -83,20 +84,18 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     on failure.
     """
     method = _checked_method(method)
-    if method != "rkf45":
-        raise NotImplementedError(f"integrate(method={method!r}) is not implemented yet")
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
     limits = _step_limits(batch, control, rtol, atol, max_steps)
     # overflow and NaN in a trial step are the error control's business (the step
     # is rejected, or the trajectory fails as NOT_FINITE)
     with watch_model_warnings():
-        ws, end = _start(batch, sign0, rtol, atol, h_min)
+        ws, end = _start(batch, sign0, rtol, atol, h_min, method)
         store = None
         if dense:
             unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
             store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
                           np.int8 if unit else float)
-        loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits)
+        loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits, method)
         loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
 
@@ -159,9 +158,10 @@ def _batch(model, t0, t1, x0, p, control, sensitivities, sens_params) -> Batch:
                  sens_params=sens_params, nd=nd)
 
 
-def _start(batch, sign0, rtol, atol, h_min):
+def _start(batch, sign0, rtol, atol, h_min, method):
     """(working set of the trajectories with t1 > t0, end values of all):
-    modes and sides at t0, k1 there and the initial step sizes."""
+    modes and sides at t0, k1 there, the initial step sizes and the stepper
+    of each column (implicit from the start with ``rodas``)."""
     model, rhs, t0, t1, x0 = batch.model, batch.rhs, batch.t0, batch.t1, batch.x0
     N, nx, nsw, nd = t0.shape[0], model.n_states, model.n_switches, batch.nd
     D = None
@@ -183,15 +183,29 @@ def _start(batch, sign0, rtol, atol, h_min):
     X = x0.copy()
     all_cols = np.arange(N)
     K1, KD1 = rhs(all_cols, t0, X, D, sign)
+    implicit = method == "rodas"
     h = initial_step(K1, X, lambda hh: rhs(all_cols, t0 + hh, X + hh * K1, None, sign)[0],
-                     span, rtol, atol)
+                     span, rtol, atol, order=rodas.ORDER if implicit else 5)
+    implicit_columns = _implicit_columns(N, nx, method)
     columns = dict(t=t0, h=h, x=X, k1=K1, D=D, KD1=KD1, sign=sign, side=side,
                    last_switch=np.full(N, -np.inf), burst=np.zeros(N, dtype=np.int64),
                    t1=t1, h_min=h_min_arr, scale=batch.scale,
                    sim_tol=SIMULTANEOUS * np.maximum(1.0, np.maximum(np.abs(t1), span)),
                    attempts=np.zeros(N, dtype=np.int64), accepted=np.zeros(N, dtype=np.int64),
-                   parked=np.zeros(N, dtype=np.int64))
+                   parked=np.zeros(N, dtype=np.int64), **implicit_columns)
     return WorkingSet(np.flatnonzero(span > 0), columns, rhs), EndValues(X, sign, D)
+
+
+def _implicit_columns(N, nx, method):
+    """The working-set columns of the implicit stepper: which columns it
+    steps, the accepted-step count at which they turned implicit, J and f_t
+    and whether J is at the current point (absent for ``rkf45``)."""
+    implicit = method == "rodas"
+    none = method == "rkf45"
+    return dict(implicit=np.full(N, implicit), implicit_from=np.zeros(N, dtype=np.int64),
+                jac=None if none else np.zeros((nx, nx, N)),
+                ft=None if none else np.zeros((nx, N)),
+                jac_fresh=np.zeros(N, dtype=bool))
 
 
 class _Loop:
@@ -199,7 +213,7 @@ class _Loop:
     -> locate and fire (module doc).  Trajectories that reach t1 leave the
     working set for the end values."""
 
-    def __init__(self, batch, ws, end, store, rtol, atol, controller, limits):
+    def __init__(self, batch, ws, end, store, rtol, atol, controller, limits, method):
         self.model, self.rhs = batch.model, batch.rhs
         self.nsw = batch.model.n_switches
         self.ws, self.end, self.store = ws, end, store
@@ -208,7 +222,10 @@ class _Loop:
         # no column has more attempts than iterations: below this, none is over
         self.fewest_limit = int(limits.min()) if limits.size else 0
         self.collapse = CollapseWatch(limits.size)
-        self.stiffness = StiffnessWatch(limits.size, limits)
+        self.method = method
+        self.mass = rodas.mass_of(batch.model) if method != "rkf45" else None
+        self.implicit_controller = controller.for_order(rodas.ORDER_LOW)
+        self.stiffness = StiffnessWatch(limits.size, limits, to_implicit=method == "auto")
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
@@ -227,12 +244,16 @@ class _Loop:
                 continue
             self.complete(step)
             self.stiffness.test(ws, step, self.rhs)
+            if self.stiffness.confirmed is not None:
+                self.turn_implicit(self.stiffness.confirmed)
             crossing = self.detect(step)
             if crossing is None:
                 leave = self.advance(step)
             else:
                 leave = self.locate_and_fire(step, crossing)
             ws.adopt(step)
+            if self.method != "rkf45":
+                ws.jac_fresh &= ~step.accepted     # J was at the old point
             if leave.any():
                 ws.retire(leave, self.end)
 
@@ -251,10 +272,62 @@ class _Loop:
         ha = np.where(land, remaining, ws.h)
         finish = (land & (target == ws.t1)) if bp.size else land
         step = Step(ta, ha, target, land, finish)
-        step.x, step.D, step.est, step.x35, step.D35 = rk_step(
-            self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
-            self.stiffness.probe_for(self.iteration))
+        probe = self.stiffness.probe_for(self.iteration)
+        if self.method == "rkf45":
+            step.x, step.D, step.est, step.x35, step.D35 = rk_step(
+                self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
+                probe)
+        elif ws.implicit.all():
+            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ta, ha,
+                                                                self.mass, ws.perturbation)
+            step.x35 = np.empty_like(step.x)
+            step.D35 = None if step.D is None else np.empty_like(step.D)
+        elif not ws.implicit.any():
+            step.x, step.D, step.est, step.x35, step.D35 = rk_step(
+                self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
+                probe)
+        else:
+            self.mixed_step(step, probe)
         return step
+
+    def mixed_step(self, step, probe):
+        """RKF4(5) on the explicit columns, ROS34PW2 on the implicit ones."""
+        ws, rhs = self.ws, self.rhs
+        imp = np.flatnonzero(ws.implicit)
+        exp = np.flatnonzero(~ws.implicit)
+        ta, ha = step.t_start, step.length
+        pert = ws.perturbation
+        nx, n, nd = ws.x.shape[0], ws.n, ws.nd
+        step.x, step.est, step.x35 = np.empty((nx, n)), np.empty((nx, n)), np.empty((nx, n))
+        step.D = step.D35 = None
+        if nd:
+            step.D, step.D35 = np.empty((nx, nd, n)), np.empty((nx, nd, n))
+        sub = ws.take(exp)
+        xe, De, ee, x35e, D35e = rk_step(rhs, sub.cols, ta[exp], ha[exp], sub.x, sub.k1, sub.D,
+                                         sub.KD1, sub.sign,
+                                         None if pert is None else rhs.keep_columns(pert, exp),
+                                         probe)
+        if probe is not None and probe.g5 is not None:
+            # the implicit columns are never stiff for the test (NaN compares False)
+            g5, k5 = np.full((nx, n), np.nan), np.zeros((nx, n))
+            g5[:, exp], k5[:, exp] = probe.g5, probe.k5
+            probe.g5, probe.k5 = g5, k5
+        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ta[imp], ha[imp], self.mass, pert)
+        for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
+                           ("D", De, Di), ("D35", D35e, None)):
+            a = getattr(step, name)
+            if a is None:
+                continue
+            a[..., exp] = e
+            if i is not None:
+                a[..., imp] = i
+
+    def turn_implicit(self, idx):
+        """The columns ``idx`` continue with the implicit method."""
+        ws = self.ws
+        ws.implicit[idx] = True
+        ws.implicit_from[idx] = ws.accepted[idx]
+        ws.jac_fresh[idx] = False
 
     def control(self, step) -> bool:
         """Accept or reject, next step sizes; False if every step was
@@ -268,7 +341,7 @@ class _Loop:
             if not np.logical_and.reduce(finite):
                 self.stop_where_no_step_leaves(np.flatnonzero(~finite))
             err = np.where(finite, err, np.inf)
-        fac = self.controller.factor(err, acc, all_accepted)
+        fac = self.step_factor(err, acc, all_accepted)
         ws.count_attempts()
         if self.iteration > self.fewest_limit:
             self.stop_over_limit()
@@ -291,6 +364,18 @@ class _Loop:
             step.rejected = np.flatnonzero(~acc)
         self.collapse.update(ws, step, self.rhs, self.iteration)
         return True
+
+    def step_factor(self, err, acc, all_accepted):
+        """The controller's factors, with the exponent of each column's method."""
+        if self.method == "rkf45":
+            return self.controller.factor(err, acc, all_accepted)
+        imp = self.ws.implicit
+        if imp.all():
+            return self.implicit_controller.factor(err, acc, all_accepted)
+        fac = self.controller.factor(err, acc, all_accepted)
+        if imp.any():
+            fac = np.where(imp, self.implicit_controller.factor(err, acc, all_accepted), fac)
+        return fac
 
     def stop_where_no_step_leaves(self, idx):
         """Stop a column among ``idx`` (steps that were not finite) whose
@@ -334,6 +419,33 @@ class _Loop:
         step.k1 = k1
         if rej is not None:
             step.hold_slopes(ws, rej)
+        if self.method != "rkf45" and ws.implicit.any():
+            self.implicit_mid(step)
+
+    def implicit_mid(self, step):
+        """eta_3/5 of the implicit steps: the cubic Hermite value (rodas doc)."""
+        ws = self.ws
+        imp = None if ws.implicit.all() else np.flatnonzero(ws.implicit)
+        h = step.length if imp is None else step.length[imp]
+
+        def mid(a0, s0, a1, s1):
+            if imp is None:
+                return rodas.hermite_mid(a0, h * s0, a1, h * s1)
+            return rodas.hermite_mid(a0[..., imp], h * s0[..., imp], a1[..., imp],
+                                     h * s1[..., imp])
+        x35 = mid(ws.x, ws.k1, step.x, step.k1)
+        if imp is None:
+            step.x35 = x35
+        else:
+            step.x35[:, imp] = x35
+        if ws.nd:
+            D35 = mid(ws.D, ws.KD1, step.D, step.KD1)
+            if imp is None:
+                step.D35 = D35
+            else:
+                step.D35[:, :, imp] = D35
+        if step.rejected is not None:
+            step.x35[:, step.rejected] = ws.x[:, step.rejected]
 
     def detect(self, step):
         """Mask of the accepted steps in which a switch crossed (None: no

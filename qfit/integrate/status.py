@@ -37,6 +37,9 @@ class IntegrationStatus(enum.Enum):
              "steps, more than max_steps = {max_steps} steps allow. "
              f"{NO_STIFF_SOLVER}: a mode this fast can often be replaced by its quasi-steady "
              "state in the model, or check the parameter values")
+    SINGULAR_MATRIX = ("the iteration matrix M/(h gamma) - J of the implicit method is "
+                       "singular at step size {h:.3g}: {why}")
+    BAD_JACOBIAN = "{what}"
     NOT_FINITE = "{what}; check the model and the parameter values there"
     VANISHING_DERIVATIVE = ("switch '{switch}' is touched tangentially (its time "
                             "derivative vanishes, seed eq. 4.33); cannot decide the crossing")

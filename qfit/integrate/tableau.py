@@ -31,6 +31,25 @@ conditions Phi(tree) = theta^|tree| / gamma(tree) over all rooted trees
 stated order.  The stepper's float coefficients are ``RKF45.as_float()``,
 made from that same object (float(Fraction) is the correctly rounded
 double).
+
+The linearly implicit method is the Rosenbrock-W method ROS34PW2 of Rang &
+Angermann (BIT 45, 2005, Tab. 4.4): s = 4 stages
+
+    (I - h gamma T) k_i = h f(t + alpha_i h, y + sum_j A_ij k_j)
+                          + h T sum_{j<i} Gamma_ij k_j + gamma_i h^2 f_t,
+
+y1 = y + sum_i b_i k_i (order 3), the embedded b_hat (order 2), for an
+*arbitrary* matrix T (a W-method).  Its coefficients are irrational (gamma
+= 0.43586652150845900 is a root of 6 g^3 - 18 g^2 + 9 g - 1), so
+:data:`ROS34PW2` holds the 17-digit decimals of the paper as exact
+fractions and :meth:`RosenbrockTableau.check` verifies the order
+conditions to ROUNDING: those of a W-method (Hairer & Wanner, Solving ODEs
+II, Sec. IV.7: trees whose vertices are f ("meagre") or T ("fat", exactly
+one son), Phi = 1/gamma(tree) for trees without fat vertices and 0 for the
+others), the index-1 DAE condition of order 3 (ibid. Sec. VI.4,
+sum b_i w_ij alpha_j^2 = 1, w = (A + Gamma)^-1), and stiff accuracy
+(b_i = A_si + Gamma_si, b_s = gamma: y1 is the last stage, R(inf) = 0).
+The stepper uses the transformed form of :meth:`RosenbrockTableau.transformed`.
 """
 
 from __future__ import annotations
@@ -227,4 +246,223 @@ def interpolant_weight_derivatives(tau: np.ndarray) -> np.ndarray:
     return np.stack([np.polyval(np.polyder(c), tau) for c in polys])
 
 
+# -- Rosenbrock-W methods -----------------------------------------------------------
+
+#: order conditions of an irrational tableau given to 17 digits hold to this
+ROUNDING = 1e-14
+
+
+def _decimals(rows):
+    """Strings (a row or rows of them) as exact fractions of the decimals."""
+    if isinstance(rows, str):
+        return Fraction(rows)
+    return tuple(_decimals(r) for r in rows)
+
+
+@dataclass(frozen=True)
+class RosenbrockTableau:
+    """A Rosenbrock(-W) method: strictly lower triangular ``A`` (the stage
+    points), lower triangular ``Gamma`` with the constant diagonal gamma,
+    weights ``b`` (order ``order``) and ``b_hat`` (order ``order_low``);
+    ``w_method``: its order holds for any matrix T in place of f_y."""
+
+    name: str
+    A: tuple
+    Gamma: tuple
+    b: tuple
+    b_hat: tuple
+    order: int
+    order_low: int
+    w_method: bool
+
+    @property
+    def stages(self) -> int:
+        return len(self.b)
+
+    @property
+    def gamma(self) -> Fraction:
+        return self.Gamma[0][0]
+
+    def transformed(self):
+        """Floats of the form with u_i = sum_j Gamma_ij k_j (Hairer & Wanner
+        IV.7, (7.25)): (gamma, a, c, m, m_hat, alpha, gamma_i) with
+        a = A Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1,
+        m_hat = b_hat Gamma^-1, alpha_i and gamma_i the row sums of A and
+        Gamma.  The stages are then
+
+            (M/(h gamma) - T) u_i = f(t + alpha_i h, y + sum_j a_ij u_j)
+                                    + sum_{j<i} c_ij/h M u_j + gamma_i h f_t
+
+        and y1 = y + sum m_i u_i, the error estimate sum (m_i - m_hat_i) u_i."""
+        s = self.stages
+        inv = _lower_inverse(self.Gamma)
+        a = [[sum(self.A[i][k] * inv[k][j] for k in range(s)) for j in range(s)]
+             for i in range(s)]
+        c = [[(1 / self.gamma if i == j else 0) - inv[i][j] for j in range(s)] for i in range(s)]
+        m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        m_hat = [sum(self.b_hat[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        floats = np.vectorize(float, otypes=[float])
+        return (float(self.gamma), floats(np.array(a, dtype=object)),
+                floats(np.array(c, dtype=object)), floats(np.array(m, dtype=object)),
+                floats(np.array(m_hat, dtype=object)),
+                np.array([float(sum(row)) for row in self.A]),
+                np.array([float(sum(row)) for row in self.Gamma]))
+
+    def check(self) -> None:
+        """Raise ValueError unless the shapes are right, and b and b_hat
+        satisfy the (W-)order conditions of their orders, b not those of
+        the next order, to ROUNDING; for a method called stiffly accurate
+        (b = last row of A + Gamma) also the index-1 condition of order 3."""
+        s = self.stages
+        for label, M, strict in (("A", self.A, True), ("Gamma", self.Gamma, False)):
+            if len(M) != s or any(len(row) != s for row in M):
+                raise ValueError(f"{self.name}: {label} must be {s}x{s}")
+            for i, row in enumerate(M):
+                if any(row[j] != 0 for j in range(i if strict else i + 1, s)):
+                    raise ValueError(f"{self.name}: {label} is not lower triangular")
+        if any(self.Gamma[i][i] != self.gamma for i in range(s)):
+            raise ValueError(f"{self.name}: the diagonal of Gamma is not constant")
+        for label, weights, order in (("b", self.b, self.order),
+                                      ("b_hat", self.b_hat, self.order_low)):
+            residuals = w_order_residuals(self.A, self.Gamma, weights, order + 1, self.w_method)
+            failed = [t for t, r in residuals if abs(r) > ROUNDING and w_tree_size(t) <= order]
+            if failed:
+                raise ValueError(f"{self.name}: {label} fails the order {order} conditions "
+                                 f"for trees {failed}")
+            if all(abs(r) <= ROUNDING for _, r in residuals):
+                raise ValueError(f"{self.name}: {label} is of order {order + 1}, "
+                                 f"not {order} as stated")
+        beta_last = [self.A[-1][j] + self.Gamma[-1][j] for j in range(s)]
+        if all(abs(x - y) <= ROUNDING for x, y in zip(self.b, beta_last)):
+            r = dae_residual(self.A, self.Gamma, self.b)
+            if self.order >= 3 and abs(r) > ROUNDING:
+                raise ValueError(f"{self.name}: fails the index-1 order 3 condition by {r}")
+
+
+def _lower_inverse(L):
+    """The inverse of a lower triangular matrix of fractions."""
+    s = len(L)
+    inv = [[Fraction(0)] * s for _ in range(s)]
+    for i in range(s):
+        inv[i][i] = 1 / L[i][i]
+        for j in range(i):
+            inv[i][j] = -sum(L[i][k] * inv[k][j] for k in range(j, i)) / L[i][i]
+    return inv
+
+
+# A W-tree is ("f", children) (a meagre vertex, children a sorted tuple) or
+# ("T", child) (a fat vertex: the matrix T applied to its one son).
+_LEAF = ("f", ())
+
+
+@lru_cache(maxsize=None)
+def w_trees(order: int, fat: bool = True) -> tuple:
+    """All W-trees with ``order`` vertices (only meagre ones if not ``fat``)."""
+    if order == 1:
+        return (_LEAF,)
+    result = set()
+    for children in _w_forests(order - 1, fat):
+        result.add(("f", children))
+    if fat:
+        for child in w_trees(order - 1, fat):
+            result.add(("T", child))
+    return tuple(sorted(result, key=repr))
+
+
+def _w_forests(nodes: int, fat: bool):
+    """Sorted tuples of W-trees with ``nodes`` vertices in total."""
+    out = set()
+    if nodes == 0:
+        return {()}
+    for size in range(1, nodes + 1):
+        for tree in w_trees(size, fat):
+            for rest in _w_forests(nodes - size, fat):
+                out.add(tuple(sorted((tree,) + rest, key=repr)))
+    return out
+
+
+def w_tree_size(tree) -> int:
+    kind, rest = tree
+    return 1 + (w_tree_size(rest) if kind == "T" else sum(w_tree_size(c) for c in rest))
+
+
+def _w_density(tree):
+    """gamma(tree) of a tree of meagre vertices, None if it has a fat one."""
+    kind, rest = tree
+    if kind == "T":
+        return None
+    g = w_tree_size(tree)
+    for child in rest:
+        d = _w_density(child)
+        if d is None:
+            return None
+        g *= d
+    return g
+
+
+def _w_stage_weights(A, Gamma, tree, memo):
+    """Phi_i(tree) of the stages: prod_children (A Phi(child))_i for a
+    meagre root, (Gamma Phi(child))_i for a fat one."""
+    if tree in memo:
+        return memo[tree]
+    s = len(A)
+    kind, rest = tree
+    if kind == "T":
+        child = _w_stage_weights(A, Gamma, rest, memo)
+        g = [sum(Gamma[i][j] * child[j] for j in range(i + 1)) for i in range(s)]
+    else:
+        g = [Fraction(1)] * s
+        for c in rest:
+            gc = _w_stage_weights(A, Gamma, c, memo)
+            g = [g[i] * sum(A[i][j] * gc[j] for j in range(i)) for i in range(s)]
+    memo[tree] = g
+    return g
+
+
+def w_order_residuals(A, Gamma, weights, order: int, fat: bool = True):
+    """[(tree, sum_i w_i Phi_i(tree) - target)] over the W-trees up to
+    ``order`` (target 1/gamma(tree), 0 with a fat vertex); without ``fat``
+    only the trees of meagre vertices."""
+    memo = {}
+    out = []
+    for n in range(1, order + 1):
+        for tree in w_trees(n, fat):
+            phi = sum(w * g for w, g in zip(weights, _w_stage_weights(A, Gamma, tree, memo)))
+            d = _w_density(tree)
+            out.append((tree, phi - (Fraction(1, d) if d else 0)))
+    return out
+
+
+def dae_residual(A, Gamma, b):
+    """sum_ij b_i w_ij alpha_j^2 - 1, w = (A + Gamma)^-1 (the index-1
+    condition of order 3, Hairer & Wanner VI.4)."""
+    s = len(b)
+    inv = _lower_inverse([[A[i][j] + Gamma[i][j] for j in range(s)] for i in range(s)])
+    alpha = [sum(row) for row in A]
+    return sum(b[i] * inv[i][j] * alpha[j] ** 2 for i in range(s) for j in range(s)) - 1
+
+
+_G = "0.43586652150845900"
+
+#: ROS34PW2 (Rang & Angermann 2005, Tab. 4.4): L-stable W-method of order 3(2)
+ROS34PW2 = RosenbrockTableau(
+    name="ROS34PW2",
+    A=_decimals((("0", "0", "0", "0"),
+                 ("0.87173304301691801", "0", "0", "0"),
+                 ("0.84457060015369423", "-0.11299064236484185", "0", "0"),
+                 ("0", "0", "1", "0"))),
+    Gamma=_decimals(((_G, "0", "0", "0"),
+                     ("-0.87173304301691801", _G, "0", "0"),
+                     ("-0.90338057013044082", "0.054180672388095326", _G, "0"),
+                     ("0.24212380706095346", "-1.2232505839045147", "0.54526025533510214", _G))),
+    b=_decimals(("0.24212380706095346", "-1.2232505839045147", "1.5452602553351020", _G)),
+    b_hat=_decimals(("0.37810903145819369", "-0.096042292212423178", "0.5",
+                     "0.21793326075422950")),
+    order=3,
+    order_low=2,
+    w_method=True,
+)
+
+
 RKF45.check()  # the stepper runs this very tableau (rkf45 takes its floats)
+ROS34PW2.check()  # and rodas this one (its floats from ROS34PW2.transformed())

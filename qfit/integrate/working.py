@@ -58,7 +58,8 @@ class Batch:
 
 class EndValues:
     """Per trajectory of the batch: state x, modes sign and directions D at
-    t1 (None without sensitivities), accepted steps and step attempts.
+    t1 (None without sensitivities), accepted steps (of them by the implicit
+    method: rodas_accepted) and step attempts.
     Trajectories with t0 == t1 keep their initial values."""
 
     def __init__(self, x, sign, D):
@@ -80,11 +81,16 @@ class WorkingSet:
     current burst of switches, last_switch and burst (n,).  Fixed per
     trajectory: t1, h_min, scale (interval length), sim_tol (roots closer
     than this are simultaneous).  Counters: attempts, accepted, parked
-    (iterations the crossing step has waited, 0: not parked).
+    (iterations the crossing step has waited, 0: not parked).  The stepper
+    (:mod:`qfit.integrate.rodas`): ``implicit`` (n,) columns stepped by the
+    implicit method since their accepted step ``implicit_from``; its J
+    (nx, nx, n) and f_t (nx, n) (None with RKF4(5) alone), ``jac_fresh``: J
+    is at the current point.
     """
 
     COLUMNS = ("t", "h", "x", "k1", "D", "KD1", "sign", "side", "last_switch", "burst",
-               "t1", "h_min", "scale", "sim_tol", "attempts", "accepted", "parked")
+               "t1", "h_min", "scale", "sim_tol", "attempts", "accepted", "parked",
+               "implicit", "implicit_from", "jac", "ft", "jac_fresh")
 
     def __init__(self, cols, columns, rhs, idx=None):
         """Trajectories ``cols`` from the arrays ``columns`` (a dict with
@@ -130,6 +136,8 @@ class WorkingSet:
             end.D[:, :, traj] = self.D[:, :, done]
         end.accepted[traj] = self.accepted[done]
         end.attempts[traj] = self.attempts[done]
+        end.rodas_accepted[traj] = np.where(self.implicit[done],
+                                            self.accepted[done] - self.implicit_from[done], 0)
         self.keep(np.flatnonzero(~leave))
 
     def count_attempts(self):

@@ -111,6 +111,12 @@ class Model:
         """States right after switch ``index`` fired (default: continuous)."""
         return x
 
+    def jacobian(self, t, x, p, u, sign=None):  # pragma: no cover - optional
+        """Optional: d rhs / d x, shape (n_states, n_states, N), element
+        [i, j, k] = d rhs_i / d x_j of trajectory k (the implicit integrator
+        forms it by finite differences when a model does not define it)."""
+        raise NotImplementedError(f"model {self.name} does not implement jacobian()")
+
     # -- what qfit calls: normalised to float arrays of fixed shape ----------
     def eval_rhs(self, t, x, p, u, sign=None) -> np.ndarray:
         if self.switches:
@@ -129,6 +135,24 @@ class Model:
     def eval_switch(self, t, x, p, u) -> np.ndarray:
         value = self.switch(t, x, p, u)
         return self._rows(value, self.n_switches, t, "switch")
+
+    def eval_jacobian(self, t, x, p, u, sign=None) -> np.ndarray:
+        """jacobian() as a float array of shape (n_states, n_states, N);
+        ModelError on another shape."""
+        from qfit.errors import ModelError
+
+        value = self.jacobian(t, x, p, u, sign) if self.switches else self.jacobian(t, x, p, u)
+        nx, n = self.n_states, np.shape(t)[0]
+        try:
+            jac = np.asarray(value, dtype=float)
+        except (ValueError, TypeError):
+            jac = None
+        if jac is None or jac.shape != (nx, nx, n):
+            got = "a ragged array" if jac is None else f"shape {jac.shape}"
+            raise ModelError(f"model {self.name}: jacobian() returned {got}, expected "
+                             f"({nx}, {nx}, {n}) (d rhs_i / d x_j, one {nx}x{nx} matrix per "
+                             f"trajectory); {self.where('jacobian')}")
+        return jac
 
     def eval_jump(self, index, t, x, p, u, sign) -> np.ndarray:
         value = self.jump(index, t, x, p, u, sign)
