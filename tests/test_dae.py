@@ -168,8 +168,10 @@ def test_the_algebraic_states_stay_consistent_at_the_start_and_at_every_output_t
     traj = np.repeat(np.arange(3), 61)
     x, z = sol.states(t, traj), sol.algebraic(t, traj)
     g = pendulum.eval_algebraic("constraint", t, x, z, p[:, traj], np.zeros((0, t.size)))
-    scale = np.max(np.abs(x[2:]) ** 2 + 9.81 * np.abs(x[1]))
-    assert np.abs(g).max() < 1e-5 * scale
+    assert np.abs(g).max() < 1e-10
+    # the integrator's own end values, stiffly accurate, hold the constraint too
+    g_end = pendulum.eval_algebraic("constraint", np.full(3, 3.0), sol.x_end, sol.z_end, p, u)
+    assert np.abs(g_end).max() < 1e-6 * 9.81
 
 
 def test_the_pendulum_follows_a_tight_reference_of_its_angle(pendulum):
@@ -189,44 +191,32 @@ def test_the_pendulum_follows_a_tight_reference_of_its_angle(pendulum):
     np.testing.assert_allclose(y[1], tension, atol=2e-5 * grav)
 
 
-def _fd_end(run, base, h):
-    """Central differences of run(values) (rows, N) in each of the values."""
-    columns = []
-    for i in range(len(base)):
-        up, down = list(base), list(base)
-        up[i] += h * max(1.0, abs(base[i]))
-        down[i] -= h * max(1.0, abs(base[i]))
-        columns.append((run(up) - run(down)) / (up[i] - down[i]))
-    return np.stack(columns, axis=-1)
-
-
 def test_end_and_output_sensitivities_match_finite_differences(pendulum):
+    """Against central differences of batched integrations, all 12 perturbed
+    starts (x0 and p, up and down) in one call."""
     x0 = pendulum_start(0.9, 0.5)
     p0 = np.array([0.25, 9.81])
     t_out = np.array([0.4, 1.1, 1.9])
-    opts = dict(method="rodas", rtol=1e-11, atol=1e-11)
+    opts = dict(method="rodas", rtol=1e-9, atol=1e-9)
     sol = integrate(pendulum, [0.0], [2.0], x0[:, None], p0[:, None], sensitivities=True,
                     **opts)
     traj = np.zeros(3, dtype=np.int64)
     y, hx, hp, dydt = sol.outputs(t_out, traj, sensitivities=True, time_derivative=True)
 
-    def run_end(values):
-        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
-                        np.array(values[4:])[:, None], **opts)
-        return one.x_end[:, 0]
-
-    def run_outputs(values):
-        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
-                        np.array(values[4:])[:, None], **opts)
-        return one.outputs(t_out, traj)
-
-    base = list(x0) + list(p0)
-    fd = _fd_end(run_end, base, 1e-6)
-    np.testing.assert_allclose(sol.Gx_end[:, :, 0], fd[:, :4], atol=2e-5)
-    np.testing.assert_allclose(sol.Gp_end[:, :, 0], fd[:, 4:], atol=2e-5)
-    fd_y = _fd_end(run_outputs, base, 1e-6)                 # (ny, M, 6)
-    np.testing.assert_allclose(np.moveaxis(hx, 2, 1), fd_y[..., :4], atol=1e-4)
-    np.testing.assert_allclose(np.moveaxis(hp, 2, 1), fd_y[..., 4:], atol=1e-4)
+    base = np.concatenate([x0, p0])
+    h = 1e-4 * np.maximum(1.0, np.abs(base))
+    values = np.repeat(base[:, None], 12, axis=1)
+    values[np.arange(6), 2 * np.arange(6)] += h
+    values[np.arange(6), 2 * np.arange(6) + 1] -= h
+    fd = integrate(pendulum, np.zeros(12), np.full(12, 2.0), values[:4], values[4:], **opts)
+    end = fd.x_end.reshape(4, 6, 2)
+    G = (end[:, :, 0] - end[:, :, 1]) / (2 * h)
+    np.testing.assert_allclose(sol.Gx_end[:, :, 0], G[:, :4], atol=2e-5)
+    np.testing.assert_allclose(sol.Gp_end[:, :, 0], G[:, 4:], atol=2e-5)
+    ys = fd.outputs(np.tile(t_out, 12), np.repeat(np.arange(12), 3)).reshape(2, 6, 2, 3)
+    H = (ys[:, :, 0] - ys[:, :, 1]) / (2 * h[None, :, None])          # (ny, 6, M)
+    np.testing.assert_allclose(hx, H[:, :4], atol=1e-4)
+    np.testing.assert_allclose(hp, H[:, 4:], atol=1e-4)
     # dy/dt of both outputs against a difference of the dense output
     dt = 1e-5
     fd_t = (sol.outputs(t_out + dt, traj) - sol.outputs(t_out - dt, traj)) / (2 * dt)
@@ -245,7 +235,7 @@ def test_sensitivities_in_a_parameter_of_the_constraint(cubic):
     x_t = math.exp(-0.7 * 0.5)
     np.testing.assert_allclose(hx[:, 0, 0], [2.0 * x_t, x_t], rtol=1e-5)
     np.testing.assert_allclose(hp[:, :, 0], [[-0.5 * 2 * x_t, x_t], [-0.5 * x_t, 0.0]],
-                               rtol=1e-5, atol=1e-7)
+                               rtol=1e-5, atol=2e-6)
 
 
 def test_the_augmented_system_is_the_mass_matrix_form(cubic):

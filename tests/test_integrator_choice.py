@@ -176,7 +176,7 @@ def test_a_fit_with_rodas_gives_the_estimates_of_rkf45(decay_folder):
     assert rk.converged and ro.converged
     assert ro.integrator["method"] == "rodas"
     assert ro.integrator["steps"]["rodas"] > 0 and ro.integrator["steps"]["rkf45"] == 0
-    for label in ("k", "c(0)"):
+    for label in ("k", "c"):
         a, b = rk.unknown(label), ro.unknown(label)
         # both integrate to 1e-8: the estimates agree far inside their std devs
         assert abs(a.value - b.value) < 1e-3 * a.std, label

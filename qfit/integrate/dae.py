@@ -128,18 +128,23 @@ def constraint_jacobian(model, t, x, z, p, u, sign, g):
     return np.moveaxis(J, 2, 0)
 
 
-def _newton_steps(J, g):
-    """-J^{-1} g per column (n, nz, nz), (nz, n); NaN columns where J is singular."""
-    n, nz = J.shape[0], J.shape[1]
-    ok = np.isfinite(J).all(axis=(1, 2))
+def regular_solve(J, B):
+    """J^{-1} B for a stack J (n, k, k), B (n, k, m); NaN where J is singular
+    or not finite (numpy's solve fails the whole stack on one singular matrix)."""
+    ok = np.isfinite(J).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
     if ok.any():
-        # a singular matrix fails the whole stack: solve only the regular ones
         sv = np.linalg.svd(np.where(ok[:, None, None], J, 0.0), compute_uv=False)
         ok &= sv[:, -1] > 1e-13 * np.maximum(sv[:, 0], 1e-300)
-    step = np.full((nz, n), np.nan)
+    X = np.full(B.shape, np.nan)
     if ok.any():
-        step[:, ok] = -np.linalg.solve(J[ok], g[:, ok].T[:, :, None])[:, :, 0].T
-    return step, ok
+        X[ok] = np.linalg.solve(J[ok], B[ok])
+    return X, ok
+
+
+def _newton_steps(J, g):
+    """-J^{-1} g per column (n, nz, nz), (nz, n); NaN columns where J is singular."""
+    step, ok = regular_solve(J, -g.T[:, :, None])
+    return step[:, :, 0].T, ok
 
 
 def solve_algebraic(model, t, x, p, u, sign=None, z_start=None) -> AlgebraicSolve:
@@ -297,8 +302,7 @@ def start_sensitivities(model, t, x, z, p, u, sign, sens_params):
     D = (gg.reshape(nz, m, n) - g[:, None, :]) / delta[None]             # (nz, m, n)
     Jz = np.moveaxis(D[:, nx + npd:], 2, 0)                              # (n, nz, nz)
     rhs = np.moveaxis(D[:, :nx + npd], 2, 0)                             # (n, nz, nx+npd)
-    Z = -np.linalg.solve(Jz, rhs)                                        # (n, nz, nx+npd)
-    Z = np.moveaxis(Z, 0, 2)
+    Z = np.moveaxis(-regular_solve(Jz, rhs)[0], 0, 2)                   # (nz, nx+npd, n)
     return Z[:, :nx], Z[:, nx:]
 
 
@@ -368,7 +372,7 @@ class AlgebraicSystem(Model):
         n = t.shape[0]
         g_dot = (gg[:, :n] - gg[:, n:]) / (2 * dt)
         J = constraint_jacobian(model, t, x, z, p, u, sign, g)
-        z_dot = -np.linalg.solve(J, g_dot.T[:, :, None])[:, :, 0].T
+        z_dot = -regular_solve(J, g_dot.T[:, :, None])[0][:, :, 0].T
         return np.concatenate([f, z_dot])
 
 
@@ -433,13 +437,34 @@ def _chain(w_y, nx, zx, zp, w_p, traj=None):
             w_p + np.einsum("azn,zqn->aqn", w_z, zp))
 
 
+@dataclass(eq=False)
+class _Points:
+    """Consistent points of a solution at (t, traj): x, z (z projected onto
+    g = 0), p, u, modes, and with sensitivities the total directions of x
+    and z, Dx (nx, nd, M) and Dz (nz, nd, M) (columns of G_x, then of G_p)."""
+
+    t: np.ndarray
+    traj: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    sign: np.ndarray
+    Dx: np.ndarray | None = None
+    Dz: np.ndarray | None = None
+
+
 class AlgebraicSolution:
     """A :class:`qfit.integrate.dense.Solution` of a model with algebraic
     states, read through its differential states: x_end, Gx_end = dx/dx0
     and Gp_end = dx/dp (nx rows) are total derivatives (module doc), z_end
-    the algebraic states at t1; :meth:`states`, :meth:`algebraic` and
-    :meth:`outputs` as the Solution's.  Everything else (events, modes,
-    step counts) is the integration's."""
+    the algebraic states at t1.  Between the steps the dense output gives x
+    and its directions; z there is x's consistent value, g(t, x, z) = 0 by
+    Newton's method from the interpolated z, and its directions follow
+    from the implicit function theorem at t, Dz = -g_z^{-1} (g_x Dx + g_p e).
+    :meth:`states`, :meth:`algebraic` and :meth:`outputs` as the
+    Solution's; everything else (events, modes, step counts) is the
+    integration's."""
 
     def __init__(self, system: AlgebraicSystem, inner, zx, zp):
         self.system, self._inner = system, inner
@@ -462,41 +487,102 @@ class AlgebraicSolution:
         sens = self._inner.sensitivities if sensitivities is None else sensitivities
         if not sens:
             return self._inner.states(t, traj, sensitivities=False)[:self.nx]
+        t, traj = _times(t, traj)
         y, gx, gp = self._inner.states(t, traj, sensitivities=True)
-        traj = np.broadcast_to(np.asarray(traj, dtype=np.int64), np.shape(y[0]))
         gx, gp = _chain(gx[:self.nx], self.nx, self._zx, self._zp, gp[:self.nx], traj)
         return y[:self.nx], gx, gp
 
     def algebraic(self, t, traj):
-        """z (nz, M) at (t, traj), from the dense output."""
-        return self._inner.states(t, traj, sensitivities=False)[self.nx:]
+        """z (nz, M) at (t, traj), consistent with the states there."""
+        t, traj = _times(t, traj)
+        return self._points(t, traj, False).z
 
-    def outputs(self, t, traj, sensitivities=False, time_derivative=False, **options):
-        """As :meth:`qfit.integrate.dense.Solution.outputs`: y, and the total
-        derivatives Hx = dy/dx0, Hp = dy/dp, and dy/dt."""
-        inner = self._inner
-        t = np.asarray(t, dtype=float).reshape(-1)
-        traj = np.broadcast_to(np.asarray(traj, dtype=np.int64), t.shape)
-        got = inner.outputs(t, traj, sensitivities=sensitivities, **options)
-        res = [got] if not sensitivities else list(got)
+    def _points(self, t, traj, sensitivities) -> _Points:
+        inner, nx = self._inner, self.nx
         if sensitivities:
-            res[1], res[2] = _chain(res[1], self.nx, self._zx, self._zp, res[2], traj)
-        if time_derivative:
-            res.append(self._output_rate(t, traj))
+            y, gx, gp = inner.states(t, traj, sensitivities=True)
+        else:
+            y = inner.states(t, traj, sensitivities=False)
+        x = y[:nx]
+        p, u = inner.p[:, traj], inner._rhs.controls(t)
+        sign = inner._sign[:, inner._locate(t, traj)].astype(float, copy=False)
+        z = solve_algebraic(self.model, t, x, p, u, sign, z_start=y[nx:]).z
+        points = _Points(t, traj, x, z, p, u, sign)
+        if sensitivities:
+            Gx, Gp = _chain(gx[:nx], nx, self._zx, self._zp, gp[:nx], traj)
+            Zx, Zp = start_sensitivities(self.model, t, x, z, p, u, sign, inner.sens_params)
+            points.Dx = np.concatenate([Gx, Gp], axis=1)
+            points.Dz = np.einsum("zan,adn->zdn", Zx, points.Dx)
+            points.Dz[:, nx:] += Zp
+        return points
+
+    def outputs(self, t, traj, sensitivities=False, time_derivative=False, chunk=200_000):
+        """As :meth:`qfit.integrate.dense.Solution.outputs`: y, and the total
+        derivatives Hx = dy/dx0, Hp = dy/dp, and dy/dt (by columns in chunks
+        of about ``chunk`` model columns)."""
+        from qfit.integrate.model_warnings import watch_model_warnings
+
+        if sensitivities and not self._inner.sensitivities:
+            raise ValueError("output sensitivities need integrate(..., sensitivities=True)")
+        t, traj = _times(t, traj)
+        nd = self._inner.Gx_end.shape[0] + len(self._inner.sens_params) if sensitivities else 0
+        step = max(1, chunk // (1 + nd + self.model.n_algebraic))
+        parts = []
+        with watch_model_warnings():
+            for a in range(0, max(t.size, 1), step):
+                sl = slice(a, min(a + step, t.size))
+                parts.append(self._outputs_chunk(t[sl], traj[sl], sensitivities,
+                                                 time_derivative))
+        res = [np.concatenate(pieces, axis=-1) for pieces in zip(*parts)]
         return res[0] if len(res) == 1 else tuple(res)
 
-    def _output_rate(self, t, traj):
+    def _outputs_chunk(self, t, traj, sensitivities, time_derivative):
+        points = self._points(t, traj, sensitivities)
+        model = self.model
+        y = model.eval_algebraic("output", t, points.x, points.z, points.p, points.u, points.sign)
+        res = [y]
+        if sensitivities:
+            res += self._output_directions(points, y)
+        if time_derivative:
+            res.append(self._output_rate(points))
+        return res
+
+    def _output_directions(self, points, y):
+        """(dy/dx0, dy/dp): directional differences of the output along (Dx, Dz, e)."""
+        nx, sens = self.nx, self._inner.sens_params
+        x, z, p, Dx, Dz = points.x, points.z, points.p, points.Dx, points.Dz
+        nd, M = Dx.shape[1], x.shape[1]
+        size = np.maximum(np.max(np.abs(Dx) / (1.0 + np.abs(x))[:, None], axis=0, initial=0.0),
+                          np.max(np.abs(Dz) / (1.0 + np.abs(z))[:, None], axis=0, initial=0.0))
+        size[nx:] = np.maximum(size[nx:], 1.0 / (1.0 + np.abs(p[sens])))
+        eps = FD_STEP / np.where(size > 0, size, 1.0)                          # (nd, M)
+        xd = x[:, None] + eps[None] * Dx
+        zd = z[:, None] + eps[None] * Dz
+        pd = np.repeat(p[:, None], nd, axis=1)
+        pd[sens, nx + np.arange(len(sens))] += eps[nx:]
+        flat = lambda a: a.reshape(a.shape[0], nd * M)  # noqa: E731 - direction-major columns
+        yd = self.model.eval_algebraic("output", np.tile(points.t, nd), flat(xd), flat(zd),
+                                       flat(pd), _columns(points.u, nd),
+                                       _columns(points.sign, nd)).reshape(-1, nd, M)
+        H = (yd - y[:, None]) / eps[None]
+        return [H[:, :nx], H[:, nx:]]
+
+    def _output_rate(self, points):
         """dy/dt: a central difference along (1, x', z') (module doc)."""
         inner, system = self._inner, self.system
-        y = inner.states(t, traj, sensitivities=False)
-        sign = inner._sign[:, inner._locate(t, traj)].astype(float, copy=False)
-        p = inner.p[:, traj]
-        u = inner._rhs.controls(t)
-        v = system.velocity(t, y, p, u, sign)
+        t, traj = points.t, points.traj
+        y = np.concatenate([points.x, points.z])
+        v = system.velocity(t, y, points.p, points.u, points.sign)
         dt = TIME_FD * np.maximum(inner.t1[traj] - inner.t0[traj], 1e-3 * np.abs(t))
         dt = np.where(dt > 0, dt, TIME_FD)
         tt = np.concatenate([t + dt, t - dt])
         yy = system.eval_output(tt, np.concatenate([y + dt * v, y - dt * v], axis=1),
-                                _columns(p, 2), inner._rhs.controls(tt), _columns(sign, 2))
+                                _columns(points.p, 2), inner._rhs.controls(tt),
+                                _columns(points.sign, 2))
         M = t.size
         return (yy[:, :M] - yy[:, M:]) / (2 * dt)
+
+
+def _times(t, traj):
+    t = np.asarray(t, dtype=float).reshape(-1)
+    return t, np.broadcast_to(np.asarray(traj, dtype=np.int64), t.shape)
