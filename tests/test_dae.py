@@ -329,3 +329,31 @@ def test_the_fit_names_the_shooting_interval_whose_start_newton_cannot_fix(tmp_p
     assert str(info.value).startswith("shooting interval 3 of 3 (t = 2 .. 3) at t = 2: the "
                                       "algebraic states s of model RootDecay cannot be made "
                                       "consistent")
+
+
+def test_a_switch_on_an_algebraic_state_fires_and_the_jump_keeps_z_consistent():
+    switched = model("SwitchedCubic")
+    k, a, x0 = np.array([0.7, 1.1]), np.array([2.0, 3.0]), np.array([1.0, 0.8])
+    t1 = np.array([3.0, 3.0])
+    sol = integrate(switched, np.zeros(2), t1, x0[None], np.vstack([k, a]), method="rodas",
+                    rtol=1e-9, atol=1e-9, sensitivities=True)
+    t_s = np.log(a * x0 / switched.level) / k
+    assert [(e[0], e[2]) for e in sol.events] == [(0, 0), (1, 0)]
+    np.testing.assert_allclose([e[1] for e in sol.events], t_s, rtol=1e-6)
+    exact = x0 * np.exp(-k * t_s) / 2 * np.exp(-2 * k * (t1 - t_s))
+    np.testing.assert_allclose(sol.x_end[0], exact, rtol=1e-5)
+    np.testing.assert_allclose(sol.z_end[0], a * exact, rtol=1e-5)
+    # dx(t1)/dx0: the switch time moves with x0 (the jump and the rate change
+    # both enter, seed 4.47-4.48): x(t1) = x0^-1 (level/a)^2 / 2 e^{-2 k t1} e^{0}...
+    # in closed form x(t1) = (level / a)^2 / (2 x0) e^{-2 k t1} * e^{2 k t_s} / e^{k t_s}
+    def x_end(x0_, k_, a_):
+        ts = np.log(a_ * x0_ / switched.level) / k_
+        return x0_ * np.exp(-k_ * ts) / 2 * np.exp(-2 * k_ * (t1 - ts))
+
+    h = 1e-6
+    np.testing.assert_allclose(sol.Gx_end[0, 0], (x_end(x0 + h, k, a) - x_end(x0 - h, k, a))
+                               / (2 * h), rtol=1e-4)
+    np.testing.assert_allclose(sol.Gp_end[0, 0], (x_end(x0, k + h, a) - x_end(x0, k - h, a))
+                               / (2 * h), rtol=1e-4)
+    np.testing.assert_allclose(sol.Gp_end[0, 1], (x_end(x0, k, a + h) - x_end(x0, k, a - h))
+                               / (2 * h), rtol=1e-4)

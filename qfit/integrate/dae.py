@@ -52,9 +52,16 @@ trajectory (end states, outputs) by the chain rule,
 :math:`\dot z = -g_z^{-1}(g_t + g_x \dot x)`, is a central difference
 along :math:`(1, \dot x, \dot z)`.
 
-*Switches.*  ``switch`` sees (x, z); after a switch fires the states jump
-by the model's ``jump`` (if any) and z is made consistent again from its
-left value, in the same Newton method, as the integrator's jump map.
+*Switches.*  ``switch`` sees (x, z) with z made consistent with x by the
+same Newton method (from the integrator's value; between the steps that
+is an interpolant, which would shift the located switch time), so the
+switching functions, their time derivatives along (x', z') and their
+derivatives along the sensitivity directions are those of the state-space
+form.  After a switch fires the states jump by the model's ``jump`` (if
+any) and z is made consistent again from its left value, as the
+integrator's jump map; the switch handling takes z' from
+:meth:`AlgebraicSystem.velocity` (the rhs rows of z are g, not z').  The
+constraint is the same in every mode (it takes no ``sign``).
 """
 
 from __future__ import annotations
@@ -345,7 +352,12 @@ class AlgebraicSystem(Model):
         return self.model.eval_algebraic("output", t, x, z, p, u, sign)
 
     def eval_switch(self, t, y, p, u) -> np.ndarray:
+        """sigma at (x, z) with z made consistent with x (the dense output's z
+        between the steps is only an interpolant; at points of the
+        trajectory the projection changes nothing)."""
         x, z = self.split(y)
+        consistent = solve_algebraic(self.model, t, x, p, u, z_start=z).z
+        z = np.where(np.isfinite(consistent), consistent, z)
         return self.model.eval_algebraic("switch", t, x, z, p, u)
 
     def jump(self, index, t, y, p, u, sign):

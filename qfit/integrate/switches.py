@@ -151,6 +151,16 @@ class SwitchContext:
         p = self.p[:, cols] if p is None else p
         return self.model.eval_jump(j, t, x, p, self.rhs.controls(t), sign)
 
+    def velocity(self, cols, t, x, f, sign):
+        """dx/dt at the points x with rhs values f: f itself, except for a
+        mass-matrix system with algebraic rows, whose rhs there is the
+        constraint and whose ``velocity`` gives their derivative
+        (:mod:`qfit.integrate.dae`)."""
+        velocity = getattr(self.model, "velocity", None)
+        if velocity is None:
+            return f
+        return velocity(t, x, self.p[:, cols], self.rhs.controls(t), sign)
+
 
 def _base_jump():
     from qfit.models.base import Model
@@ -165,12 +175,14 @@ def fire_switch(ctx, j, cols, ts, x_minus, f_minus, D_minus, sign, side, slope):
     model = ctx.model
     name = model.switches[j]
     threshold = VANISHING * slope
-    sdot_minus = ctx.sigma_dot(j, cols, ts, x_minus, f_minus)
+    v_minus = ctx.velocity(cols, ts, x_minus, f_minus, sign)
+    sdot_minus = ctx.sigma_dot(j, cols, ts, x_minus, v_minus)
     sign_plus = sign.copy()
     sign_plus[j] = -sign_plus[j]
     x_plus = ctx.jump(j, cols, ts, x_minus, sign_plus) if ctx.has_jump else x_minus
     f_plus, _ = ctx.rhs(cols, ts, x_plus, None, sign_plus)
-    sdot_plus = ctx.sigma_dot(j, cols, ts, x_plus, f_plus)
+    v_plus = ctx.velocity(cols, ts, x_plus, f_plus, sign_plus)
+    sdot_plus = ctx.sigma_dot(j, cols, ts, x_plus, v_plus)
     side_old = side[j]
 
     def stop(status, mask):
@@ -201,8 +213,8 @@ def fire_switch(ctx, j, cols, ts, x_minus, f_minus, D_minus, sign, side, slope):
 
     D_plus = None
     if D_minus is not None:
-        D_plus = _update_directions(ctx, j, cols, ts, x_minus, f_minus, D_minus,
-                                    x_plus, f_plus, sdot_minus, sign_plus)
+        D_plus = _update_directions(ctx, j, cols, ts, x_minus, v_minus, D_minus,
+                                    x_plus, v_plus, sdot_minus, sign_plus)
     return x_plus, f_plus, D_plus, sign_plus, side_plus
 
 

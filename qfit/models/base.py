@@ -57,7 +57,9 @@ algebraic states as an extra argument right after the states:
 ``output(t, x, z, p, u)``, ``switch(t, x, z, p, u)``, and
 ``jump(index, t, x, z, p, u, sign)`` returning new states x (z then
 follows from the constraint); switched models take ``sign`` last in
-``rhs``, ``constraint`` and ``output`` as usual.  ``states`` stay the
+``rhs`` and ``output`` as usual, while ``constraint`` never takes it: the
+algebraic equations are the same in every mode, so that z is a function of
+(t, x, p, u) wherever the switching functions are evaluated.  ``states`` stay the
 differential states: they are what a project's states block, the
 shooting nodes and the initial values are about.  The algebraic states are
 found by Newton's method on g at every start (:mod:`qfit.integrate.dae`),
@@ -146,7 +148,7 @@ class Model:
         """States right after switch ``index`` fired (default: continuous)."""
         return x
 
-    def constraint(self, t, x, z, p, u, sign=None):  # pragma: no cover - abstract
+    def constraint(self, t, x, z, p, u):  # pragma: no cover - abstract
         """The algebraic equations g(t, x, z, p, u) = 0, shape (n_algebraic, N)."""
         raise NotImplementedError(f"model {self.name} declares algebraic states but does not "
                                   f"implement constraint(t, x, z, p, u)")
@@ -211,8 +213,8 @@ class Model:
     def eval_algebraic(self, what: str, t, x, z, p, u, sign=None) -> np.ndarray:
         """``rhs``, ``constraint``, ``output`` or ``switch`` of a model with
         algebraic states at the states x and the algebraic states z."""
-        if what == "switch":
-            value = self.switch(t, x, z, p, u)
+        if what in ("switch", "constraint"):
+            value = getattr(self, what)(t, x, z, p, u)
         elif self.switches:
             value = getattr(self, what)(t, x, z, p, u, sign)
         else:

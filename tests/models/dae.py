@@ -93,3 +93,25 @@ class WrongRows(CubicDecay):
 
     def constraint(self, t, x, z, p, u):
         return [z[0] - x[0], z[0]]
+
+
+class SwitchedCubic(CubicDecay):
+    """CubicDecay whose rate doubles once z = a x falls below a level (the
+    switch sees the algebraic state), where x also jumps to half its value:
+    x = x0 e^{-k t} up to t_s = ln(a x0 / level) / k, then
+    x = x0 e^{-k t_s} / 2 e^{-2 k (t - t_s)}, and z = a x throughout."""
+
+    switches = ("low",)
+    level = 0.5
+
+    def rhs(self, t, x, z, p, u, sign):
+        return [-p[0] * z[0] / p[1] * np.where(sign[0] > 0, 1.0, 2.0)]
+
+    def output(self, t, x, z, p, u, sign):
+        return super().output(t, x, z, p, u)
+
+    def switch(self, t, x, z, p, u):
+        return [z[0] - self.level]
+
+    def jump(self, index, t, x, z, p, u, sign):
+        return [0.5 * x[0]]
