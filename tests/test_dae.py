@@ -13,8 +13,8 @@ import pytest
 
 from qfit.errors import ModelError
 from qfit.integrate import integrate
-from qfit.integrate.dae import (NEWTON_TOL, AlgebraicSystem, solve_algebraic,
-                                start_sensitivities)
+from qfit.integrate.dae import AlgebraicSystem, start_sensitivities
+from qfit.models.algebraic import NEWTON_TOL, solve_algebraic
 from qfit.integrate.status import IntegrationStatus, TrajectoryError
 from qfit.models.registry import load_model
 
@@ -70,7 +70,7 @@ def test_start_sensitivities_are_the_implicit_function_theorems(cubic):
     p = np.array([[0.5, 0.5], [2.0, 3.0]])
     t = np.zeros(2)
     z = solve_algebraic(cubic, t, x, p, np.zeros((0, 2))).z
-    zx, zp = start_sensitivities(cubic, t, x, z, p, np.zeros((0, 2)), None, [0, 1])
+    zx, zp = start_sensitivities(cubic, t, x, z, p, np.zeros((0, 2)), [0, 1])
     # z = a x: dz/dx = a, dz/dk = 0, dz/da = x
     np.testing.assert_allclose(zx[0, 0], p[1], rtol=1e-6)
     np.testing.assert_allclose(zp[0, 0], 0.0, atol=1e-6)

@@ -82,7 +82,7 @@ def try_model(problem) -> None:
     if getattr(model, "n_algebraic", 0):
         from qfit.integrate.dae import check_start
 
-        check_start(model, t, x, p, u, sign)
+        check_start(model, t, x, p, u)
     with np.errstate(all="ignore"):   # what is not finite is reported below, by name
         values = (("rhs", model.states, model.eval_rhs(t, x, p, u, sign)),
                   ("output", model.outputs, model.eval_output(t, x, p, u, sign)))

@@ -19,17 +19,14 @@ cannot solve g = 0).
 
 *Consistent initial values.*  Every trajectory starts from differential
 states x0 only (or x0 with a start for z): z0 solves g(t0, x0, z0, p, u) =
-0 by a batched damped Newton method (:func:`solve_algebraic`),
+0 by the batched damped Newton method of :mod:`qfit.models.algebraic`
+(:func:`~qfit.models.algebraic.solve_algebraic`),
 
 .. math::  z^{k+1} = z^k - \lambda_k\, g_z(z^k)^{-1} g(z^k),
 
-g_z by forward differences, :math:`\lambda_k` halved from 1 until
-:math:`\|g\|_2` decreases by the Armijo factor (at most
-:data:`NEWTON_HALVINGS` times), until the full step is below
-:data:`NEWTON_TOL` (1 + |z|) in every component.  It starts from
-``Model.algebraic_guess``; a column that does not converge in
-:data:`NEWTON_ITERATIONS` iterations, meets a singular g_z or values that
-are not finite stops the integration with a message naming the model, the
+from ``Model.algebraic_guess`` (or the given start); a column that does not
+converge, meets a singular g_z or values that are not finite stops the
+integration with a message naming the model, the
 time and the trajectory (a shooting interval in a fit).  In multiple
 shooting this makes every node's algebraic part consistent before its
 interval is integrated; the nodes stay the differential states.
@@ -74,173 +71,14 @@ from qfit.errors import ModelError
 from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import TIME_FD
+from qfit.models.algebraic import (constraint_jacobian, constraint_of, regular_solve,
+                                   solve_algebraic, tiled)
 from qfit.models.base import Model
 
-#: Newton's method on g: the full step is below NEWTON_TOL (1 + |z|) in every
-#: component; at most NEWTON_ITERATIONS iterations, the step halved at most
-#: NEWTON_HALVINGS times per iteration
-NEWTON_TOL = 1e-12
-NEWTON_ITERATIONS = 50
-NEWTON_HALVINGS = 10
-#: the sufficient decrease of ||g|| a damped step must give (Armijo)
-ARMIJO = 1e-4
-
-
-# -- Newton's method on the constraint ------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class AlgebraicSolve:
-    """The outcome of :func:`solve_algebraic` for N columns: z (nz, N) (NaN
-    where it failed), ``converged`` (N,), the residual norm |g|_2 (N,) at the
-    last iterate and why each failed column failed (index -> reason)."""
-
-    z: np.ndarray
-    converged: np.ndarray
-    g_norm: np.ndarray
-    last: np.ndarray
-    reasons: dict
-
-    def first_failure(self) -> int | None:
-        bad = np.flatnonzero(~self.converged)
-        return int(bad[0]) if bad.size else None
-
-
-def _guess(model, t, x, p, u, z_start):
-    if z_start is not None:
-        return np.array(z_start, dtype=float).reshape(model.n_algebraic, t.shape[0])
-    from qfit.models.base import as_rows
-
-    return as_rows(model.algebraic_guess(t, x, p, u), model.n_algebraic, t.shape[0],
-                   model.name, "algebraic_guess")
-
-
-def _constraint(model, t, x, z, p, u, sign):
-    return model.eval_algebraic("constraint", t, x, z, p, u, sign)
-
-
-def _columns(a, reps):
-    """a (rows, n) repeated ``reps`` times along the columns (block-major)."""
-    return np.tile(a, (1, reps)) if a is not None else None
-
-
-def constraint_jacobian(model, t, x, z, p, u, sign, g):
-    """g_z (n, nz, nz) by forward differences, one model call over nz n columns."""
-    nz, n = z.shape
-    delta = FD_STEP * np.maximum(1.0, np.abs(z))                      # (nz, n)
-    zz = np.repeat(z[:, None, :], nz, axis=1)                          # (nz, nz(dir), n)
-    zz[np.arange(nz), np.arange(nz), :] += delta
-    gg = _constraint(model, np.tile(t, nz), _columns(x, nz), zz.reshape(nz, nz * n),
-                     _columns(p, nz), _columns(u, nz), _columns(sign, nz))
-    J = (gg.reshape(nz, nz, n) - g[:, None, :]) / delta[None, :, :]     # (row, dir, n)
-    return np.moveaxis(J, 2, 0)
-
-
-def regular_solve(J, B):
-    """J^{-1} B for a stack J (n, k, k), B (n, k, m); NaN where J is singular
-    or not finite (numpy's solve fails the whole stack on one singular matrix)."""
-    ok = np.isfinite(J).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
-    if ok.any():
-        sv = np.linalg.svd(np.where(ok[:, None, None], J, 0.0), compute_uv=False)
-        ok &= sv[:, -1] > 1e-13 * np.maximum(sv[:, 0], 1e-300)
-    X = np.full(B.shape, np.nan)
-    if ok.any():
-        X[ok] = np.linalg.solve(J[ok], B[ok])
-    return X, ok
-
-
-def _newton_steps(J, g):
-    """-J^{-1} g per column (n, nz, nz), (nz, n); NaN columns where J is singular."""
-    step, ok = regular_solve(J, -g.T[:, :, None])
-    return step[:, :, 0].T, ok
-
-
-def solve_algebraic(model, t, x, p, u, sign=None, z_start=None) -> AlgebraicSolve:
-    """z with g(t, x, z, p, u) = 0 for every column (module doc), from
-    ``z_start`` (nz, N) or the model's algebraic_guess.  Never raises for a
-    column that fails: its z is NaN and its reason recorded."""
-    t = np.asarray(t, dtype=float).reshape(-1)
-    z = _guess(model, t, x, p, u, z_start)
-    n = t.shape[0]
-    with np.errstate(all="ignore"):
-        g = _constraint(model, t, x, z, p, u, sign)
-    state = _NewtonState(z, g, n)
-    active = np.flatnonzero(np.isfinite(g).all(axis=0) & np.isfinite(z).all(axis=0))
-    state.fail(np.setdiff1d(np.arange(n), active), "gave a constraint() value that is not "
-               "finite at the start")
-    for _ in range(NEWTON_ITERATIONS):
-        if not active.size:
-            break
-        active = state.iterate(model, active, t, x, p, u, sign)
-    state.fail(active, f"did not converge in {NEWTON_ITERATIONS} iterations")
-    return state.outcome()
-
-
-class _NewtonState:
-    """The iterates of :func:`solve_algebraic` (all columns) and the columns' fates."""
-
-    def __init__(self, z, g, n):
-        self.z, self.g = z.copy(), g.copy()
-        self.last = z.copy()
-        self.converged = np.zeros(n, dtype=bool)
-        self.reasons = {}
-
-    def fail(self, cols, reason):
-        for k in np.asarray(cols, dtype=np.int64):
-            self.reasons.setdefault(int(k), reason)
-
-    def iterate(self, model, cols, t, x, p, u, sign):
-        """One damped Newton step of the columns ``cols``; returns those still running."""
-        sel = (t[cols], x[:, cols], p[:, cols], None if u is None else u[:, cols],
-               None if sign is None else sign[:, cols])
-        z, g = self.z[:, cols], self.g[:, cols]
-        with np.errstate(all="ignore"):
-            J = constraint_jacobian(model, sel[0], sel[1], z, sel[2], sel[3], sel[4], g)
-        step, regular = _newton_steps(J, g)
-        self.fail(cols[~regular], "met a singular Jacobian dg/dz (the model is not of "
-                  "index 1 there, or the start lies where the constraint has no regular root)")
-        done = regular & (np.abs(step) <= NEWTON_TOL * (1.0 + np.abs(z))).all(axis=0)
-        z_new, g_new = self._damped(model, sel, z, g, np.where(regular, step, 0.0), done)
-        finite = np.isfinite(g_new).all(axis=0) & np.isfinite(z_new).all(axis=0)
-        self.fail(cols[regular & ~finite], "reached values where constraint() is not finite")
-        keep = regular & finite
-        self.z[:, cols[keep]], self.g[:, cols[keep]] = z_new[:, keep], g_new[:, keep]
-        self.last[:, cols] = np.where(keep, z_new, z)
-        self.converged[cols[keep & done]] = True
-        return cols[keep & ~done]
-
-    @staticmethod
-    def _damped(model, sel, z, g, step, done):
-        """z + lambda step, g there: lambda halved until ||g|| decreases enough."""
-        t, x, p, u, sign = sel
-        norm = np.linalg.norm(g, axis=0)
-        lam = np.ones(z.shape[1])
-        z_new, g_new = z + step, None
-        with np.errstate(all="ignore"):
-            g_new = _constraint(model, t, x, z_new, p, u, sign)
-            for _ in range(NEWTON_HALVINGS):
-                worse = ~done & ~(np.linalg.norm(g_new, axis=0) <= (1 - ARMIJO * lam) * norm)
-                if not worse.any():
-                    break
-                lam[worse] *= 0.5
-                idx = np.flatnonzero(worse)
-                z_new[:, idx] = z[:, idx] + lam[idx] * step[:, idx]
-                g_new[:, idx] = _constraint(model, t[idx], x[:, idx], z_new[:, idx], p[:, idx],
-                                            None if u is None else u[:, idx],
-                                            None if sign is None else sign[:, idx])
-        return z_new, g_new
-
-    def outcome(self) -> AlgebraicSolve:
-        z = self.z.copy()
-        z[:, ~self.converged] = np.nan
-        return AlgebraicSolve(z=z, converged=self.converged.copy(),
-                              g_norm=np.linalg.norm(self.g, axis=0), last=self.last,
-                              reasons=self.reasons)
-
-
-def consistent_start(model, t, x, p, u, sign=None, z_start=None) -> np.ndarray:
+def consistent_start(model, t, x, p, u, z_start=None) -> np.ndarray:
     """z (nz, N) consistent with x at t; raises the TrajectoryError of the first
     column where Newton's method fails (names the model, time and trajectory)."""
-    solved = solve_algebraic(model, t, x, p, u, sign, z_start)
+    solved = solve_algebraic(model, t, x, p, u, z_start)
     k = solved.first_failure()
     if k is not None:
         _fail_start(model, solved, k, t, x, p, u)
@@ -263,14 +101,14 @@ def check_declaration(model) -> None:
                          f"but does not implement constraint(t, x, z, p, u)")
 
 
-def check_start(model, t, x, p, u, sign=None) -> None:
+def check_start(model, t, x, p, u) -> None:
     """Raise the error of :func:`consistent_start` at a model's initial values,
     naming them "the start (the initial values)"."""
     from qfit.integrate.status import TrajectoryError
 
     check_declaration(model)
     try:
-        consistent_start(model, t, x, p, u, sign)
+        consistent_start(model, t, x, p, u)
     except TrajectoryError as exc:
         raise exc.named("the start (the initial values)") from None
 
@@ -288,7 +126,7 @@ def _fail_start(model, solved, k, t, x, p, u):
          why=why)
 
 
-def start_sensitivities(model, t, x, z, p, u, sign, sens_params):
+def start_sensitivities(model, t, x, z, p, u, sens_params):
     """(dz0/dx0 (nz, nx, N), dz0/dp (nz, n_sens, N)) by the implicit function
     theorem, g_x, g_p and g_z by forward differences in one model call."""
     nx, nz, n = x.shape[0], z.shape[0], t.shape[0]
@@ -302,9 +140,9 @@ def start_sensitivities(model, t, x, z, p, u, sign, sens_params):
     xs[np.arange(nx), np.arange(nx)] += dx
     ps[sens_params, nx + np.arange(npd)] += dp
     zs[np.arange(nz), nx + npd + np.arange(nz)] += dz
-    g = _constraint(model, t, x, z, p, u, sign)
-    gg = _constraint(model, np.tile(t, m), xs.reshape(nx, m * n), zs.reshape(nz, m * n),
-                     ps.reshape(p.shape[0], m * n), _columns(u, m), _columns(sign, m))
+    g = constraint_of(model, t, x, z, p, u)
+    gg = constraint_of(model, np.tile(t, m), xs.reshape(nx, m * n), zs.reshape(nz, m * n),
+                       ps.reshape(p.shape[0], m * n), tiled(u, m))
     delta = np.concatenate([dx, dp, dz])                                 # (m, n)
     D = (gg.reshape(nz, m, n) - g[:, None, :]) / delta[None]             # (nz, m, n)
     Jz = np.moveaxis(D[:, nx + npd:], 2, 0)                              # (n, nz, nz)
@@ -344,7 +182,7 @@ class AlgebraicSystem(Model):
         x, z = self.split(y)
         out = np.empty(y.shape)
         out[:self.nx] = self.model.eval_algebraic("rhs", t, x, z, p, u, sign)
-        out[self.nx:] = self.model.eval_algebraic("constraint", t, x, z, p, u, sign)
+        out[self.nx:] = self.model.eval_algebraic("constraint", t, x, z, p, u)
         return out
 
     def eval_output(self, t, y, p, u, sign=None) -> np.ndarray:
@@ -365,7 +203,7 @@ class AlgebraicSystem(Model):
         model = self.model
         if type(model).jump is not Model.jump:
             x = model.eval_algebraic_jump(index, t, x, z, p, u, sign)
-        z_new = solve_algebraic(model, t, x, p, u, sign, z_start=z).z
+        z_new = solve_algebraic(model, t, x, p, u, z_start=z).z
         return np.concatenate([x, z_new])
 
     def eval_jump(self, index, t, y, p, u, sign) -> np.ndarray:
@@ -376,26 +214,24 @@ class AlgebraicSystem(Model):
         x, z = self.split(y)
         model = self.model
         f = model.eval_algebraic("rhs", t, x, z, p, u, sign)
-        g = _constraint(model, t, x, z, p, u, sign)
+        g = constraint_of(model, t, x, z, p, u)
         dt = TIME_FD * np.maximum(1.0, np.abs(t))
         tt = np.concatenate([t + dt, t - dt])
-        gg = _constraint(model, tt, np.concatenate([x + dt * f, x - dt * f], axis=1),
-                         _columns(z, 2), _columns(p, 2), _columns(u, 2), _columns(sign, 2))
+        gg = constraint_of(model, tt, np.concatenate([x + dt * f, x - dt * f], axis=1),
+                           tiled(z, 2), tiled(p, 2), tiled(u, 2))
         n = t.shape[0]
         g_dot = (gg[:, :n] - gg[:, n:]) / (2 * dt)
-        J = constraint_jacobian(model, t, x, z, p, u, sign, g)
+        J = constraint_jacobian(model, t, x, z, p, u, g)
         z_dot = -regular_solve(J, g_dot.T[:, :, None])[0][:, :, 0].T
         return np.concatenate([f, z_dot])
 
 
-def integrate_algebraic(model, t0, t1, x0, p, *, method, control=None, sign0=None,
-                        sensitivities=False, sens_params=None, **options):
-    """:func:`qfit.integrate.integrate` of a model with algebraic states:
-    x0 (nx, N) or, with starts for z, (nx + nz, N); the start made
-    consistent, the mass-matrix system integrated by the linearly implicit
-    method (module doc).  Returns an :class:`AlgebraicSolution`."""
-    from qfit.integrate.solve import integrate
-
+def integrate_algebraic(integrate, model, t0, t1, x0, p, *, method, control=None,
+                        sign0=None, sensitivities=False, sens_params=None, **options):
+    """:func:`qfit.integrate.integrate` (passed as ``integrate``) of a model with
+    algebraic states: x0 (nx, N) or, with starts for z, (nx + nz, N); the
+    start made consistent, the mass-matrix system integrated by the linearly
+    implicit method (module doc).  Returns an :class:`AlgebraicSolution`."""
     check_declaration(model)
     if method == "rkf45":
         raise ModelError(
@@ -412,27 +248,23 @@ def integrate_algebraic(model, t0, t1, x0, p, *, method, control=None, sign0=Non
     x, z_start = y0[:nx], (y0[nx:] if y0.shape[0] > nx else None)
     p = np.asarray(p, dtype=float).reshape(model.n_params, n)
     u = None if control is None else np.asarray(control(t0), dtype=float).reshape(-1, n)
-    sign = _start_modes(model, t0, x, p, u, sign0, z_start)
-    z = consistent_start(model, t0, x, p, u, sign, z_start)
+    z = consistent_start(model, t0, x, p, u, z_start)
+    sign = _start_modes(model, t0, x, z, p, u, sign0)
     system = AlgebraicSystem(model)
     inner = integrate(system, t0, t1, np.concatenate([x, z]), p, control=control, sign0=sign,
                       sensitivities=sensitivities, sens_params=sens_params, method="rodas",
                       **options)
     zx = zp = None
     if sensitivities:
-        zx, zp = start_sensitivities(model, t0, x, z, p, u, sign, inner.sens_params)
+        zx, zp = start_sensitivities(model, t0, x, z, p, u, inner.sens_params)
     return AlgebraicSolution(system, inner, zx, zp)
 
 
-def _start_modes(model, t0, x, p, u, sign0, z_start):
+def _start_modes(model, t0, x, z, p, u, sign0):
     """The modes at t0 (nsw, N): ``sign0``, or the side of each switching
-    function at the consistent start (z found in the modes of the guess)."""
+    function at the consistent start (zero: +1); None without switches."""
     if sign0 is not None or not model.n_switches:
         return None if sign0 is None else np.asarray(sign0, dtype=float)
-    z = _guess(model, t0, x, p, u, z_start)
-    for _ in range(2):
-        sign = np.where(model.eval_algebraic("switch", t0, x, z, p, u) >= 0, 1.0, -1.0)
-        z = consistent_start(model, t0, x, p, u, sign, z)
     return np.where(model.eval_algebraic("switch", t0, x, z, p, u) >= 0, 1.0, -1.0)
 
 
@@ -518,11 +350,11 @@ class AlgebraicSolution:
         x = y[:nx]
         p, u = inner.p[:, traj], inner._rhs.controls(t)
         sign = inner._sign[:, inner._locate(t, traj)].astype(float, copy=False)
-        z = solve_algebraic(self.model, t, x, p, u, sign, z_start=y[nx:]).z
+        z = solve_algebraic(self.model, t, x, p, u, z_start=y[nx:]).z
         points = _Points(t, traj, x, z, p, u, sign)
         if sensitivities:
             Gx, Gp = _chain(gx[:nx], nx, self._zx, self._zp, gp[:nx], traj)
-            Zx, Zp = start_sensitivities(self.model, t, x, z, p, u, sign, inner.sens_params)
+            Zx, Zp = start_sensitivities(self.model, t, x, z, p, u, inner.sens_params)
             points.Dx = np.concatenate([Gx, Gp], axis=1)
             points.Dz = np.einsum("zan,adn->zdn", Zx, points.Dx)
             points.Dz[:, nx:] += Zp
@@ -574,8 +406,8 @@ class AlgebraicSolution:
         pd[sens, nx + np.arange(len(sens))] += eps[nx:]
         flat = lambda a: a.reshape(a.shape[0], nd * M)  # noqa: E731 - direction-major columns
         yd = self.model.eval_algebraic("output", np.tile(points.t, nd), flat(xd), flat(zd),
-                                       flat(pd), _columns(points.u, nd),
-                                       _columns(points.sign, nd)).reshape(-1, nd, M)
+                                       flat(pd), tiled(points.u, nd),
+                                       tiled(points.sign, nd)).reshape(-1, nd, M)
         H = (yd - y[:, None]) / eps[None]
         return [H[:, :nx], H[:, nx:]]
 
@@ -589,8 +421,8 @@ class AlgebraicSolution:
         dt = np.where(dt > 0, dt, TIME_FD)
         tt = np.concatenate([t + dt, t - dt])
         yy = system.eval_output(tt, np.concatenate([y + dt * v, y - dt * v], axis=1),
-                                _columns(points.p, 2), inner._rhs.controls(tt),
-                                _columns(points.sign, 2))
+                                tiled(points.p, 2), inner._rhs.controls(tt),
+                                tiled(points.sign, 2))
         M = t.size
         return (yy[:, :M] - yy[:, M:]) / (2 * dt)
 

@@ -87,8 +87,8 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     if getattr(model, "n_algebraic", 0):
         from qfit.integrate.dae import integrate_algebraic
 
-        return integrate_algebraic(model, t0, t1, x0, p, method=method, control=control,
-                                   sign0=sign0, rtol=rtol, atol=atol,
+        return integrate_algebraic(integrate, model, t0, t1, x0, p, method=method,
+                                   control=control, sign0=sign0, rtol=rtol, atol=atol,
                                    sensitivities=sensitivities, sens_params=sens_params,
                                    max_steps=max_steps, h_min=h_min, dense=dense,
                                    controller=controller)

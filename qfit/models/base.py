@@ -229,9 +229,9 @@ class Model:
 
     def _state_space(self, what, t, x, p, u, sign) -> np.ndarray:
         """``what`` at the states alone: z solved from the constraint (module doc)."""
-        from qfit.integrate.dae import solve_algebraic
+        from qfit.models.algebraic import solve_algebraic
 
-        z = solve_algebraic(self, t, x, p, u, sign).z
+        z = solve_algebraic(self, t, x, p, u).z
         return self.eval_algebraic(what, t, x, z, p, u, sign)
 
     def _rows(self, value, n_rows: int, t, what: str) -> np.ndarray:
