@@ -73,9 +73,9 @@ from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.tableau import ROS34PW2
 
-GAMMA, A_T, C_T, M_T, M_HAT_T, ALPHA, GAMMA_SUM = ROS34PW2.transformed()
-STAGES = ROS34PW2.stages
-ERR_T = M_T - M_HAT_T
+#: the stepper's floats: ROS34PW2 in the transformed form (tableau.py)
+COEFFICIENTS = ROS34PW2.transformed()
+GAMMA = COEFFICIENTS[0]
 #: the order of the embedded solution (the controller's exponent is 1/(ORDER_LOW + 1))
 ORDER = ROS34PW2.order
 ORDER_LOW = ROS34PW2.order_low
@@ -183,7 +183,7 @@ def _fail_jacobian(rhs, cols, t, x, p, u, k, what):
 
 
 # -- the iteration matrix -------------------------------------------------------------
-def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass):
+def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma=GAMMA):
     """W^-1 (n, nx, nx) for W = M/(h gamma) - J (J ``jac`` (nx, nx, n)), and
     the mask (n,) of the columns where W is singular or not finite (their
     W^-1 is the identity, their step is rejected).  With algebraic rows
@@ -191,7 +191,7 @@ def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass):
     nx = x.shape[0]
     W = np.negative(jac.transpose(2, 0, 1), order="C")
     diag = np.arange(nx)
-    scale = 1.0 / (h * GAMMA)                        # (n,)
+    scale = 1.0 / (h * gamma)                        # (n,)
     W[:, diag, diag] += scale[:, None] if mass is None else scale[:, None] * mass[None, :]
     bad = ~np.isfinite(W).all(axis=(1, 2))
     if bad.any():
@@ -235,7 +235,8 @@ def _solve(inv, R):
 
 
 # -- the step -----------------------------------------------------------------------------
-def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation=None):
+def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation=None,
+               coefficients=COEFFICIENTS):
     """One ROS34PW2 step of length h (n,) for the trajectories ``cols``
     from (t, x) with f(t, x) = k1, J = ``jac`` (nx, nx, n), f_t = ``ft``,
     the mass diagonal ``mass`` (None: M = I); directions D, KD1 (nx, nd, n)
@@ -243,29 +244,32 @@ def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation
 
     Returns (x1, D1, est, None, None) like rk_step (eta_3/5 is made once
     f at the step end is known, :func:`hermite_mid`); est is NaN where a
-    stage is not finite or W is singular (the step is rejected)."""
+    stage is not finite or W is singular (the step is rejected).
+    ``coefficients``: RosenbrockTableau.transformed() of the method."""
+    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    stages = m.size
     nx, n = x.shape
     nd = 0 if D is None or not rhs.nd else D.shape[1]
-    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass)
+    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma)
     if nd and perturbation is None:
         perturbation = rhs.perturbation(cols, x, D)
     X = np.empty((nx, nd + 1, n))          # nominal, then the directions
     X[:, 0] = x
     if nd:
         X[:, 1:] = D
-    U = np.empty((STAGES, nx, nd + 1, n))
+    U = np.empty((stages, nx, nd + 1, n))
     R = np.empty((nx, nd + 1, n))
-    ht = h * GAMMA_SUM[:, None]            # (s, n): gamma_i h
+    ht = h * gamma_sum[:, None]            # (s, n): gamma_i h
     inv_h = 1.0 / h
-    for i in range(STAGES):
+    for i in range(stages):
         if i == 0:
             f, FD = k1, KD1
         else:
             Y = X.copy()
             for j in range(i):
-                if A_T[i, j]:
-                    Y += A_T[i, j] * U[j]
-            ti = t + ALPHA[i] * h
+                if a[i, j]:
+                    Y += a[i, j] * U[j]
+            ti = t + alpha[i] * h
             f, FD = rhs(cols, ti, Y[:, 0], Y[:, 1:] if nd else None, sign,
                         perturbation=perturbation)
         R[:, 0] = f
@@ -273,13 +277,13 @@ def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation
         if nd:
             R[:, 1:] = FD
         for j in range(i):
-            if C_T[i, j]:
+            if c[i, j]:
                 MU = U[j] if mass is None else mass[:, None, None] * U[j]
-                R += (C_T[i, j] * inv_h) * MU
+                R += (c[i, j] * inv_h) * MU
         U[i] = _solve(inv, R)
-    out = np.tensordot(M_T, U, axes=1)
+    out = np.tensordot(m, U, axes=1)
     out += X
-    est = np.tensordot(ERR_T, U[:, :, 0], axes=1)
+    est = np.tensordot(m - m_hat, U[:, :, 0], axes=1)
     bad = singular | ~np.isfinite(est).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
     if bad.any():
         est[:, bad] = np.nan

@@ -433,6 +433,34 @@ def w_order_residuals(A, Gamma, weights, order: int, fat: bool = True):
     return out
 
 
+def _fat_colourings(tree):
+    """The W-trees that J = f_y in place of T makes equal to ``tree`` (of
+    meagre vertices): each vertex with one son meagre or fat."""
+    kind, children = tree
+    sub = [list(_fat_colourings(c)) for c in children]
+    combos = [()]
+    for options in sub:
+        combos = [c + (o,) for c in combos for o in options]
+    for combo in combos:
+        yield ("f", tuple(sorted(combo, key=repr)))
+        if len(combo) == 1:
+            yield ("T", combo[0])
+
+
+def rosenbrock_residuals(A, Gamma, weights, order: int):
+    """[(tree, residual)] of the classical Rosenbrock conditions (T = f_y,
+    Hairer & Wanner IV.7): per tree of meagre vertices, the sum of Phi over
+    its fat colourings minus 1/gamma(tree)."""
+    memo = {}
+    out = []
+    for n in range(1, order + 1):
+        for tree in w_trees(n, False):
+            phi = sum(sum(w * g for w, g in zip(weights, _w_stage_weights(A, Gamma, c, memo)))
+                      for c in _fat_colourings(tree))
+            out.append((tree, phi - Fraction(1, _w_density(tree))))
+    return out
+
+
 def dae_residual(A, Gamma, b):
     """sum_ij b_i w_ij alpha_j^2 - 1, w = (A + Gamma)^-1 (the index-1
     condition of order 3, Hairer & Wanner VI.4)."""

@@ -81,11 +81,20 @@ class LinearDAE(Model):
         return [x[0]]
 
 
-class SingularDAE(LinearDAE):
-    """0 = x - 1 does not involve the algebraic state z (not of index 1)."""
+class SingularDAE(Model):
+    """x' = -x, 0 = z1 + z2 - x twice over: dg/dz is singular (not of index 1)."""
+
+    states = ("x", "z1", "z2")
+    params = ("a",)
+    outputs = ("z_x",)
+    mass_diagonal = (1.0, 0.0, 0.0)
 
     def rhs(self, t, x, p, u):
-        return [-x[0] + x[1], x[0] - 1.0 + 0.0 * x[1]]
+        g = x[1] + x[2] - x[0]
+        return [-p[0] * x[0], g, 2 * g]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
 
 
 class WrongJacobian(StiffLinear):

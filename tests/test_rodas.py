@@ -1,0 +1,355 @@
+"""Tests of the linearly implicit integrator (qfit.integrate.rodas, ROS34PW2):
+its checked tableau, convergence orders of states and sensitivities from
+log-log slopes, dense output, switches, sensitivities against finite
+differences of whole integrations, Robertson against scipy's Radau, the
+mass-matrix (index-1 DAE) form, and the messages on bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from qfit.errors import IntegrationError
+from qfit.integrate import IntegrationStatus, integrate, rodas
+from qfit.integrate.rkf45 import BatchRHS
+from qfit.integrate.tableau import (ROS34PW2, RosenbrockTableau, dae_residual,
+                                    interpolant_weights, rosenbrock_residuals,
+                                    w_order_residuals)
+from qfit.models.base import Model
+from qfit.models.examples import BouncingBall, DeadZoneOscillator
+
+
+def stiff_model(name: str):
+    """A model class of tests/models/stiff.py (loaded as the fit tests do)."""
+    path = Path(__file__).parent / "models" / "stiff.py"
+    key = "_test_models_stiff"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return getattr(sys.modules[key], name)
+
+
+def col(*values):
+    return np.array(values, dtype=float)[:, None]
+
+
+def slope(n, err):
+    """-d log err / d log n of a least-squares line."""
+    return -np.polyfit(np.log(n), np.log(err), 1)[0]
+
+
+_F = Fraction
+#: RODAS3 (Sandu et al. 1997): a Rosenbrock method of order 3 that needs the exact Jacobian
+RODAS3 = RosenbrockTableau(
+    name="RODAS3",
+    A=((_F(0),) * 4, (_F(0),) * 4, (_F(1), _F(0), _F(0), _F(0)),
+       (_F(3, 4), _F(-1, 4), _F(1, 2), _F(0))),
+    Gamma=((_F(1, 2), _F(0), _F(0), _F(0)), (_F(1), _F(1, 2), _F(0), _F(0)),
+           (_F(-1, 4), _F(-1, 4), _F(1, 2), _F(0)), (_F(1, 12), _F(1, 12), _F(-2, 3), _F(1, 2))),
+    b=(_F(5, 6), _F(-1, 6), _F(-1, 6), _F(1, 2)),
+    b_hat=(_F(3, 4), _F(-1, 4), _F(1, 2), _F(0)),
+    order=3, order_low=2, w_method=False)
+
+
+# -- the tableau ------------------------------------------------------------------------
+def test_ros34pw2_is_a_w_method_of_order_3_stiffly_accurate_and_index_1():
+    ROS34PW2.check()
+    T = ROS34PW2
+    res = dict(w_order_residuals(T.A, T.Gamma, T.b, 3))
+    assert len(res) == 8 and max(abs(float(r)) for r in res.values()) < 1e-15
+    # order 4 fails (some tree with 4 vertices)
+    four = w_order_residuals(T.A, T.Gamma, T.b, 4)
+    assert max(abs(float(r)) for _, r in four) > 1e-2
+    assert abs(float(dae_residual(T.A, T.Gamma, T.b))) < 1e-15
+    # stiffly accurate: b is the last row of A + Gamma
+    assert all(abs(b - (a + g)) < 1e-15 for b, a, g in zip(T.b[:3], T.A[3], T.Gamma[3]))
+    # the stepper's floats: y1 weights m = b Gamma^-1 reproduce b
+    gamma, a, c, m, m_hat, alpha, gsum = rodas.COEFFICIENTS
+    Gamma = np.array([[float(v) for v in row] for row in T.Gamma])
+    np.testing.assert_allclose(m @ Gamma, [float(v) for v in T.b], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(alpha, [0, 2 * gamma, 0.73157995778885177, 1.0], rtol=1e-15)
+
+
+def test_a_wrong_coefficient_fails_the_check():
+    A = [list(r) for r in ROS34PW2.A]
+    A[2][1] += Fraction(1, 10 ** 9)
+    bad = dataclasses.replace(ROS34PW2, A=tuple(tuple(r) for r in A))
+    with pytest.raises(ValueError, match="fails the order 3 conditions"):
+        bad.check()
+    with pytest.raises(ValueError, match="is of order 3, not 2"):
+        dataclasses.replace(ROS34PW2, b_hat=ROS34PW2.b).check()
+
+
+def test_rodas3_satisfies_only_the_classical_conditions():
+    """An exact-Jacobian method: order 3 on trees of f alone, not as a W-method."""
+    T = RODAS3
+    assert all(r == 0 for _, r in rosenbrock_residuals(T.A, T.Gamma, T.b, 3))
+    assert any(r != 0 for _, r in rosenbrock_residuals(T.A, T.Gamma, T.b, 4))
+    assert any(r != 0 for _, r in w_order_residuals(T.A, T.Gamma, T.b, 3))
+    # a W-method satisfies the classical ones too
+    assert all(abs(r) < 1e-15 for _, r in rosenbrock_residuals(ROS34PW2.A, ROS34PW2.Gamma,
+                                                                ROS34PW2.b, 3))
+
+
+# -- fixed steps: orders of states and sensitivities ------------------------------------------
+class TwoScalar(Model):
+    """x' = -p x^2 (nonlinear), y' = -lam (y - sin t) + cos t (time-dependent):
+    x = x0 / (1 + p x0 t), y = sin t + y0 e^(-lam t)."""
+
+    states = ("x", "y")
+    params = ("p", "lam")
+    outputs = ("z",)
+
+    def rhs(self, t, x, p, u):
+        return [-p[0] * x[0] ** 2, -p[1] * (x[1] - np.sin(t)) + np.cos(t)]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
+
+    @staticmethod
+    def exact(t, x0, y0, p, lam):
+        """(x, G_x (2, 2), G_p (2, 2)) at t."""
+        q = 1 + p * x0 * t
+        e = np.exp(-lam * t)
+        return (np.array([x0 / q, np.sin(t) + y0 * e]),
+                np.array([[1 / q ** 2, 0], [0, e]]),
+                np.array([[-x0 ** 2 * t / q ** 2, 0], [0, -t * y0 * e]]))
+
+
+def fixed_steps(model, x0, p, t1, n, coefficients=rodas.COEFFICIENTS):
+    """n steps of length t1/n with sensitivities (G_x, G_p), J by differences."""
+    nx, N, npar = model.n_states, x0.shape[1], p.shape[0]
+    nd = nx + npar
+    E = np.zeros((npar, nd))
+    E[np.arange(npar), nx + np.arange(npar)] = 1.0
+    rhs = BatchRHS(model, None, p, E)
+    cols, sign = np.arange(N), np.zeros((0, N))
+    x, D = x0.copy(), np.zeros((nx, nd, N))
+    D[np.arange(nx), np.arange(nx)] = 1.0
+    t, h = np.zeros(N), np.full(N, t1 / n)
+    for _ in range(n):
+        k1, KD1 = rhs(cols, t, x, D, sign)
+        jac, ft = rodas.jacobian_and_time_derivative(rhs, cols, t, x, k1, sign, np.full(N, t1))
+        x, D, _, _, _ = rodas.rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, None,
+                                         coefficients=coefficients)
+        t = t + h
+    return x[:, 0], D[:, :nx, 0], D[:, nx:, 0]
+
+
+def test_fixed_step_order_3_of_states_and_sensitivities():
+    model, x0, y0, p, lam, t1 = TwoScalar(), 1.0, 0.5, 2.0, 3.0, 2.0
+    xe, gxe, gpe = TwoScalar.exact(t1, x0, y0, p, lam)
+    n = np.array([40, 80, 160, 320])
+    errors = {"ROS34PW2": [], "RODAS3": []}
+    for name, coefficients in (("ROS34PW2", rodas.COEFFICIENTS), ("RODAS3", RODAS3.transformed())):
+        for k in n:
+            x, gx, gp = fixed_steps(model, col(x0, y0), col(p, lam), t1, int(k), coefficients)
+            errors[name].append([np.abs(x - xe).max(), np.abs(gx - gxe).max(),
+                                 np.abs(gp - gpe).max()])
+    w = np.array(errors["ROS34PW2"])
+    for j, what in enumerate(("x", "G_x", "G_p")):
+        assert 2.8 < slope(n, w[:, j]) < 3.3, what
+    # the exact-Jacobian method: order 3 for the state, but its directions
+    # with the nominal J (no f_xx D) drop to order 1
+    r = np.array(errors["RODAS3"])
+    assert 2.8 < slope(n, r[:, 0]) < 3.3
+    assert slope(n, r[:, 1]) < 1.5 and r[-1, 1] > 100 * w[-1, 1]
+
+
+# -- adaptive steps ------------------------------------------------------------------------------
+def test_tolerance_sweep_error_per_step_follows_order_3():
+    model, x0, y0, p, lam, t1 = TwoScalar(), 1.0, 0.5, 2.0, 3.0, 2.0
+    xe = TwoScalar.exact(t1, x0, y0, p, lam)[0]
+    steps, errs = [], []
+    for tol in (1e-5, 1e-6, 1e-7, 1e-8):
+        sol = integrate(model, [0.0], [t1], col(x0, y0), col(p, lam), rtol=tol, atol=tol,
+                        method="rodas")
+        assert sol.steps_by_method == {"rkf45": 0, "rodas": sol.n_steps}
+        steps.append(sol.n_steps)
+        errs.append(np.abs(sol.x_end[:, 0] - xe).max())
+    assert 2.5 < slope(np.array(steps), np.array(errs)) < 3.6
+
+
+def test_dense_output_is_the_cubic_hermite_of_each_piece_order_4():
+    """The quartic (4.57) through (y0, h f0, y1, h f1, hermite_mid) is the
+    cubic Hermite interpolant; one step's interpolation error is O(h^4)."""
+    rng = np.random.default_rng(1)
+    y0, s0, y1, s1 = rng.normal(size=(4, 3))
+    tau = np.linspace(0, 1, 11)
+    w = interpolant_weights(tau)
+    quartic = w.T @ np.array([y0, s0, y1, s1, rodas.hermite_mid(y0, s0, y1, s1)])
+    h00, h10 = 2 * tau ** 3 - 3 * tau ** 2 + 1, tau ** 3 - 2 * tau ** 2 + tau
+    h01, h11 = -2 * tau ** 3 + 3 * tau ** 2, tau ** 3 - tau ** 2
+    cubic = np.outer(h00, y0) + np.outer(h10, s0) + np.outer(h01, y1) + np.outer(h11, s1)
+    np.testing.assert_allclose(quartic, cubic, atol=1e-13)
+    # within one step of the exact solution x = e^t (no error at the ends)
+    hs = np.array([0.4, 0.2, 0.1, 0.05])
+    err = [abs(rodas.hermite_mid(1.0, h, np.exp(h), h * np.exp(h)) - np.exp(0.6 * h))
+           for h in hs]
+    assert 3.8 < slope(1 / hs, np.array(err)) < 4.2
+
+
+def test_dense_output_and_sensitivities_between_steps():
+    model, x0, y0, p, lam = TwoScalar(), 1.0, 0.5, 2.0, 3.0
+    sol = integrate(model, [0.0], [2.0], col(x0, y0), col(p, lam), rtol=1e-9, atol=1e-9,
+                    method="rodas", sensitivities=True)
+    tq = np.linspace(0.0, 2.0, 37)
+    x, gx, gp = sol.states(tq, np.zeros(tq.size, int))
+    for k, t in enumerate(tq):
+        xe, gxe, gpe = TwoScalar.exact(t, x0, y0, p, lam)
+        np.testing.assert_allclose(x[:, k], xe, atol=2e-8)
+        np.testing.assert_allclose(gx[:, :, k], gxe, atol=5e-7)
+        np.testing.assert_allclose(gp[:, :, k], gpe, atol=5e-7)
+
+
+def central_fd(model, t1, x0, p, tol, eps, method="rodas"):
+    def end(xx, pp):
+        return integrate(model, [0.0], [t1], xx, pp, rtol=tol, atol=tol,
+                         method=method).x_end[:, 0]
+    unit = np.eye
+    gx = np.column_stack([(end(x0 + eps * unit(len(x0))[:, [i]], p)
+                           - end(x0 - eps * unit(len(x0))[:, [i]], p)) / (2 * eps)
+                          for i in range(len(x0))])
+    gp = np.column_stack([(end(x0, p + eps * p[i, 0] * unit(len(p))[:, [i]])
+                           - end(x0, p - eps * p[i, 0] * unit(len(p))[:, [i]]))
+                          / (2 * eps * p[i, 0]) for i in range(len(p))])
+    return gx, gp
+
+
+@pytest.mark.parametrize("name,t1,x0,p", [
+    ("StiffLinear", 3e-3, col(1.0, 0.2, -0.3), col(2e3, 300.0)),    # stiff, time-dependent
+    ("Robertson", 1.0, col(0.99, 0.005, 0.005), col(0.04, 3e7, 1e4)),  # stiff, nonlinear
+])
+def test_stiff_sensitivities_match_finite_differences(name, t1, x0, p):
+    """(Robertson's state stays positive for every perturbed start: y2 < 0
+    blows up.)"""
+    model = stiff_model(name)()
+    sol = integrate(model, [0.0], [t1], x0, p, rtol=1e-9, atol=1e-12, method="rodas",
+                    sensitivities=True)
+    gx, gp = central_fd(model, t1, x0, p, 1e-10, 1e-4)
+    assert np.linalg.norm(sol.Gx_end[:, :, 0] - gx) <= 1e-5 * np.linalg.norm(gx)
+    # the parameter columns are compared scaled by p (Robertson's rates span 1e-2..1e7)
+    scale = p[:, 0][None, :]
+    assert np.linalg.norm((sol.Gp_end[:, :, 0] - gp) * scale) <= 1e-5 * np.linalg.norm(gp * scale)
+
+
+@pytest.mark.parametrize("model,t1,x0,p", [
+    (DeadZoneOscillator(), 2.5, col(0.0, 1.0), col(4.0, 0.1, 0.2)),   # switches, no jump
+    (BouncingBall(), 2.0, col(1.0, 0.3), col(9.81, 0.8)),              # state jumps
+])
+def test_sensitivities_across_switches_match_finite_differences(model, t1, x0, p):
+    sol = integrate(model, [0.0], [t1], x0, p, rtol=1e-8, atol=1e-8, method="rodas",
+                    sensitivities=True)
+    assert len(sol.events) >= 2 and sol.steps_by_method["rkf45"] == 0
+    gx, gp = central_fd(model, t1, x0, p, 1e-9, 1e-3)
+    assert np.linalg.norm(sol.Gx_end[:, :, 0] - gx) <= 1e-4 * np.linalg.norm(gx)
+    assert np.linalg.norm(sol.Gp_end[:, :, 0] - gp) <= 1e-4 * np.linalg.norm(gp)
+
+
+def test_switch_times_as_with_rkf45():
+    """Dead zone: the analytic event times (as in test_integrate) to the tolerance."""
+    k, c, d, v0 = 4.0, 0.1, 0.2, 1.0
+    sol = integrate(DeadZoneOscillator(), [0.0], [4.0], col(0.0, v0), col(k, c, d),
+                    rtol=1e-10, atol=1e-10, method="rodas")
+    te1 = -np.log(1 - c * d / v0) / c
+    wd = np.sqrt(k - c * c / 4)
+    te2 = te1 + np.pi / wd
+    v2 = -(v0 - c * d) * np.exp(-c * np.pi / (2 * wd))
+    te3 = te2 - np.log(1 + 2 * d * c / v2) / c
+    events = sol.events[:3]
+    np.testing.assert_allclose([t for _, t, _ in events], [te1, te2, te3], rtol=1e-8)
+    assert [j for _, _, j in events] == [0, 0, 1]
+
+
+# -- stiff problems ----------------------------------------------------------------------------
+def robertson_reference(p, t1):
+    k1, k2, k3 = p
+
+    def f(t, y):
+        a, b, c = k1 * y[0], k3 * y[1] * y[2], k2 * y[1] ** 2
+        return [-a + b, a - b - c, c]
+
+    def jac(t, y):
+        return [[-k1, k3 * y[2], k3 * y[1]],
+                [k1, -k3 * y[2] - 2 * k2 * y[1], -k3 * y[1]], [0, 2 * k2 * y[1], 0]]
+    return solve_ivp(f, (0, t1), [1.0, 0.0, 0.0], method="Radau", rtol=1e-12, atol=1e-16,
+                     jac=jac).y[:, -1]
+
+
+@pytest.mark.parametrize("with_jacobian", [False, True])
+def test_robertson_against_radau(with_jacobian):
+    """Batched over three sets of rate constants, to t = 1e5."""
+    model = stiff_model("RobertsonWithJacobian" if with_jacobian else "Robertson")()
+    P = np.array([[0.04, 3e7, 1e4], [0.05, 2e7, 1e4], [0.04, 3e7, 2e4]]).T
+    t1 = 1e5
+    sol = integrate(model, np.zeros(3), np.full(3, t1), np.tile(col(1.0, 0.0, 0.0), 3), P,
+                    rtol=1e-7, atol=1e-12, method="rodas")
+    for j in range(3):
+        ref = robertson_reference(P[:, j], t1)
+        np.testing.assert_allclose(sol.x_end[:, j], ref, rtol=2e-6)
+    assert sol.steps_by_method["rodas"] < 3 * 1500
+
+
+def test_mass_matrix_index_1_dae():
+    """x' = -x + z, 0 = z + a x from consistent values: x = e^(-(1+a) t)."""
+    model = stiff_model("LinearDAE")()
+    a = np.array([0.5, 2.0])
+    sol = integrate(model, np.zeros(2), np.full(2, 2.0), np.array([[1.0, 1.0], -a]), a[None],
+                    rtol=1e-8, atol=1e-10, method="rodas", sensitivities=True)
+    xe = np.exp(-(1 + a) * 2.0)
+    np.testing.assert_allclose(sol.x_end, [xe, -a * xe], rtol=1e-6)
+    # d x / d a = -t x
+    np.testing.assert_allclose(sol.Gp_end[0, 0], -2.0 * xe, rtol=1e-5)
+
+
+# -- bad input --------------------------------------------------------------------------------
+def test_singular_iteration_matrix_names_model_time_and_trajectory():
+    model = stiff_model("SingularDAE")()
+    with pytest.raises(IntegrationError) as info:
+        integrate(model, np.zeros(2), np.ones(2), np.array([[1.0, 1.0], [0.0, 0.0], [1.0, 1.0]]),
+                  np.ones((1, 2)), method="rodas")
+    msg = str(info.value)
+    assert info.value.status is IntegrationStatus.SINGULAR_MATRIX
+    assert msg.startswith("trajectory 0 at t = 0: the iteration matrix M/(h gamma) - J of "
+                          "the implicit method is singular at step size")
+    assert ("the algebraic equations (the rows of z1, z2) have a singular Jacobian with "
+            "respect to the algebraic states z1, z2, so the DAE is not of index 1 here") in msg
+    assert "states x = 1, z1 = 0, z2 = 1" in msg
+
+
+def test_wrong_shape_of_a_user_jacobian():
+    model = stiff_model("WrongJacobian")()
+    with pytest.raises(IntegrationError) as info:
+        integrate(model, [0.0, 0.0], [1.0, 1.0], np.zeros((3, 2)), np.full((2, 2), 10.0),
+                  method="rodas")
+    msg = str(info.value)
+    assert info.value.status is IntegrationStatus.BAD_JACOBIAN
+    assert msg.startswith("trajectory 0 at t = 0: model WrongJacobian: jacobian() returned "
+                          "shape (3, 3), expected (3, 3, 2) (d rhs_i / d x_j, one 3x3 matrix "
+                          "per trajectory); ")
+    assert "stiff.py" in msg and "in WrongJacobian.jacobian" in msg and "states x1 = 0" in msg
+
+
+def test_a_user_jacobian_that_is_not_finite():
+    model = stiff_model("NaNJacobian")()
+    p = np.array([[10.0, 20.0], [10.0, 20.0]])
+    with pytest.raises(IntegrationError) as info:
+        integrate(model, [0.0, 0.0], [1.0, 1.0], np.zeros((3, 2)), p, method="rodas")
+    msg = str(info.value)
+    assert msg.startswith("trajectory 0 at t = 0: model NaNJacobian: jacobian() returned "
+                          "values that are not finite (d x2'/d x1); ")
+    assert "parameters lam = 10, mu = 10" in msg
+
+
+def test_unknown_method():
+    with pytest.raises(ValueError, match="method must be one of rkf45, rodas, auto, got 'bdf'"):
+        integrate(TwoScalar(), [0.0], [1.0], col(1.0, 0.0), col(1.0, 1.0), method="bdf")
