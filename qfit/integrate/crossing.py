@@ -209,7 +209,7 @@ def _redo_steps(rhs, start, r, t, h):
     ``r`` of ``start``, each by the stepper that made it: RKF4(5), or
     ROS34PW2 for the ``implicit`` ones (indices into r, None if none; their
     x35 and D35 are filled by :func:`_implicit_mid` once f at the end is
-    known).  ROS34PW2 reuses J at the step start."""
+    known).  ROS34PW2 uses the J of the crossing step."""
     nd = start.nd
     imp = start.implicit[r]
     if not imp.any():
@@ -228,7 +228,8 @@ def _redo_steps(rhs, start, r, t, h):
         xr[:, ex], x35r[:, ex] = xe, x35e
         if nd:
             Dr[:, :, ex], D35r[:, :, ex] = De, D35e
-    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], t[im], h[im], rodas.mass_of(rhs.model))
+    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], t[im], h[im],
+                                         rodas.mass_of(rhs.model), refresh=False)
     xr[:, im] = xi
     if nd:
         Dr[:, :, im] = Di

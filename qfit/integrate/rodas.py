@@ -23,8 +23,10 @@ f_y (the W-order conditions, checked in the tableau).  That allows
 
  * J from ``model.jacobian()`` or from batched forward differences (one
    model call with nx perturbed columns and one time-perturbed column per
-   trajectory, :func:`jacobian_and_time_derivative`), kept after a rejected
-   step (the same point);
+   trajectory, :func:`jacobian_and_time_derivative`), kept for JAC_REUSE
+   accepted steps and after a rejected step at its point; it is renewed
+   after a switch and after a rejection with a lagged J
+   (:func:`age_jacobians`);
  * sensitivities by internal numerical differentiation, the same scheme for
    the augmented system (x, D) with the nominal W for every direction: the
    directions D (columns of G_x, G_p) solve
@@ -65,6 +67,8 @@ with a message naming the model's method.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from qfit.errors import ModelError
@@ -72,6 +76,12 @@ from qfit.integrate.failure import point_context
 from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.tableau import ROS34PW2
+
+#: J (and f_t) serve this many accepted steps (a W-method keeps its order
+#: with a lagged J; module doc).  Measured: 3 saves a tenth of the time on a
+#: linear problem, but on Robertson's kinetics it costs 12-19 % more step
+#: attempts for the same model calls, so J is formed at every new point.
+JAC_REUSE = 1
 
 #: the stepper's floats: ROS34PW2 in the transformed form (tableau.py)
 COEFFICIENTS = ROS34PW2.transformed()
@@ -185,30 +195,30 @@ def _fail_jacobian(rhs, cols, t, x, p, u, k, what):
 # -- the iteration matrix -------------------------------------------------------------
 def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma=GAMMA):
     """W^-1 (n, nx, nx) for W = M/(h gamma) - J (J ``jac`` (nx, nx, n)), and
-    the mask (n,) of the columns where W is singular or not finite (their
-    W^-1 is the identity, their step is rejected).  With algebraic rows
-    such a W stops."""
+    the mask (n,) of the columns where W is singular or not finite (None:
+    none; their W^-1 is the identity, their step is rejected).  With
+    algebraic rows such a W stops."""
     nx = x.shape[0]
     W = np.negative(jac.transpose(2, 0, 1), order="C")
     diag = np.arange(nx)
     scale = 1.0 / (h * gamma)                        # (n,)
     W[:, diag, diag] += scale[:, None] if mass is None else scale[:, None] * mass[None, :]
-    bad = ~np.isfinite(W).all(axis=(1, 2))
-    if bad.any():
-        W[bad] = np.eye(nx)
     try:
         inv = np.linalg.inv(W)
     except np.linalg.LinAlgError:
         sign, _ = np.linalg.slogdet(W)
-        bad |= sign == 0
+        bad = (sign == 0) | ~np.isfinite(W).all(axis=(1, 2))
         W[bad] = np.eye(nx)
         inv = np.linalg.inv(W)
+    else:
+        if math.isfinite(np.add.reduce(inv, axis=None)):
+            return inv, None
+        bad = np.zeros(h.shape, dtype=bool)
     bad |= ~np.isfinite(inv).all(axis=(1, 2))
-    if bad.any():
-        inv[bad] = np.eye(nx)
-        if mass is not None:
-            k = int(np.flatnonzero(bad)[0])
-            _fail_singular(rhs, cols, t, h, x, jac, mass, k)
+    inv[bad] = np.eye(nx)
+    if mass is not None:
+        k = int(np.flatnonzero(bad)[0])
+        _fail_singular(rhs, cols, t, h, x, jac, mass, k)
     return inv, bad
 
 
@@ -247,7 +257,6 @@ def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation
     stage is not finite or W is singular (the step is rejected).
     ``coefficients``: RosenbrockTableau.transformed() of the method."""
     gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
-    stages = m.size
     nx, n = x.shape
     nd = 0 if D is None or not rhs.nd else D.shape[1]
     inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma)
@@ -257,43 +266,68 @@ def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation
     X[:, 0] = x
     if nd:
         X[:, 1:] = D
-    U = np.empty((stages, nx, nd + 1, n))
-    R = np.empty((nx, nd + 1, n))
-    ht = h * gamma_sum[:, None]            # (s, n): gamma_i h
+    U = _stages(rhs, cols, t, h, X, k1, KD1, sign, inv, ft, mass, perturbation, coefficients)
+    out = X
+    err = np.zeros((nx, n))
+    for i in range(m.size):
+        out += m[i] * U[i]
+        if m[i] != m_hat[i]:
+            err += (m[i] - m_hat[i]) * U[i, :, 0]
+    if singular is not None or not (math.isfinite(np.add.reduce(out, axis=None))
+                                    and math.isfinite(np.add.reduce(err, axis=None))):
+        bad = ~np.isfinite(err).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
+        if singular is not None:
+            bad |= singular
+        err[:, bad] = np.nan
+    return out[:, 0], (out[:, 1:] if nd else None), err, None, None
+
+
+def _stages(rhs, cols, t, h, X, k1, KD1, sign, inv, ft, mass, perturbation, coefficients):
+    """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
+    the directions from the start X (nx, nd + 1, n) (module doc)."""
+    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    stages = m.size
+    nx, k, n = X.shape
+    nd = k - 1
+    U = np.empty((stages, nx, k, n))
+    R = np.empty((nx, k, n))
     inv_h = 1.0 / h
+    model, p = rhs.model, rhs.select(cols)[0]
+    ts = alpha[1:, None] * h
+    ts += t
+    us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
     for i in range(stages):
         if i == 0:
-            f, FD = k1, KD1
+            R[:, 0] = k1
+            if nd:
+                R[:, 1:] = KD1
         else:
             Y = X.copy()
             for j in range(i):
                 if a[i, j]:
                     Y += a[i, j] * U[j]
-            ti = t + alpha[i] * h
-            f, FD = rhs(cols, ti, Y[:, 0], Y[:, 1:] if nd else None, sign,
-                        perturbation=perturbation)
-        R[:, 0] = f
-        R[:, 0] += ht[i] * ft
-        if nd:
-            R[:, 1:] = FD
+            if nd:
+                f, FD = rhs(cols, ts[i - 1], Y[:, 0], Y[:, 1:], sign, u=us[:, i - 1],
+                            perturbation=perturbation)
+                R[:, 1:] = FD
+            else:
+                rhs.n_calls += 1     # the nominal call of BatchRHS, without its wrapper
+                f = model.eval_rhs(ts[i - 1], Y[:, 0], p, us[:, i - 1], sign)
+            R[:, 0] = f
+        if gamma_sum[i]:
+            R[:, 0] += (gamma_sum[i] * h) * ft
         for j in range(i):
             if c[i, j]:
                 MU = U[j] if mass is None else mass[:, None, None] * U[j]
                 R += (c[i, j] * inv_h) * MU
         U[i] = _solve(inv, R)
-    out = np.tensordot(m, U, axes=1)
-    out += X
-    est = np.tensordot(m - m_hat, U[:, :, 0], axes=1)
-    bad = singular | ~np.isfinite(est).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
-    if bad.any():
-        est[:, bad] = np.nan
-    return out[:, 0], (out[:, 1:] if nd else None), est, None, None
+    return U
 
 
 # -- for the integration loop ---------------------------------------------------------------
 def refresh_jacobians(rhs, ws, idx=None):
     """J and f_t of the working-set columns ``idx`` (None: all) whose J is
-    not at their current point (``ws.jac_fresh``)."""
+    not usable (``ws.jac_fresh``, :func:`age_jacobians`)."""
     sel = np.arange(ws.n) if idx is None else idx
     stale = sel[~ws.jac_fresh[sel]]
     if not stale.size:
@@ -307,12 +341,32 @@ def refresh_jacobians(rhs, ws, idx=None):
         ws.jac[:, :, stale] = jac
         ws.ft[:, stale] = ft
     ws.jac_fresh[stale] = True
+    ws.jac_age[stale] = 0
 
 
-def step_columns(rhs, ws, idx, t, h, mass, perturbation=None):
+def age_jacobians(ws, step, crossing):
+    """After an iteration: J of an accepted step is one step older; it is
+    renewed after JAC_REUSE steps, after a switch (``crossing``, a mask or
+    None: the rhs changed), and after a rejected step if it is not at the
+    current point (a better W may let the step pass)."""
+    if step.rejected is None:
+        ws.jac_age += 1
+    else:
+        ws.jac_age += step.accepted
+        rej = step.rejected
+        ws.jac_fresh[rej] &= ws.jac_age[rej] == 0
+    ws.jac_fresh &= ws.jac_age < JAC_REUSE
+    if crossing is not None:
+        ws.jac_fresh &= ~crossing
+
+
+def step_columns(rhs, ws, idx, t, h, mass, perturbation=None, refresh=True):
     """rodas_step of the working-set columns ``idx`` (None: all) from their
-    points, steps of length h (of those columns) starting at t."""
-    refresh_jacobians(rhs, ws, idx)
+    points, steps of length h (of those columns) starting at t; with
+    ``refresh`` J is renewed first where it is not usable (else the J of
+    the columns is used as it is)."""
+    if refresh:
+        refresh_jacobians(rhs, ws, idx)
     if idx is None:
         return rodas_step(rhs, ws.cols, t, h, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.jac, ws.ft,
                           mass, perturbation)

@@ -205,7 +205,7 @@ def _implicit_columns(N, nx, method):
     return dict(implicit=np.full(N, implicit), implicit_from=np.zeros(N, dtype=np.int64),
                 jac=None if none else np.zeros((nx, nx, N)),
                 ft=None if none else np.zeros((nx, N)),
-                jac_fresh=np.zeros(N, dtype=bool))
+                jac_fresh=np.zeros(N, dtype=bool), jac_age=np.zeros(N, dtype=np.int64))
 
 
 class _Loop:
@@ -241,19 +241,21 @@ class _Loop:
             self.iteration += 1
             step = self.step()
             if not self.control(step):
+                if self.method != "rkf45":
+                    ws.jac_fresh &= ws.jac_age == 0    # a lagged J is renewed
                 continue
             self.complete(step)
             self.stiffness.test(ws, step, self.rhs)
             if self.stiffness.confirmed is not None:
                 self.turn_implicit(self.stiffness.confirmed)
             crossing = self.detect(step)
+            if self.method != "rkf45":
+                rodas.age_jacobians(ws, step, crossing)
             if crossing is None:
                 leave = self.advance(step)
             else:
                 leave = self.locate_and_fire(step, crossing)
             ws.adopt(step)
-            if self.method != "rkf45":
-                ws.jac_fresh &= ~step.accepted     # J was at the old point
             if leave.any():
                 ws.retire(leave, self.end)
 

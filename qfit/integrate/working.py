@@ -85,12 +85,12 @@ class WorkingSet:
     (:mod:`qfit.integrate.rodas`): ``implicit`` (n,) columns stepped by the
     implicit method since their accepted step ``implicit_from``; its J
     (nx, nx, n) and f_t (nx, n) (None with RKF4(5) alone), ``jac_fresh``: J
-    is at the current point.
+    is usable, ``jac_age``: accepted steps since it was formed.
     """
 
     COLUMNS = ("t", "h", "x", "k1", "D", "KD1", "sign", "side", "last_switch", "burst",
                "t1", "h_min", "scale", "sim_tol", "attempts", "accepted", "parked",
-               "implicit", "implicit_from", "jac", "ft", "jac_fresh")
+               "implicit", "implicit_from", "jac", "ft", "jac_fresh", "jac_age")
 
     def __init__(self, cols, columns, rhs, idx=None):
         """Trajectories ``cols`` from the arrays ``columns`` (a dict with
