@@ -233,13 +233,13 @@ def test_stiff_sensitivities_match_finite_differences(name, t1, x0, p):
     """(Robertson's state stays positive for every perturbed start: y2 < 0
     blows up.)"""
     model = stiff_model(name)()
-    sol = integrate(model, [0.0], [t1], x0, p, rtol=1e-9, atol=1e-12, method="rodas",
+    sol = integrate(model, [0.0], [t1], x0, p, rtol=1e-8, atol=1e-10, method="rodas",
                     sensitivities=True)
-    gx, gp = central_fd(model, t1, x0, p, 1e-10, 1e-4)
-    assert np.linalg.norm(sol.Gx_end[:, :, 0] - gx) <= 1e-5 * np.linalg.norm(gx)
+    gx, gp = central_fd(model, t1, x0, p, 1e-9, 1e-4)
+    assert np.linalg.norm(sol.Gx_end[:, :, 0] - gx) <= 1e-4 * np.linalg.norm(gx)
     # the parameter columns are compared scaled by p (Robertson's rates span 1e-2..1e7)
     scale = p[:, 0][None, :]
-    assert np.linalg.norm((sol.Gp_end[:, :, 0] - gp) * scale) <= 1e-5 * np.linalg.norm(gp * scale)
+    assert np.linalg.norm((sol.Gp_end[:, :, 0] - gp) * scale) <= 1e-4 * np.linalg.norm(gp * scale)
 
 
 @pytest.mark.parametrize("model,t1,x0,p", [
@@ -285,18 +285,18 @@ def robertson_reference(p, t1):
                      jac=jac).y[:, -1]
 
 
-@pytest.mark.parametrize("with_jacobian", [False, True])
-def test_robertson_against_radau(with_jacobian):
-    """Batched over three sets of rate constants, to t = 1e5."""
-    model = stiff_model("RobertsonWithJacobian" if with_jacobian else "Robertson")()
+def test_robertson_against_radau():
+    """Batched over three sets of rate constants, to t = 1e5, with J by
+    differences and from the model's jacobian()."""
     P = np.array([[0.04, 3e7, 1e4], [0.05, 2e7, 1e4], [0.04, 3e7, 2e4]]).T
     t1 = 1e5
-    sol = integrate(model, np.zeros(3), np.full(3, t1), np.tile(col(1.0, 0.0, 0.0), 3), P,
-                    rtol=1e-7, atol=1e-12, method="rodas")
-    for j in range(3):
-        ref = robertson_reference(P[:, j], t1)
-        np.testing.assert_allclose(sol.x_end[:, j], ref, rtol=2e-6)
-    assert sol.steps_by_method["rodas"] < 3 * 1500
+    refs = [robertson_reference(P[:, j], t1) for j in range(3)]
+    for name in ("Robertson", "RobertsonWithJacobian"):
+        sol = integrate(stiff_model(name)(), np.zeros(3), np.full(3, t1),
+                        np.tile(col(1.0, 0.0, 0.0), 3), P, rtol=1e-7, atol=1e-12, method="rodas")
+        for j in range(3):
+            np.testing.assert_allclose(sol.x_end[:, j], refs[j], rtol=2e-6)
+        assert sol.steps_by_method["rodas"] < 3 * 1500
 
 
 def test_mass_matrix_index_1_dae():

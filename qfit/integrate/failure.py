@@ -40,10 +40,20 @@ non-stiff steps in a row) confirm it.  A confirmed trajectory stops if at its
 current step size the rest of its interval would take more steps than its
 limit allows (``max_steps``).  One whose rest fits in the limit goes on (a
 mildly stiff problem is solved, only slowly), and so does the burst that
-runs out; no test follows for :data:`BACKOFF` iterations.  With
-``integrate(method="auto")`` a confirmed trajectory is not stopped but
-continues with the implicit method (:mod:`qfit.integrate.rodas`), and the
-test runs every :data:`AUTO_TEST_EVERY` iterations.
+runs out; no test follows for :data:`BACKOFF` iterations.
+
+*Switching to the implicit method* (``integrate(method="auto")``,
+:class:`StiffnessSwitch`).  The estimate h rho above sees the dominant
+eigenvalue only where x_k+1 - g5 points along its eigenvector; on
+Robertson's kinetics, whose fast mode lives in a state of size 1e-5, it
+stays below the bound for hundreds of steps held at it.  So ``auto`` tests
+the rate directly: every :data:`AUTO_TEST_EVERY` iterations it forms J by
+finite differences at the ends of the explicit columns' accepted steps (one
+batched model call) and its spectral radius rho(J) (batched eigenvalues);
+:data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND hand the
+trajectory to ROS34PW2 (:mod:`qfit.integrate.rodas`) for the rest of its
+interval.  A non-stiff problem has h rho(J) far below the bound (its steps
+are set by the tolerance), so it never pays more than the test.
 """
 
 from __future__ import annotations
@@ -69,8 +79,10 @@ CALM = 6
 #: the longest burst of tests, and the pause after a burst that ends without a stop
 MAX_BURST = 60
 BACKOFF = 1000
-#: with integrate(method="auto"): a test every AUTO_TEST_EVERY iterations
+#: integrate(method="auto"): a test every AUTO_TEST_EVERY iterations;
+#: AUTO_CONFIRM stiff tests in a row switch a trajectory to the implicit method
 AUTO_TEST_EVERY = 4
+AUTO_CONFIRM = 4
 
 
 def default_h_min(t0, t1, span):
@@ -272,21 +284,12 @@ class StiffnessWatch:
     that runs out, is followed by BACKOFF iterations without a test (so a
     mildly stiff problem, which is solved, pays for few tests)."""
 
-    def __init__(self, n_trajectories: int, max_steps, to_implicit=False):
-        """``to_implicit``: a confirmed trajectory is handed to the implicit
-        method (``integrate(method="auto")``, :attr:`confirmed`) instead of
-        being judged; the test then runs on every AUTO_TEST_EVERY-th
-        iteration and pauses as briefly after a burst."""
-        self.to_implicit = to_implicit
-        self.test_every = AUTO_TEST_EVERY if to_implicit else TEST_EVERY
-        self.backoff = AUTO_TEST_EVERY if to_implicit else BACKOFF
-        #: working-set columns confirmed stiff by the last test (to_implicit), or None
-        self.confirmed = None
+    def __init__(self, n_trajectories: int, max_steps):
         self.stiff = np.zeros(n_trajectories, dtype=np.int64)
         self.calm = np.zeros(n_trajectories, dtype=np.int64)
         self.max_steps = max_steps          # (N,) limits
         self.burst = 0                      # tests in the current burst (0: none)
-        self.next_test = self.test_every    # the iteration of the next burst
+        self.next_test = TEST_EVERY         # the iteration of the next burst
         self.iteration = 0
         self.probe = StiffnessProbe()
 
@@ -303,7 +306,6 @@ class StiffnessWatch:
         accepted steps; stop a confirmed stiff trajectory whose rest does not
         fit in its limit."""
         probe = self.probe
-        self.confirmed = None
         if probe.g5 is None:
             return
         df, dx = step.k1 - probe.k5, step.x - probe.g5
@@ -322,22 +324,17 @@ class StiffnessWatch:
         counts = np.where(calm >= CALM, 0, counts)
         self.stiff[cols], self.calm[cols] = counts, calm
         confirmed = counts >= CONFIRM
-        if self.to_implicit and confirmed.any():
-            self.confirmed = np.flatnonzero(confirmed)
-            counts = np.where(confirmed, 0, counts)
-            self.stiff[cols] = counts
-        elif confirmed.any():
+        if confirmed.any():
             with np.errstate(all="ignore"):
                 rho = np.sqrt(df2 / dx2)
             self._judge(ws, step, rhs, np.flatnonzero(confirmed), rho)
-            self._end_burst(self.backoff)       # affordable: solved, only slowly
-            return
-        if not counts.any():
-            self._end_burst(self.test_every)
+            self._end_burst(BACKOFF)       # affordable: solved, only slowly
+        elif not counts.any():
+            self._end_burst(TEST_EVERY)
         else:
             self.burst += 1
             if self.burst > MAX_BURST:
-                self._end_burst(self.backoff)
+                self._end_burst(BACKOFF)
 
     def _end_burst(self, pause: int):
         self.stiff[:] = 0
@@ -362,3 +359,26 @@ class StiffnessWatch:
              point_context(rhs.model, column.t, column.x, column.p, column.controls(column.t)),
              count=CONFIRM, h=length, h_lambda=length * rate, rate=rate,
              needed=float(needed[j]), max_steps=int(limit[j]))
+
+
+class StiffnessSwitch:
+    """The test of ``integrate(method="auto")`` (module doc): per
+    trajectory, the number of stiff tests in a row."""
+
+    def __init__(self, n_trajectories: int):
+        self.count = np.zeros(n_trajectories, dtype=np.int64)
+
+    @staticmethod
+    def due(iteration: int) -> bool:
+        return iteration % AUTO_TEST_EVERY == 0
+
+    def update(self, cols, length, rate, tested):
+        """Count the tests of the working-set columns ``tested`` (mask) with
+        step lengths ``length`` and spectral radii ``rate`` (n,); returns
+        the indices of the columns confirmed stiff (their count restarts)."""
+        stiff = tested & (length * rate > STIFF_BOUND)    # NaN rates compare False
+        counts = np.where(stiff, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
+        confirmed = np.flatnonzero(counts >= AUTO_CONFIRM)
+        counts[confirmed] = 0
+        self.count[cols] = counts
+        return confirmed

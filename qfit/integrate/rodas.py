@@ -162,6 +162,19 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
     return F[:, :nx, :] / dx[None, :, :], ft
 
 
+def spectral_radii(rhs, cols, t, x, f, sign, scale):
+    """max |eigenvalue| of J at (t, x) per column (n,), NaN where J is not
+    finite (the test of integrate(method="auto"), qfit.integrate.failure)."""
+    jac, _ = jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale)
+    J = np.ascontiguousarray(jac.transpose(2, 0, 1))
+    bad = ~np.isfinite(J).all(axis=(1, 2))
+    if bad.any():
+        J[bad] = 0.0
+    rate = np.abs(np.linalg.eigvals(J)).max(axis=1) if J.shape[1] else np.zeros(J.shape[0])
+    rate[bad] = np.nan
+    return rate
+
+
 def has_jacobian(model) -> bool:
     from qfit.models.base import Model
     return type(model).jacobian is not Model.jacobian

@@ -50,9 +50,9 @@ from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
 from qfit.integrate.dense import Solution, Store
-from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessWatch,
-                                    default_h_min, point_context, stop_at_point,
-                                    stop_not_finite)
+from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessSwitch,
+                                    StiffnessWatch, default_h_min, point_context,
+                                    stop_at_point, stop_not_finite)
 from qfit.integrate.model_warnings import watch_model_warnings
 from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
@@ -225,7 +225,8 @@ class _Loop:
         self.method = method
         self.mass = rodas.mass_of(batch.model) if method != "rkf45" else None
         self.implicit_controller = controller.for_order(rodas.ORDER_LOW)
-        self.stiffness = StiffnessWatch(limits.size, limits, to_implicit=method == "auto")
+        self.stiffness = StiffnessWatch(limits.size, limits)
+        self.switch = StiffnessSwitch(limits.size) if method == "auto" else None
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
@@ -245,9 +246,10 @@ class _Loop:
                     ws.jac_fresh &= ws.jac_age == 0    # a lagged J is renewed
                 continue
             self.complete(step)
-            self.stiffness.test(ws, step, self.rhs)
-            if self.stiffness.confirmed is not None:
-                self.turn_implicit(self.stiffness.confirmed)
+            if self.switch is None:
+                self.stiffness.test(ws, step, self.rhs)
+            elif self.switch.due(self.iteration):
+                self.test_stiffness(step)
             crossing = self.detect(step)
             if self.method != "rkf45":
                 rodas.age_jacobians(ws, step, crossing)
@@ -274,7 +276,7 @@ class _Loop:
         ha = np.where(land, remaining, ws.h)
         finish = (land & (target == ws.t1)) if bp.size else land
         step = Step(ta, ha, target, land, finish)
-        probe = self.stiffness.probe_for(self.iteration)
+        probe = self.stiffness.probe_for(self.iteration) if self.switch is None else None
         if self.method == "rkf45":
             step.x, step.D, step.est, step.x35, step.D35 = rk_step(
                 self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
@@ -309,11 +311,6 @@ class _Loop:
                                          sub.KD1, sub.sign,
                                          None if pert is None else rhs.keep_columns(pert, exp),
                                          probe)
-        if probe is not None and probe.g5 is not None:
-            # the implicit columns are never stiff for the test (NaN compares False)
-            g5, k5 = np.full((nx, n), np.nan), np.zeros((nx, n))
-            g5[:, exp], k5[:, exp] = probe.g5, probe.k5
-            probe.g5, probe.k5 = g5, k5
         xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ta[imp], ha[imp], self.mass, pert)
         for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
                            ("D", De, Di), ("D35", D35e, None)):
@@ -323,6 +320,23 @@ class _Loop:
             a[..., exp] = e
             if i is not None:
                 a[..., imp] = i
+
+    def test_stiffness(self, step):
+        """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
+        steps of the explicit columns; the confirmed ones turn implicit."""
+        ws = self.ws
+        tested = ~ws.implicit
+        if step.rejected is not None:
+            tested &= step.accepted
+        idx = np.flatnonzero(tested)
+        if not idx.size:
+            return
+        rate = np.full(ws.n, np.nan)
+        rate[idx] = rodas.spectral_radii(self.rhs, ws.cols[idx], step.t[idx], step.x[:, idx],
+                                         step.k1[:, idx], ws.sign[:, idx], ws.scale[idx])
+        confirmed = self.switch.update(ws.cols, step.length, rate, tested)
+        if confirmed.size:
+            self.turn_implicit(confirmed)
 
     def turn_implicit(self, idx):
         """The columns ``idx`` continue with the implicit method."""

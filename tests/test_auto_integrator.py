@@ -1,0 +1,119 @@
+"""integrate(method="auto"): every trajectory starts with RKF4(5) and
+continues with ROS34PW2 once the stiffness test (Hairer & Wanner IV.2)
+confirms it, per trajectory within one batch."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from qfit.integrate import integrate
+from qfit.integrate.failure import CONFIRM
+from qfit.models.examples import DeadZoneOscillator
+
+
+def stiff_model(name: str):
+    path = Path(__file__).parent / "models" / "stiff.py"
+    key = "_test_models_stiff"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return getattr(sys.modules[key], name)
+
+
+def test_non_stiff_problems_stay_explicit_with_the_results_of_rkf45():
+    """Oscillator and dead zone (switches), with sensitivities: bit for bit."""
+    for model, x0, p, t1 in (
+            (stiff_model("Oscillator")(), np.array([[1.0, 0.5, -0.2], [0.0, 0.3, 1.0]]),
+             np.array([[2.0, 1.0, 3.0], [0.1, 0.2, 0.0]]), 20.0),
+            (DeadZoneOscillator(), np.array([[0.0, 0.1, -0.3], [1.0, 0.5, 0.0]]),
+             np.array([[4.0] * 3, [0.1] * 3, [0.2] * 3]), 10.0)):
+        N = x0.shape[1]
+        ref = integrate(model, np.zeros(N), np.full(N, t1), x0, p, sensitivities=True)
+        sol = integrate(model, np.zeros(N), np.full(N, t1), x0, p, sensitivities=True,
+                        method="auto")
+        assert sol.steps_by_method == {"rkf45": ref.n_steps, "rodas": 0}
+        assert sol.method_per_trajectory == ["rkf45"] * N
+        np.testing.assert_array_equal(sol.x_end, ref.x_end)
+        np.testing.assert_array_equal(sol.Gp_end, ref.Gp_end)
+        assert sol.events == ref.events
+
+
+def test_stiff_trajectories_turn_implicit_the_others_stay_explicit():
+    """One batch: lam, mu = 1, 2 (non-stiff) beside 1e5, 1e4 (stiff)."""
+    model = stiff_model("StiffLinear")()
+    p = np.array([[1.0, 1e5, 2.0, 3e4], [2.0, 1e4, 1.0, 5e3]])
+    x0 = np.array([[1.0, 1.0, -0.5, 0.2], [0.0, 0.1, 0.2, 0.3], [0.5, 0.0, 0.0, 0.1]])
+    t1 = 20.0
+    sol = integrate(model, np.zeros(4), np.full(4, t1), x0, p, rtol=1e-6, atol=1e-8,
+                    method="auto")
+    assert sol.method_per_trajectory == ["rkf45", "rodas", "rkf45", "rodas"]
+    steps = sol.steps_per_trajectory
+    rodas = sol.rodas_steps_per_trajectory
+    assert rodas[0] == rodas[2] == 0
+    for k in (1, 3):
+        # CONFIRM explicit steps at least, most steps implicit
+        assert CONFIRM <= steps[k] - rodas[k] < rodas[k]
+    by = sol.steps_by_method
+    assert by["rodas"] > 0.5 * sol.n_steps and by["rodas"] == rodas.sum()
+    # the analytic x1 at t1
+    x1 = np.sin(t1) + x0[0] * np.exp(-p[0] * t1)
+    np.testing.assert_allclose(sol.x_end[0], x1, atol=1e-5)
+    # RKF4(5) alone would need t1 |lambda| / 3.7 steps at least (its stability bound)
+    for k in (1, 3):
+        assert steps[k] < 0.01 * t1 * p[0, k] / 3.7
+
+
+def test_robertson_with_auto_against_radau():
+    model = stiff_model("Robertson")()
+    p = np.array([[0.04], [3e7], [1e4]])
+    t1 = 1e3
+    sol = integrate(model, [0.0], [t1], np.array([[1.0], [0.0], [0.0]]), p, rtol=1e-7,
+                    atol=1e-12, method="auto")
+    ref = solve_ivp(lambda t, y: model.rhs(t, y, p[:, 0], None), (0, t1), [1.0, 0.0, 0.0],
+                    method="Radau", rtol=1e-12, atol=1e-16).y[:, -1]
+    np.testing.assert_allclose(sol.x_end[:, 0], ref, rtol=2e-6)
+    by = sol.steps_by_method
+    assert by["rodas"] > 0.8 * sol.n_steps
+
+
+def test_sensitivities_through_the_change_of_method():
+    """Robertson: G_x, G_p against central differences of whole integrations."""
+    model = stiff_model("Robertson")()
+    x0, p, t1 = np.array([[0.99], [0.005], [0.005]]), np.array([[0.04], [3e7], [1e4]]), 0.2
+    sol = integrate(model, [0.0], [t1], x0, p, rtol=1e-8, atol=1e-10, method="auto",
+                    sensitivities=True)
+    assert sol.method_per_trajectory == ["rodas"]
+    assert sol.steps_by_method["rkf45"] > 0 and sol.steps_by_method["rodas"] > 0
+
+    def end(xx, pp):
+        return integrate(model, [0.0], [t1], xx, pp, rtol=1e-9, atol=1e-11,
+                         method="rodas").x_end[:, 0]
+    eps = 1e-4
+    gx = np.column_stack([(end(x0 + eps * e[:, None], p) - end(x0 - eps * e[:, None], p))
+                          / (2 * eps) for e in np.eye(3)])
+    gp = np.column_stack([(end(x0, p * (1 + eps * e[:, None]))
+                           - end(x0, p * (1 - eps * e[:, None]))) / (2 * eps * p[i, 0])
+                          for i, e in enumerate(np.eye(3))])
+    assert np.linalg.norm(sol.Gx_end[:, :, 0] - gx) <= 1e-4 * np.linalg.norm(gx)
+    scale = p[:, 0][None, :]
+    assert np.linalg.norm((sol.Gp_end[:, :, 0] - gp) * scale) <= 1e-4 * np.linalg.norm(gp * scale)
+
+
+def test_dense_output_across_the_change_of_method():
+    """x1 = sin t + x1(0) e^(-lam t) between the steps of both methods."""
+    model = stiff_model("StiffLinear")()
+    lam = 1e4
+    sol = integrate(model, [0.0], [1.0], np.array([[1.0], [0.0], [0.0]]),
+                    np.array([[lam], [10.0]]), rtol=1e-8, atol=1e-10, method="auto")
+    assert sol.steps_by_method["rkf45"] > 0 and sol.steps_by_method["rodas"] > 0
+    tq = np.concatenate([np.linspace(0, 2e-3, 50), np.linspace(2e-3, 1.0, 50)])
+    x = sol.states(tq, np.zeros(tq.size, int))
+    np.testing.assert_allclose(x[0], np.sin(tq) + np.exp(-lam * tq), atol=2e-7)
