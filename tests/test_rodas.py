@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from qfit.errors import IntegrationError
+from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, integrate, rodas
 from qfit.integrate.rkf45 import BatchRHS
 from qfit.integrate.tableau import (ROS34PW2, RosenbrockTableau, dae_residual,
@@ -309,6 +309,16 @@ def test_mass_matrix_index_1_dae():
     np.testing.assert_allclose(sol.x_end, [xe, -a * xe], rtol=1e-6)
     # d x / d a = -t x
     np.testing.assert_allclose(sol.Gp_end[0, 0], -2.0 * xe, rtol=1e-5)
+
+
+def test_algebraic_states_need_the_implicit_method():
+    model = stiff_model("LinearDAE")()
+    args = ([0.0], [1.0], col(1.0, -0.5), col(0.5))
+    with pytest.raises(ModelError, match=r"model LinearDAE has algebraic states \(z, "
+                       r"mass_diagonal 0.0\): integrate it with the implicit method"):
+        integrate(model, *args)
+    sol = integrate(model, *args, method="auto")
+    assert sol.steps_by_method["rkf45"] == 0 and sol.steps_by_method["rodas"] > 0
 
 
 # -- bad input --------------------------------------------------------------------------------

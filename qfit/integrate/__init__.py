@@ -1,12 +1,15 @@
-"""Batched RKF4(5) integration with implicit switches and sensitivities.
+"""Batched integration with implicit switches and sensitivities: RKF4(5)
+and the linearly implicit ROS34PW2 for stiff models and index-1 DAEs.
 
 Re-creates RKFSWT (seed chapter 4).  Public API::
 
     from qfit.integrate import integrate, SampledControl
     sol = integrate(model, t0, t1, x0, p, control=None, sign0=None,
                     rtol=1e-8, atol=1e-8, sensitivities=False,
-                    sens_params=None, max_steps=None, h_min=None)
+                    sens_params=None, max_steps=None, h_min=None,
+                    method="rkf45")            # or "rodas", "auto"
     sol.x_end, sol.sign_end, sol.Gx_end, sol.Gp_end, sol.events
+    sol.steps_by_method, sol.method_per_trajectory
     sol.states(t, traj), sol.outputs(t, traj, sensitivities, time_derivative)
 
 A failure raises :class:`TrajectoryError` (an IntegrationError, exit status
@@ -18,9 +21,10 @@ values there (:mod:`qfit.integrate.failure`); ``max_steps`` defaults to
 from qfit.integrate.control import StepSizeController
 from qfit.integrate.controls import SampledControl
 from qfit.integrate.dense import Solution
-from qfit.integrate.solve import integrate
+from qfit.integrate.solve import METHODS, integrate
 from qfit.integrate.status import IntegrationStatus, TrajectoryError
-from qfit.integrate.tableau import RKF45, ButcherTableau
+from qfit.integrate.tableau import RKF45, ROS34PW2, ButcherTableau, RosenbrockTableau
 
-__all__ = ["integrate", "Solution", "SampledControl", "IntegrationStatus", "TrajectoryError",
-           "StepSizeController", "RKF45", "ButcherTableau"]
+__all__ = ["integrate", "METHODS", "Solution", "SampledControl", "IntegrationStatus",
+           "TrajectoryError", "StepSizeController", "RKF45", "ButcherTableau", "ROS34PW2",
+           "RosenbrockTableau"]

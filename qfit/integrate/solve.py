@@ -3,14 +3,26 @@
 ``integrate`` advances N independent trajectories together: each has its own
 t0, t1 and step size; every loop iteration attempts one step for all
 trajectories still running (masked accept/reject, no Python loop over
-trajectories; the working set, :mod:`qfit.integrate.working`).  Per
-iteration:
+trajectories; the working set, :mod:`qfit.integrate.working`).
 
- 1. step: RKF4(5) step of the running trajectories (5 rhs calls: stages
-    2..6), ending at the next kink of the controls or at t1 if it is near.
+``method`` chooses the stepper: ``rkf45`` (explicit RKF4(5), seed ch. 4),
+``rodas`` (the linearly implicit Rosenbrock-W method ROS34PW2 for stiff
+models and for models with algebraic states, :mod:`qfit.integrate.rodas`)
+or ``auto``: every trajectory starts with RKF4(5) and continues with
+ROS34PW2 once a stiffness test confirms that its steps are held at RKF4(5)'s
+stability bound (:class:`qfit.integrate.failure.StiffnessSwitch`).  A
+per-column flag says which stepper a column takes; an iteration runs each
+stepper once on its columns.  Both steppers make pieces of the same form,
+so the rest of the loop does not depend on the method.  Per iteration:
+
+ 1. step: a step of the running trajectories (RKF4(5): 5 rhs calls, stages
+    2..6; ROS34PW2: J, one batched inverse of W, 3 rhs calls), ending at
+    the next kink of the controls or at t1 if it is near.
  2. control: error norm on the nominal solutions, accept/reject, next step
-    sizes (:mod:`qfit.integrate.control`); then k1 at the new points (1 rhs
-    call; needed by the next step and by the interpolant, eq. 4.57).
+    sizes (:mod:`qfit.integrate.control`, the exponent of each column's
+    method); then k1 at the new points (1 rhs call; needed by the next step
+    and by the interpolant, eq. 4.57; for ROS34PW2 pieces eta_3/5 follows
+    from it, :func:`qfit.integrate.rodas.hermite_mid`).
  3. detect switches: the sign of every sigma_j at the step end and at
     tau = 3/5, where the dense output equals eta_3/5 exactly (which catches
     many double crossings), against its side (seed 4.3.3).
@@ -83,7 +95,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     Returns a :class:`Solution`; raises TrajectoryError (an IntegrationError)
     on failure.
     """
-    method = _checked_method(method)
+    method = _checked_method(model, method)
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
     limits = _step_limits(batch, control, rtol, atol, max_steps)
     # overflow and NaN in a trial step are the error control's business (the step
@@ -100,11 +112,20 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     return Solution(batch, end, loop.events.sorted(), store)
 
 
-def _checked_method(method) -> str:
+def _checked_method(model, method) -> str:
+    """``method``, or ``rodas`` for ``auto`` with algebraic states (an
+    explicit step cannot solve them); ModelError for ``rkf45`` with them."""
     if method not in METHODS:
         raise ValueError(f"integrate: method must be one of {', '.join(METHODS)}, "
                          f"got {method!r}")
-    return method
+    mass = rodas.mass_of(model)
+    if mass is None:
+        return method
+    if method == "rkf45":
+        names = ", ".join(name for name, m in zip(model.states, mass) if m == 0.0)
+        raise ModelError(f"model {model.name} has algebraic states ({names}, mass_diagonal "
+                         f"0.0): integrate it with the implicit method ('rodas' or 'auto')")
+    return "rodas"
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:

@@ -34,6 +34,12 @@ model never re-derives it from the state.  ``jump(index, t, x, p, u, sign)``
 may return new states after switch ``index`` fired (default: no jump); there
 ``sign`` is already the mode *after* the switch.
 
+Stiff models may implement ``jacobian(t, x, p, u)`` (with ``sign`` for
+switched models) returning d rhs / d x of shape (n_states, n_states, N),
+element [i, j, k] = d rhs_i / d x_j of trajectory k; the implicit
+integrator (``integrate(method="rodas" | "auto")``) uses it instead of finite
+differences, and checks its shape and values (:meth:`Model.eval_jacobian`).
+
 A model may declare which outputs observe a state directly or through a gain
 and offset, ``observes = {"z_w1": "w1"}`` (output name -> state name): the
 output is then taken as ``z = a x_i + b`` with ``a != 0``, and
