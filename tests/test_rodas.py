@@ -139,8 +139,8 @@ def fixed_steps(model, x0, p, t1, n, coefficients=rodas.COEFFICIENTS):
     for _ in range(n):
         k1, KD1 = rhs(cols, t, x, D, sign)
         jac, ft = rodas.jacobian_and_time_derivative(rhs, cols, t, x, k1, sign, np.full(N, t1))
-        x, D, _, _, _ = rodas.rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, None,
-                                         coefficients=coefficients)
+        start = rodas.StepStart(cols, t, x, k1, D, KD1, sign, jac, ft)
+        x, D, _, _, _ = rodas.rodas_step(rhs, start, h, None, coefficients=coefficients)
         t = t + h
     return x[:, 0], D[:, :nx, 0], D[:, nx:, 0]
 

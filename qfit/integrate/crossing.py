@@ -188,7 +188,7 @@ def _shorten(rhs, start, end, ts, hs):
         xr, Dr, x35r, D35r, implicit = _redo_steps(rhs, start, r, end.t_start[r], hs[r])
         k1r, KDr = rhs(cols, ts[r], xr, Dr, sign)
         if implicit is not None:
-            _implicit_mid(start, r, implicit, hs[r], xr, k1r, Dr, KDr, x35r, D35r)
+            _implicit_mid(start, r, implicit, hs[r], (xr, k1r, Dr, KDr), (x35r, D35r))
         xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
         if nd:
             Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
@@ -228,16 +228,18 @@ def _redo_steps(rhs, start, r, t, h):
         xr[:, ex], x35r[:, ex] = xe, x35e
         if nd:
             Dr[:, :, ex], D35r[:, :, ex] = De, D35e
-    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], t[im], h[im],
-                                         rodas.mass_of(rhs.model), refresh=False)
+    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], h[im], rodas.mass_of(rhs.model),
+                                         refresh=False)
     xr[:, im] = xi
     if nd:
         Dr[:, :, im] = Di
     return xr, Dr, x35r, D35r, im
 
 
-def _implicit_mid(start, r, im, h, x, k1, D, KD, x35, D35):
-    """eta_3/5 (and its directions) of the implicit recomputed steps ``im``."""
+def _implicit_mid(start, r, im, h, ends, mids):
+    """eta_3/5 and its directions (``mids``, written into) of the implicit
+    recomputed steps ``im`` from the ``ends`` x, k1, D, KD1 of the steps r."""
+    (x, k1, D, KD), (x35, D35) = ends, mids
     ri, hi = r[im], h[im]
     x35[:, im] = rodas.hermite_mid(start.x[:, ri], hi * start.k1[:, ri], x[:, im],
                                    hi * k1[:, im])

@@ -68,6 +68,7 @@ with a message naming the model's method.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -258,28 +259,44 @@ def _solve(inv, R):
 
 
 # -- the step -----------------------------------------------------------------------------
-def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation=None,
-               coefficients=COEFFICIENTS):
-    """One ROS34PW2 step of length h (n,) for the trajectories ``cols``
-    from (t, x) with f(t, x) = k1, J = ``jac`` (nx, nx, n), f_t = ``ft``,
-    the mass diagonal ``mass`` (None: M = I); directions D, KD1 (nx, nd, n)
-    or None, ``perturbation`` as in :func:`qfit.integrate.rkf45.rk_step`.
+class StepStart(NamedTuple):
+    """Where ROS34PW2 steps start: trajectories ``cols``; t (n,); x and
+    k1 = f(t, x) (nx, n); directions D and their slopes KD1 (nx, nd, n) or
+    None; modes ``sign`` (nsw, n); J ``jac`` (nx, nx, n) and f_t ``ft``
+    (nx, n).  A WorkingSet has the same fields."""
+
+    cols: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    k1: np.ndarray
+    D: np.ndarray | None
+    KD1: np.ndarray | None
+    sign: np.ndarray
+    jac: np.ndarray
+    ft: np.ndarray
+
+
+def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS):
+    """One ROS34PW2 step of length h (n,) from ``start`` (a StepStart),
+    with the mass diagonal ``mass`` (None: M = I); ``perturbation`` as in
+    :func:`qfit.integrate.rkf45.rk_step`.
 
     Returns (x1, D1, est, None, None) like rk_step (eta_3/5 is made once
     f at the step end is known, :func:`hermite_mid`); est is NaN where a
     stage is not finite or W is singular (the step is rejected).
     ``coefficients``: RosenbrockTableau.transformed() of the method."""
+    cols, t, x, D = start.cols, start.t, start.x, start.D
     gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
     nx, n = x.shape
     nd = 0 if D is None or not rhs.nd else D.shape[1]
-    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma)
+    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, start.jac, mass, gamma)
     if nd and perturbation is None:
         perturbation = rhs.perturbation(cols, x, D)
     X = np.empty((nx, nd + 1, n))          # nominal, then the directions
     X[:, 0] = x
     if nd:
         X[:, 1:] = D
-    U = _stages(rhs, cols, t, h, X, k1, KD1, sign, inv, ft, mass, perturbation, coefficients)
+    U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
     out = X
     err = np.zeros((nx, n))
     for i in range(m.size):
@@ -295,10 +312,12 @@ def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation
     return out[:, 0], (out[:, 1:] if nd else None), err, None, None
 
 
-def _stages(rhs, cols, t, h, X, k1, KD1, sign, inv, ft, mass, perturbation, coefficients):
+def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
-    the directions from the start X (nx, nd + 1, n) (module doc)."""
+    the directions from X (nx, nd + 1, n), the states and directions of
+    ``start``, with W^-1 ``inv`` (module doc)."""
     gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    cols, t, sign, ft = start.cols, start.t, start.sign, start.ft
     stages = m.size
     nx, k, n = X.shape
     nd = k - 1
@@ -311,9 +330,9 @@ def _stages(rhs, cols, t, h, X, k1, KD1, sign, inv, ft, mass, perturbation, coef
     us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
     for i in range(stages):
         if i == 0:
-            R[:, 0] = k1
+            R[:, 0] = start.k1
             if nd:
-                R[:, 1:] = KD1
+                R[:, 1:] = start.KD1
         else:
             Y = X.copy()
             for j in range(i):
@@ -373,19 +392,18 @@ def age_jacobians(ws, step, crossing):
         ws.jac_fresh &= ~crossing
 
 
-def step_columns(rhs, ws, idx, t, h, mass, perturbation=None, refresh=True):
+def step_columns(rhs, ws, idx, h, mass, perturbation=None, refresh=True):
     """rodas_step of the working-set columns ``idx`` (None: all) from their
-    points, steps of length h (of those columns) starting at t; with
+    points, steps of length h (of those columns); with
     ``refresh`` J is renewed first where it is not usable (else the J of
     the columns is used as it is)."""
     if refresh:
         refresh_jacobians(rhs, ws, idx)
     if idx is None:
-        return rodas_step(rhs, ws.cols, t, h, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.jac, ws.ft,
-                          mass, perturbation)
-    cols = ws.cols[idx]
+        return rodas_step(rhs, ws, h, mass, perturbation)
     nd = ws.nd
-    return rodas_step(rhs, cols, t, h, ws.x[:, idx], ws.k1[:, idx],
+    start = StepStart(ws.cols[idx], ws.t[idx], ws.x[:, idx], ws.k1[:, idx],
                       ws.D[:, :, idx] if nd else None, ws.KD1[:, :, idx] if nd else None,
-                      ws.sign[:, idx], ws.jac[:, :, idx], ws.ft[:, idx], mass,
+                      ws.sign[:, idx], ws.jac[:, :, idx], ws.ft[:, idx])
+    return rodas_step(rhs, start, h, mass,
                       None if perturbation is None else rhs.keep_columns(perturbation, idx))

@@ -303,8 +303,8 @@ class _Loop:
                 self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
                 probe)
         elif ws.implicit.all():
-            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ta, ha,
-                                                                self.mass, ws.perturbation)
+            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ha, self.mass,
+                                                                ws.perturbation)
             step.x35 = np.empty_like(step.x)
             step.D35 = None if step.D is None else np.empty_like(step.D)
         elif not ws.implicit.any():
@@ -332,7 +332,7 @@ class _Loop:
                                          sub.KD1, sub.sign,
                                          None if pert is None else rhs.keep_columns(pert, exp),
                                          probe)
-        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ta[imp], ha[imp], self.mass, pert)
+        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert)
         for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
                            ("D", De, Di), ("D35", D35e, None)):
             a = getattr(step, name)
