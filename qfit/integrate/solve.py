@@ -3,14 +3,26 @@
 ``integrate`` advances N independent trajectories together: each has its own
 t0, t1 and step size; every loop iteration attempts one step for all
 trajectories still running (masked accept/reject, no Python loop over
-trajectories; the working set, :mod:`qfit.integrate.working`).  Per
-iteration:
+trajectories; the working set, :mod:`qfit.integrate.working`).
 
- 1. step: RKF4(5) step of the running trajectories (5 rhs calls: stages
-    2..6), ending at the next kink of the controls or at t1 if it is near.
+``method`` chooses the stepper: ``rkf45`` (explicit RKF4(5), seed ch. 4),
+``rodas`` (the linearly implicit Rosenbrock-W method ROS34PW2 for stiff
+models and for models with algebraic states, :mod:`qfit.integrate.rodas`)
+or ``auto``: every trajectory starts with RKF4(5) and continues with
+ROS34PW2 once a stiffness test confirms that its steps are held at RKF4(5)'s
+stability bound (:class:`qfit.integrate.failure.StiffnessSwitch`).  A
+per-column flag says which stepper a column takes; an iteration runs each
+stepper once on its columns.  Both steppers make pieces of the same form,
+so the rest of the loop does not depend on the method.  Per iteration:
+
+ 1. step: a step of the running trajectories (RKF4(5): 5 rhs calls, stages
+    2..6; ROS34PW2: J, one batched inverse of W, 3 rhs calls), ending at
+    the next kink of the controls or at t1 if it is near.
  2. control: error norm on the nominal solutions, accept/reject, next step
-    sizes (:mod:`qfit.integrate.control`); then k1 at the new points (1 rhs
-    call; needed by the next step and by the interpolant, eq. 4.57).
+    sizes (:mod:`qfit.integrate.control`, the exponent of each column's
+    method); then k1 at the new points (1 rhs call; needed by the next step
+    and by the interpolant, eq. 4.57; for ROS34PW2 pieces eta_3/5 follows
+    from it, :func:`qfit.integrate.rodas.hermite_mid`).
  3. detect switches: the sign of every sigma_j at the step end and at
     tau = 3/5, where the dense output equals eta_3/5 exactly (which catches
     many double crossings), against its side (seed 4.3.3).
@@ -50,9 +62,9 @@ from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
 from qfit.integrate.dense import Solution, Store
-from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessWatch,
-                                    default_h_min, point_context, stop_at_point,
-                                    stop_not_finite)
+from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessSwitch,
+                                    StiffnessWatch, default_h_min, point_context,
+                                    stop_at_point, stop_not_finite)
 from qfit.integrate.model_warnings import watch_model_warnings
 from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
@@ -83,7 +95,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     Returns a :class:`Solution`; raises TrajectoryError (an IntegrationError)
     on failure.
     """
-    method = _checked_method(method)
+    method = _checked_method(model, method)
     if getattr(model, "n_algebraic", 0):
         from qfit.integrate.dae import integrate_algebraic
 
@@ -108,11 +120,20 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     return Solution(batch, end, loop.events.sorted(), store)
 
 
-def _checked_method(method) -> str:
+def _checked_method(model, method) -> str:
+    """``method``, or ``rodas`` for ``auto`` with algebraic states (an
+    explicit step cannot solve them); ModelError for ``rkf45`` with them."""
     if method not in METHODS:
         raise ValueError(f"integrate: method must be one of {', '.join(METHODS)}, "
                          f"got {method!r}")
-    return method
+    mass = rodas.mass_of(model)
+    if mass is None:
+        return method
+    if method == "rkf45":
+        names = ", ".join(name for name, m in zip(model.states, mass) if m == 0.0)
+        raise ModelError(f"model {model.name} has algebraic states ({names}, mass_diagonal "
+                         f"0.0): integrate it with the implicit method ('rodas' or 'auto')")
+    return "rodas"
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:
@@ -213,7 +234,7 @@ def _implicit_columns(N, nx, method):
     return dict(implicit=np.full(N, implicit), implicit_from=np.zeros(N, dtype=np.int64),
                 jac=None if none else np.zeros((nx, nx, N)),
                 ft=None if none else np.zeros((nx, N)),
-                jac_fresh=np.zeros(N, dtype=bool))
+                jac_fresh=np.zeros(N, dtype=bool), jac_age=np.zeros(N, dtype=np.int64))
 
 
 class _Loop:
@@ -233,7 +254,8 @@ class _Loop:
         self.method = method
         self.mass = rodas.mass_of(batch.model) if method != "rkf45" else None
         self.implicit_controller = controller.for_order(rodas.ORDER_LOW)
-        self.stiffness = StiffnessWatch(limits.size, limits, to_implicit=method == "auto")
+        self.stiffness = StiffnessWatch(limits.size, limits)
+        self.switch = StiffnessSwitch(limits.size) if method == "auto" else None
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
@@ -249,19 +271,22 @@ class _Loop:
             self.iteration += 1
             step = self.step()
             if not self.control(step):
+                if self.method != "rkf45":
+                    ws.jac_fresh &= ws.jac_age == 0    # a lagged J is renewed
                 continue
             self.complete(step)
-            self.stiffness.test(ws, step, self.rhs)
-            if self.stiffness.confirmed is not None:
-                self.turn_implicit(self.stiffness.confirmed)
+            if self.switch is None:
+                self.stiffness.test(ws, step, self.rhs)
+            elif self.switch.due(self.iteration):
+                self.test_stiffness(step)
             crossing = self.detect(step)
+            if self.method != "rkf45":
+                rodas.age_jacobians(ws, step, crossing)
             if crossing is None:
                 leave = self.advance(step)
             else:
                 leave = self.locate_and_fire(step, crossing)
             ws.adopt(step)
-            if self.method != "rkf45":
-                ws.jac_fresh &= ~step.accepted     # J was at the old point
             if leave.any():
                 ws.retire(leave, self.end)
 
@@ -280,14 +305,14 @@ class _Loop:
         ha = np.where(land, remaining, ws.h)
         finish = (land & (target == ws.t1)) if bp.size else land
         step = Step(ta, ha, target, land, finish)
-        probe = self.stiffness.probe_for(self.iteration)
+        probe = self.stiffness.probe_for(self.iteration) if self.switch is None else None
         if self.method == "rkf45":
             step.x, step.D, step.est, step.x35, step.D35 = rk_step(
                 self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
                 probe)
         elif ws.implicit.all():
-            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ta, ha,
-                                                                self.mass, ws.perturbation)
+            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ha, self.mass,
+                                                                ws.perturbation)
             step.x35 = np.empty_like(step.x)
             step.D35 = None if step.D is None else np.empty_like(step.D)
         elif not ws.implicit.any():
@@ -315,12 +340,7 @@ class _Loop:
                                          sub.KD1, sub.sign,
                                          None if pert is None else rhs.keep_columns(pert, exp),
                                          probe)
-        if probe is not None and probe.g5 is not None:
-            # the implicit columns are never stiff for the test (NaN compares False)
-            g5, k5 = np.full((nx, n), np.nan), np.zeros((nx, n))
-            g5[:, exp], k5[:, exp] = probe.g5, probe.k5
-            probe.g5, probe.k5 = g5, k5
-        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ta[imp], ha[imp], self.mass, pert)
+        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert)
         for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
                            ("D", De, Di), ("D35", D35e, None)):
             a = getattr(step, name)
@@ -329,6 +349,23 @@ class _Loop:
             a[..., exp] = e
             if i is not None:
                 a[..., imp] = i
+
+    def test_stiffness(self, step):
+        """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
+        steps of the explicit columns; the confirmed ones turn implicit."""
+        ws = self.ws
+        tested = ~ws.implicit
+        if step.rejected is not None:
+            tested &= step.accepted
+        idx = np.flatnonzero(tested)
+        if not idx.size:
+            return
+        rate = np.full(ws.n, np.nan)
+        rate[idx] = rodas.spectral_radii(self.rhs, ws.cols[idx], step.t[idx], step.x[:, idx],
+                                         step.k1[:, idx], ws.sign[:, idx], ws.scale[idx])
+        confirmed = self.switch.update(ws.cols, step.length, rate, tested)
+        if confirmed.size:
+            self.turn_implicit(confirmed)
 
     def turn_implicit(self, idx):
         """The columns ``idx`` continue with the implicit method."""
