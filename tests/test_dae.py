@@ -119,6 +119,27 @@ def test_inconsistent_values_newton_cannot_fix_name_the_model_time_and_trajector
         "shooting interval 3 of 3 (t = 0.5 .. 1) at t = 0.5: the algebraic states s")
 
 
+def test_auto_integrates_a_model_with_algebraic_states_by_the_implicit_method(cubic):
+    sol = integrate(cubic, [0.0], [1.0], [[1.0]], [[0.7], [2.0]], method="auto")
+    assert sol.steps_by_method["rodas"] == sol.n_steps > 0
+    assert sol.method_per_trajectory == ["rodas"]
+    assert sol.x_end[0, 0] == pytest.approx(math.exp(-0.7), rel=1e-6)
+
+
+def test_the_command_line_names_the_integrator_to_use_for_algebraic_states(tmp_path):
+    import shutil
+
+    from fitkit import run_qfit
+
+    shutil.copytree(HERE / "models", tmp_path / "models")
+    (tmp_path / "p.qfp").write_text(PENDULUM.format(integrator="rkf45", c=0.1, grav=8.0))
+    out = run_qfit("simulate", "p.qfp", cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.startswith("qfit: error: model Pendulum has algebraic states (lam): "
+                                 "the explicit rkf45 cannot solve its constraint()")
+    assert run_qfit("simulate", "p.qfp", "--integrator", "rodas", cwd=tmp_path).returncode == 0
+
+
 def test_a_constraint_of_the_wrong_shape_is_a_model_error(cubic):
     wrong = model("WrongRows")
     with pytest.raises(ModelError) as info:

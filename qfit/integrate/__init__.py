@@ -12,6 +12,13 @@ Re-creates RKFSWT (seed chapter 4).  Public API::
     sol.steps_by_method, sol.method_per_trajectory
     sol.states(t, traj), sol.outputs(t, traj, sensitivities, time_derivative)
 
+A model with algebraic states (``Model.algebraic``) is integrated by
+:mod:`qfit.integrate.dae`: x0 holds its states (optionally followed by
+starts for z), the start is made consistent, and the solution
+(:class:`~qfit.integrate.dae.AlgebraicSolution`) adds ``sol.z_end`` and
+``sol.algebraic(t, traj)``, with Gx_end, Gp_end and the output sensitivities
+total derivatives through z.
+
 A failure raises :class:`TrajectoryError` (an IntegrationError, exit status
 2) whose message names the trajectory, the time, the reason and the model's
 values there (:mod:`qfit.integrate.failure`); ``max_steps`` defaults to
