@@ -75,6 +75,9 @@ from qfit.models.algebraic import (constraint_jacobian, constraint_of, regular_s
                                    solve_algebraic, tiled)
 from qfit.models.base import Model
 
+
+# -- consistent starts -------------------------------------------------------------------
+
 def consistent_start(model, t, x, p, u, z_start=None) -> np.ndarray:
     """z (nz, N) consistent with x at t; raises the TrajectoryError of the first
     column where Newton's method fails (names the model, time and trajectory)."""
