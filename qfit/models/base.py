@@ -65,12 +65,13 @@ algebraic states as an extra argument right after the states:
 follows from the constraint); switched models take ``sign`` last in
 ``rhs`` and ``output`` as usual, while ``constraint`` never takes it: the
 algebraic equations are the same in every mode, so that z is a function of
-(t, x, p, u) wherever the switching functions are evaluated.  ``states`` stay the
-differential states: they are what a project's states block, the
+(t, x, p, u) wherever the switching functions are evaluated.  ``states``
+stay the differential states: they are what a project's states block, the
 shooting nodes and the initial values are about.  The algebraic states are
-found by Newton's method on g at every start (:mod:`qfit.integrate.dae`),
-from ``algebraic_guess(t, x, p, u)`` (default 0), and are integrated with
-the linearly implicit method (``integrator = rodas`` or ``auto``).
+found by Newton's method on g at every start (:mod:`qfit.models.algebraic`,
+:mod:`qfit.integrate.dae`), from ``algebraic_guess(t, x, p, u)`` (default
+0), and are integrated with the linearly implicit method (``integrator =
+rodas`` or ``auto``).
 
 Called with the states alone, :meth:`Model.eval_rhs` and
 :meth:`Model.eval_output` of such a model evaluate the state-space form,
