@@ -378,3 +378,15 @@ def test_a_switch_on_an_algebraic_state_fires_and_the_jump_keeps_z_consistent():
                                / (2 * h), rtol=1e-4)
     np.testing.assert_allclose(sol.Gp_end[0, 1], (x_end(x0, k, a + h) - x_end(x0, k, a - h))
                                / (2 * h), rtol=1e-4)
+
+
+def test_numpy_warnings_in_the_constraint_name_the_function(cubic, caplog):
+    from qfit.integrate.model_warnings import watch_model_warnings
+
+    with watch_model_warnings(fresh=True), caplog.at_level("WARNING", logger="qfit.model"):
+        AlgebraicSystem(cubic).eval_rhs(np.zeros(1), np.array([[1.0], [1.0]]),
+                                        np.array([[1.0], [0.0]]), np.zeros((0, 1)))
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("division by zero in rhs() of model CubicDecay at t = 0" in m for m in messages)
+    assert any("division by zero in constraint() of model CubicDecay at t = 0" in m
+               and "w = z[0] / p[1]" in m for m in messages)

@@ -183,10 +183,7 @@ class AlgebraicSystem(Model):
 
     def eval_rhs(self, t, y, p, u, sign=None) -> np.ndarray:
         x, z = self.split(y)
-        out = np.empty(y.shape)
-        out[:self.nx] = self.model.eval_algebraic("rhs", t, x, z, p, u, sign)
-        out[self.nx:] = self.model.eval_algebraic("constraint", t, x, z, p, u)
-        return out
+        return self.model.eval_mass_form(t, x, z, p, u, sign, np.empty(y.shape))
 
     def eval_output(self, t, y, p, u, sign=None) -> np.ndarray:
         x, z = self.split(y)

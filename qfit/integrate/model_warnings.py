@@ -43,7 +43,8 @@ def _evaluations() -> dict:
 
     return {Model.eval_rhs.__code__: "rhs", Model.eval_output.__code__: "output",
             Model.eval_switch.__code__: "switch", Model.eval_jump.__code__: "jump",
-            Model.eval_algebraic.__code__: _BY_NAME, Model.eval_algebraic_jump.__code__: "jump"}
+            Model.eval_algebraic.__code__: _BY_NAME, Model.eval_mass_form.__code__: _BY_NAME,
+            Model.eval_algebraic_jump.__code__: "jump"}
 
 
 #: the function of an evaluation that names it in its argument ``what``

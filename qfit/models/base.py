@@ -230,6 +230,27 @@ class Model:
                 "output": self.n_outputs, "switch": self.n_switches}[what]
         return self._rows(value, rows, t, what)
 
+    def eval_mass_form(self, t, x, z, p, u, sign, out) -> np.ndarray:
+        """(f, g) of a model with algebraic states into ``out`` (n_states +
+        n_algebraic, N): the rhs of the mass-matrix form, in one pass without
+        the row checks when the rows fit."""
+        what = "rhs"   # read by the model-warning hook (qfit.integrate.model_warnings)
+        f = self.rhs(t, x, z, p, u, sign) if self.switches else self.rhs(t, x, z, p, u)
+        what = "constraint"
+        g = self.constraint(t, x, z, p, u)
+        nx = self.n_states
+        try:
+            if len(f) == nx and len(g) == self.n_algebraic:
+                out[:nx] = f
+                out[nx:] = g
+                return out
+        except (ValueError, TypeError):
+            pass
+        # a value of the wrong shape: the message of the row checks
+        out[:nx] = self._rows(f, nx, t, "rhs")
+        out[nx:] = self._rows(g, self.n_algebraic, t, what)
+        return out
+
     def eval_algebraic_jump(self, index, t, x, z, p, u, sign) -> np.ndarray:
         """The states x after switch ``index`` of a model with algebraic states."""
         return self._rows(self.jump(index, t, x, z, p, u, sign), self.n_states, t, "jump")
