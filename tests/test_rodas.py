@@ -309,6 +309,12 @@ def test_mass_matrix_index_1_dae():
     np.testing.assert_allclose(sol.x_end, [xe, -a * xe], rtol=1e-6)
     # d x / d a = -t x
     np.testing.assert_allclose(sol.Gp_end[0, 0], -2.0 * xe, rtol=1e-5)
+    # between the steps: x cubic, the algebraic z linear (its "slope" rows are g)
+    tq = np.linspace(0.0, 2.0, 41)
+    x = sol.states(np.tile(tq, 2), np.repeat([0, 1], tq.size), sensitivities=False)
+    exact = np.exp(-np.outer(1 + a, tq)).reshape(-1)
+    np.testing.assert_allclose(x[0], exact, rtol=1e-6)
+    np.testing.assert_allclose(x[1], -np.repeat(a, tq.size) * exact, atol=1e-3)
 
 
 def test_algebraic_states_need_the_implicit_method():

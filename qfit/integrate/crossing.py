@@ -29,6 +29,7 @@ from qfit.integrate import rodas
 from qfit.integrate.rkf45 import rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import brent_roots, fire_switches
+from qfit.integrate.dense import linear_rows
 from qfit.integrate.tableau import interpolant_weights
 
 BURST_WINDOW = 1e-6
@@ -61,7 +62,7 @@ def locate_and_fire(ctx, store, events, ws, step, ic):
     step sizes; modes, sides and switch counters of ``ws`` are updated in
     place.  Returns the mask (over ic) of steps that ended at t1."""
     start, end = ws.take(ic), step.take(ic)
-    ts, fire, slope, at_end = _switch_times(ctx, start, end)
+    ts, fire, slope, at_end = _switch_times(ctx, start, end, store)
     hs = ts - end.t_start
     _shorten(ctx.rhs, start, end, ts, hs)
     if store is not None:
@@ -89,10 +90,11 @@ class _DenseSigma:
     """g(t) of the crossing pairs (switch ``sw[k]``, step ``pair_k[k]``) on
     the dense output; callable as brent_roots wants it, g(t, live)."""
 
-    def __init__(self, ctx, start, end, pair_sw, pair_k):
+    def __init__(self, ctx, start, end, pair_sw, pair_k, store):
         self.model, self.rhs = ctx.model, ctx.rhs
         t0, h = end.t_start, end.length
         V = np.stack([start.x, h * start.k1, end.x, h * end.k1, end.x35])  # (5, nx, m)
+        V = linear_rows(V, None if store is None else store.algebraic)
         self.V, self.p = V[:, :, pair_k], ctx.p[:, start.cols[pair_k]]
         self.sw, self.t0, self.h = pair_sw, t0[pair_k], h[pair_k]
         self.ar = np.arange(pair_k.size)
@@ -148,12 +150,12 @@ def _brackets(ctx, start, end, pair_sw, pair_k, g):
     return lo, hi, flo, fhi
 
 
-def _switch_times(ctx, start, end):
+def _switch_times(ctx, start, end, store):
     """(t_s (m,), fire (nsw, m): the switches that fire at t_s, slope
     (nsw, m): mean |d sigma/dt| over each bracket, at_end (m,): t_s is t1)
     of the crossing steps."""
     pair_sw, pair_k = np.nonzero(end.cross)              # switch index, column
-    g = _DenseSigma(ctx, start, end, pair_sw, pair_k)
+    g = _DenseSigma(ctx, start, end, pair_sw, pair_k, store)
     lo, hi, flo, fhi = _brackets(ctx, start, end, pair_sw, pair_k, g)
     t0_pair = g.t0
     tb_pair = t0_pair + g.h

@@ -2,7 +2,9 @@
 
 Every accepted step of a trajectory is one *piece* on [t_k, t_k + h]: its
 modes and the interpolation data V = (y_k, h k1^(k), y_k+1, h k1^(k+1),
-eta_3/5), with the same five terms VD for the sensitivity directions.  At
+eta_3/5), with the same five terms VD for the sensitivity directions.  A
+piece of the implicit method has the same form (:mod:`qfit.integrate.rodas`);
+the algebraic states of a DAE are interpolated linearly (:func:`linear_rows`).  At
 (t, traj) the piece is the last one of traj starting at or before t (the
 post-switch piece at a switch time) and
 
@@ -46,6 +48,20 @@ def _chunk(terms, h, idx, shape):
     return S
 
 
+def linear_rows(V, rows):
+    """The interpolation terms V (5, nx, ...) with the rows ``rows`` (None:
+    none) made those of the straight line between the end values: the
+    slope terms of an algebraic state are values of its equation g, not
+    derivatives (so (4.57) reduces to linear interpolation there)."""
+    if rows is None or not len(rows):
+        return V
+    rise = V[2, rows] - V[0, rows]
+    V[1, rows] = rise
+    V[3, rows] = rise
+    V[4, rows] = V[0, rows] + 0.6 * rise
+    return V
+
+
 class Store:
     """Accepted pieces for dense output.
 
@@ -56,8 +72,11 @@ class Store:
     (5, nx, nd, m) (contiguous copies, no per-step stacking);
     :meth:`arrays` transposes and joins them once, on first use."""
 
-    def __init__(self, nx, nsw, nd, N, sign_dtype=float):
+    def __init__(self, nx, nsw, nd, N, sign_dtype=float, algebraic=None):
+        """``algebraic``: indices of the algebraic states (their pieces are
+        linear, :func:`linear_rows`), None for none."""
         self.nx, self.nsw, self.nd = nx, nsw, nd
+        self.algebraic = algebraic
         # modes are stored as int8 when they are all +-1 (exact; a quarter
         # of the memory of the pieces' time data)
         self.sign_dtype = sign_dtype
@@ -94,10 +113,12 @@ class Store:
         self.t.append(t)
         self.h.append(h)
         self.sign.append(sign)
-        self.V.append(_chunk((start.x, start.k1, end.x, end.k1, end.x35), h, idx, (self.nx, n)))
+        V = _chunk((start.x, start.k1, end.x, end.k1, end.x35), h, idx, (self.nx, n))
+        self.V.append(linear_rows(V, self.algebraic))
         if self.nd and start.D is not None:
-            self.VD.append(_chunk((start.D, start.KD1, end.D, end.KD1, end.D35), h, idx,
-                                  (self.nx, self.nd, n)))
+            VD = _chunk((start.D, start.KD1, end.D, end.KD1, end.D35), h, idx,
+                        (self.nx, self.nd, n))
+            self.VD.append(linear_rows(VD, self.algebraic))
         self.n += n
 
     def arrays(self):

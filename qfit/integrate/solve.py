@@ -105,8 +105,10 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         store = None
         if dense:
             unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
+            mass = rodas.mass_of(model)
             store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
-                          np.int8 if unit else float)
+                          np.int8 if unit else float,
+                          None if mass is None else np.flatnonzero(mass == 0.0))
         loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits, method)
         loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
