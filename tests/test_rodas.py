@@ -17,7 +17,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from qfit.errors import IntegrationError, ModelError
-from qfit.integrate import IntegrationStatus, integrate, rodas
+from qfit.integrate import IntegrationStatus, SampledControl, integrate, rodas
 from qfit.integrate.rkf45 import BatchRHS
 from qfit.integrate.tableau import (ROS34PW2, RosenbrockTableau, dae_residual,
                                     interpolant_weights, rosenbrock_residuals,
@@ -268,6 +268,37 @@ def test_switch_times_as_with_rkf45():
     events = sol.events[:3]
     np.testing.assert_allclose([t for _, t, _ in events], [te1, te2, te3], rtol=1e-8)
     assert [j for _, _, j in events] == [0, 0, 1]
+
+
+class DrivenStiff(Model):
+    """c' = -k (c - u): follows a sampled input with time constant 1/k."""
+
+    states = ("c",)
+    params = ("k",)
+    controls = ("u",)
+    outputs = ("z",)
+
+    def rhs(self, t, x, p, u):
+        return [-p[0] * (x[0] - u[0])]
+
+    def output(self, t, x, p, u):
+        return [x[0]]
+
+
+def test_sampled_controls_with_kinks_as_with_rkf45():
+    """Steps end at the samples; f_t is the slope after the kink."""
+    values = np.array([0.0, 1.0, -0.5, 0.3, 0.3, 2.0, 1.0, 0.0, 0.5, -1.0, 0.0])
+    control = SampledControl([(values, 0.2)])
+    p = np.array([[1e3, 50.0]])
+    args = (DrivenStiff(), [0.0, 0.0], [2.0, 2.0], np.zeros((1, 2)), p)
+    ref = integrate(*args, control=control, rtol=1e-11, atol=1e-11, sensitivities=True)
+    sol = integrate(*args, control=control, rtol=1e-7, atol=1e-9, sensitivities=True,
+                    method="rodas")
+    np.testing.assert_allclose(sol.x_end, ref.x_end, atol=1e-7)
+    np.testing.assert_allclose(sol.Gp_end, ref.Gp_end, rtol=1e-5, atol=1e-9)
+    tq = np.linspace(0.05, 1.95, 20)
+    np.testing.assert_allclose(sol.states(tq, np.zeros(20, int), sensitivities=False),
+                               ref.states(tq, np.zeros(20, int), sensitivities=False), atol=3e-7)
 
 
 # -- stiff problems ----------------------------------------------------------------------------
