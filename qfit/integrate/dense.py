@@ -181,7 +181,8 @@ class Solution:
 
     @property
     def method_per_trajectory(self) -> list:
-        """The stepper each trajectory ended with: "rkf45" or "rodas"."""
+        """Per trajectory "rodas" if the implicit method made any of its
+        steps, else "rkf45"."""
         return ["rodas" if k else "rkf45" for k in self.rodas_steps_per_trajectory]
 
     # -- dense output ----------------------------------------------------------

@@ -46,14 +46,26 @@ runs out; no test follows for :data:`BACKOFF` iterations.
 :class:`StiffnessSwitch`).  The estimate h rho above sees the dominant
 eigenvalue only where x_k+1 - g5 points along its eigenvector; on
 Robertson's kinetics, whose fast mode lives in a state of size 1e-5, it
-stays below the bound for hundreds of steps held at it.  So ``auto`` tests
-the rate directly: every :data:`AUTO_TEST_EVERY` iterations it forms J by
-finite differences at the ends of the explicit columns' accepted steps (one
-batched model call) and its spectral radius rho(J) (batched eigenvalues);
-:data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND hand the
-trajectory to ROS34PW2 (:mod:`qfit.integrate.rodas`) for the rest of its
-interval.  A non-stiff problem has h rho(J) far below the bound (its steps
-are set by the tolerance), so it never pays more than the test.
+stays below the bound for hundreds of steps held at it.  So ``auto`` runs
+a power iteration instead: every :data:`AUTO_TEST_EVERY` iterations one
+forward difference J v ~ (f(x + delta v) - f(x)) / delta at the ends of the
+explicit columns' accepted steps (one model call of one column per
+trajectory), rho = |J v| and v <- J v / |J v|, which converges to the
+dominant eigenvalue's |lambda| in a few tests (for implicit columns rho is
+the spectral radius of their own J);
+:data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND make the
+trajectory a candidate for ROS34PW2 (:mod:`qfit.integrate.rodas`).  A
+non-stiff problem has h rho(J) far below the bound (its steps are set by
+the tolerance), so it never pays more than the test.  A ROS34PW2 step
+costs about one and a half RKF4(5) steps, and at its order 3 the tolerance
+may hold it near the explicit bound on a mildly stiff problem (LSODA's
+question, Petzold 1983: which method takes the longer steps?).  So a
+candidate makes one trial ROS34PW2 step of :data:`SWITCH_BACK` times its
+last explicit step (with that J) and turns implicit only if the error
+control accepts it; and a trajectory whose implicit steps stay below
+SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)
+returns to RKF4(5).  Either is not tested again for :data:`AUTO_BACKOFF`
+iterations, twice as long each time.
 """
 
 from __future__ import annotations
@@ -62,7 +74,7 @@ import os
 
 import numpy as np
 
-from qfit.integrate.rkf45 import ALPHA, B
+from qfit.integrate.rkf45 import ALPHA, B, FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 
 #: accepted steps in a row below h_min that are a collapse
@@ -83,6 +95,11 @@ BACKOFF = 1000
 #: AUTO_CONFIRM stiff tests in a row switch a trajectory to the implicit method
 AUTO_TEST_EVERY = 4
 AUTO_CONFIRM = 4
+#: an implicit trajectory whose steps stay below SWITCH_BACK times RKF4(5)'s
+#: stability bound goes back to RKF4(5); it is not tested for stiffness
+#: again for AUTO_BACKOFF iterations, twice as long after every return
+SWITCH_BACK = 2.0
+AUTO_BACKOFF = 50
 
 
 def default_h_min(t0, t1, span):
@@ -363,22 +380,56 @@ class StiffnessWatch:
 
 class StiffnessSwitch:
     """The test of ``integrate(method="auto")`` (module doc): per
-    trajectory, the number of stiff tests in a row."""
+    trajectory, the tests in a row that ask for the other method, and when
+    it may next turn implicit."""
 
-    def __init__(self, n_trajectories: int):
+    def __init__(self, n_trajectories: int, n_states: int):
         self.count = np.zeros(n_trajectories, dtype=np.int64)
+        self.blocked_until = np.zeros(n_trajectories, dtype=np.int64)
+        self.returns = np.zeros(n_trajectories, dtype=np.int64)
+        # the power iteration's vectors, unit length (no symmetry of the states favoured)
+        v = 1.0 + np.arange(n_states) / max(n_states, 1)
+        v /= np.sqrt(np.add.reduce(v * v)) if n_states else 1.0
+        self.v = np.repeat(v[:, None], n_trajectories, axis=1)
+
+    def power_step(self, rhs, cols, t, x, f, sign):
+        """|J v| (n,) for the unit vectors v of the trajectories ``cols`` at
+        (t, x), f = f(t, x), by one forward difference in one model call;
+        J v / |J v| becomes their next v (one step of the power iteration
+        towards the dominant eigenvalue).  NaN where it is not finite."""
+        v = self.v[:, cols]
+        delta = FD_STEP * (1.0 + np.sqrt(np.add.reduce(x * x, axis=0)))
+        rhs.n_calls += 1
+        moved = rhs.model.eval_rhs(t, x + delta * v, rhs.select(cols)[0], rhs.controls(t), sign)
+        w = (moved - f) / delta
+        size = np.sqrt(np.add.reduce(w * w, axis=0)) if w.shape[0] else np.zeros(w.shape[1])
+        ok = np.isfinite(size) & (size > 0)
+        self.v[:, cols[ok]] = w[:, ok] / size[ok]
+        return np.where(np.isfinite(size), size, np.nan)
 
     @staticmethod
     def due(iteration: int) -> bool:
         return iteration % AUTO_TEST_EVERY == 0
 
-    def update(self, cols, length, rate, tested):
+    def update(self, cols, length, rate, tested, implicit, iteration):
         """Count the tests of the working-set columns ``tested`` (mask) with
-        step lengths ``length`` and spectral radii ``rate`` (n,); returns
-        the indices of the columns confirmed stiff (their count restarts)."""
-        stiff = tested & (length * rate > STIFF_BOUND)    # NaN rates compare False
-        counts = np.where(stiff, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
-        confirmed = np.flatnonzero(counts >= AUTO_CONFIRM)
+        step lengths ``length``, spectral radii ``rate`` (n,) and the method
+        mask ``implicit``.  Returns the indices of the columns to turn
+        implicit and of those to turn explicit again."""
+        ratio = length * rate
+        with np.errstate(invalid="ignore"):        # NaN rates ask for nothing
+            want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND, ratio > STIFF_BOUND)
+        want &= tested & (implicit | (self.blocked_until[cols] <= iteration))
+        counts = np.where(want, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
+        confirmed = counts >= AUTO_CONFIRM
         counts[confirmed] = 0
         self.count[cols] = counts
-        return confirmed
+        back = np.flatnonzero(confirmed & implicit)
+        self.hold_back(cols[back], iteration)
+        return np.flatnonzero(confirmed & ~implicit), back
+
+    def hold_back(self, traj, iteration):
+        """No test for turning implicit of the trajectories ``traj`` for
+        AUTO_BACKOFF iterations, twice as long each time."""
+        self.blocked_until[traj] = iteration + AUTO_BACKOFF * 2 ** self.returns[traj]
+        self.returns[traj] += 1

@@ -166,7 +166,11 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
 def spectral_radii(rhs, cols, t, x, f, sign, scale):
     """max |eigenvalue| of J at (t, x) per column (n,), NaN where J is not
     finite (the test of integrate(method="auto"), qfit.integrate.failure)."""
-    jac, _ = jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale)
+    return radii_of(jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale)[0])
+
+
+def radii_of(jac):
+    """max |eigenvalue| (n,) of the matrices jac (nx, nx, n), NaN where not finite."""
     J = np.ascontiguousarray(jac.transpose(2, 0, 1))
     bad = ~np.isfinite(J).all(axis=(1, 2))
     if bad.any():

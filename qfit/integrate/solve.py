@@ -62,7 +62,7 @@ from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
 from qfit.integrate.dense import Solution, Store
-from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessSwitch,
+from qfit.integrate.failure import (SWITCH_BACK, CollapseWatch, FailedColumn, StiffnessSwitch,
                                     StiffnessWatch, default_h_min, point_context,
                                     stop_at_point, stop_not_finite)
 from qfit.integrate.model_warnings import watch_model_warnings
@@ -221,11 +221,13 @@ def _start(batch, sign0, rtol, atol, h_min, method):
 
 def _implicit_columns(N, nx, method):
     """The working-set columns of the implicit stepper: which columns it
-    steps, the accepted-step count at which they turned implicit, J and f_t
+    steps, the accepted-step count at which they turned implicit and the
+    implicit steps of their earlier implicit spells, J and f_t
     and whether J is at the current point (absent for ``rkf45``)."""
     implicit = method == "rodas"
     none = method == "rkf45"
     return dict(implicit=np.full(N, implicit), implicit_from=np.zeros(N, dtype=np.int64),
+                rodas_done=np.zeros(N, dtype=np.int64),
                 jac=None if none else np.zeros((nx, nx, N)),
                 ft=None if none else np.zeros((nx, N)),
                 jac_fresh=np.zeros(N, dtype=bool), jac_age=np.zeros(N, dtype=np.int64))
@@ -249,7 +251,8 @@ class _Loop:
         self.mass = rodas.mass_of(batch.model) if method != "rkf45" else None
         self.implicit_controller = controller.for_order(rodas.ORDER_LOW)
         self.stiffness = StiffnessWatch(limits.size, limits)
-        self.switch = StiffnessSwitch(limits.size) if method == "auto" else None
+        self.switch = StiffnessSwitch(limits.size, batch.model.n_states) \
+            if method == "auto" else None
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
@@ -346,20 +349,40 @@ class _Loop:
 
     def test_stiffness(self, step):
         """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
-        steps of the explicit columns; the confirmed ones turn implicit."""
+        steps: rho(J) of a difference J at the ends of the explicit ones,
+        of their own J for the implicit ones; columns change their method."""
         ws = self.ws
-        tested = ~ws.implicit
-        if step.rejected is not None:
-            tested &= step.accepted
-        idx = np.flatnonzero(tested)
-        if not idx.size:
-            return
+        tested = step.accepted.copy() if step.rejected is not None else np.ones(ws.n, bool)
         rate = np.full(ws.n, np.nan)
-        rate[idx] = rodas.spectral_radii(self.rhs, ws.cols[idx], step.t[idx], step.x[:, idx],
-                                         step.k1[:, idx], ws.sign[:, idx], ws.scale[idx])
-        confirmed = self.switch.update(ws.cols, step.length, rate, tested)
-        if confirmed.size:
-            self.turn_implicit(confirmed)
+        exp = np.flatnonzero(tested & ~ws.implicit)
+        if exp.size:
+            rate[exp] = self.switch.power_step(self.rhs, ws.cols[exp], step.t[exp],
+                                               step.x[:, exp], step.k1[:, exp], ws.sign[:, exp])
+        imp = np.flatnonzero(tested & ws.implicit)
+        if imp.size:
+            rate[imp] = rodas.radii_of(ws.jac[:, :, imp])
+        to_implicit, to_explicit = self.switch.update(ws.cols, step.length, rate, tested,
+                                                      ws.implicit, self.iteration)
+        if to_implicit.size:
+            self.trial_steps(step, to_implicit)
+        if to_explicit.size:
+            ws.rodas_done[to_explicit] += ws.accepted[to_explicit] - ws.implicit_from[to_explicit]
+            ws.implicit[to_explicit] = False
+
+    def trial_steps(self, step, idx):
+        """The candidates ``idx`` turn implicit if a ROS34PW2 step of
+        SWITCH_BACK times their last step passes the error control from
+        their new point (failure module doc)."""
+        ws = self.ws
+        start = rodas.StepStart(ws.cols[idx], step.t[idx], step.x[:, idx], step.k1[:, idx],
+                                None, None, ws.sign[:, idx], None, None)
+        jac, ft = rodas.jacobian_and_time_derivative(self.rhs, start.cols, start.t, start.x,
+                                                     start.k1, start.sign, ws.scale[idx])
+        x1, _, est, _, _ = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft),
+                                            SWITCH_BACK * step.length[idx], self.mass)
+        longer = scaled_error_norm(est, start.x, x1, self.rtol, self.atol) <= 1.0
+        self.switch.hold_back(start.cols[~longer], self.iteration)
+        self.turn_implicit(idx[longer])
 
     def turn_implicit(self, idx):
         """The columns ``idx`` continue with the implicit method."""

@@ -83,14 +83,15 @@ class WorkingSet:
     than this are simultaneous).  Counters: attempts, accepted, parked
     (iterations the crossing step has waited, 0: not parked).  The stepper
     (:mod:`qfit.integrate.rodas`): ``implicit`` (n,) columns stepped by the
-    implicit method since their accepted step ``implicit_from``; its J
+    implicit method since their accepted step ``implicit_from`` (and for
+    ``rodas_done`` steps in earlier implicit spells); its J
     (nx, nx, n) and f_t (nx, n) (None with RKF4(5) alone), ``jac_fresh``: J
     is usable, ``jac_age``: accepted steps since it was formed.
     """
 
     COLUMNS = ("t", "h", "x", "k1", "D", "KD1", "sign", "side", "last_switch", "burst",
                "t1", "h_min", "scale", "sim_tol", "attempts", "accepted", "parked",
-               "implicit", "implicit_from", "jac", "ft", "jac_fresh", "jac_age")
+               "implicit", "implicit_from", "rodas_done", "jac", "ft", "jac_fresh", "jac_age")
 
     def __init__(self, cols, columns, rhs, idx=None):
         """Trajectories ``cols`` from the arrays ``columns`` (a dict with
@@ -136,8 +137,8 @@ class WorkingSet:
             end.D[:, :, traj] = self.D[:, :, done]
         end.accepted[traj] = self.accepted[done]
         end.attempts[traj] = self.attempts[done]
-        end.rodas_accepted[traj] = np.where(self.implicit[done],
-                                            self.accepted[done] - self.implicit_from[done], 0)
+        end.rodas_accepted[traj] = self.rodas_done[done] + np.where(
+            self.implicit[done], self.accepted[done] - self.implicit_from[done], 0)
         self.keep(np.flatnonzero(~leave))
 
     def count_attempts(self):
