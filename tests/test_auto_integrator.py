@@ -117,3 +117,42 @@ def test_dense_output_across_the_change_of_method():
     tq = np.concatenate([np.linspace(0, 2e-3, 50), np.linspace(2e-3, 1.0, 50)])
     x = sol.states(tq, np.zeros(tq.size, int))
     np.testing.assert_allclose(x[0], np.sin(tq) + np.exp(-lam * tq), atol=2e-7)
+
+
+def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
+    """StiffnessSwitch alone: 2 columns, trajectories 0 and 1."""
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, STIFF_BOUND, SWITCH_BACK,
+                                        StiffnessSwitch)
+    switch = StiffnessSwitch(2, 3)
+    cols, length, tested = np.arange(2), np.ones(2), np.ones(2, bool)
+    explicit = np.zeros(2, bool)
+    stiff = np.array([1.5 * STIFF_BOUND, np.nan])      # NaN: never stiff
+    for i in range(AUTO_CONFIRM - 1):
+        up, back = switch.update(cols, length, stiff, tested, explicit, i)
+        assert up.size == 0 and back.size == 0
+    # a calm test in between restarts the count
+    switch.update(cols, length, np.array([0.5, 0.5]), tested, explicit, 9)
+    for i in range(AUTO_CONFIRM):
+        up, back = switch.update(cols, length, stiff, tested, explicit, 10 + i)
+    assert up.tolist() == [0] and back.size == 0
+    # implicit with steps near the explicit bound: back to RKF4(5), then held back
+    implicit = np.array([True, False])
+    near = np.array([0.5 * SWITCH_BACK * STIFF_BOUND, np.nan])
+    for i in range(AUTO_CONFIRM):
+        up, back = switch.update(cols, length, near, tested, implicit, 20 + i)
+    assert back.tolist() == [0]
+    it = 20 + AUTO_CONFIRM - 1
+    for i in range(AUTO_CONFIRM):
+        up, _ = switch.update(cols, length, stiff, tested, explicit, it + 1 + i)
+        assert up.size == 0
+    assert switch.blocked_until[0] == it + AUTO_BACKOFF
+    # the power iteration finds the dominant |lambda| of a linear rhs
+    model = stiff_model("StiffLinear")()
+    from qfit.integrate.rkf45 import BatchRHS
+    p = np.array([[300.0], [2e3]])
+    rhs = BatchRHS(model, None, p, None)
+    x, t, sign = np.array([[0.1], [0.2], [0.3]]), np.zeros(1), np.zeros((0, 1))
+    f = model.eval_rhs(t, x, p, np.zeros((0, 1)))
+    power = StiffnessSwitch(1, 3)
+    rates = [power.power_step(rhs, np.array([0]), t, x, f, sign)[0] for _ in range(12)]
+    assert abs(rates[-1] / 2e3 - 1) < 0.02

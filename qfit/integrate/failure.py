@@ -99,7 +99,7 @@ AUTO_CONFIRM = 4
 #: stability bound goes back to RKF4(5); it is not tested for stiffness
 #: again for AUTO_BACKOFF iterations, twice as long after every return
 SWITCH_BACK = 2.0
-AUTO_BACKOFF = 50
+AUTO_BACKOFF = 12
 
 
 def default_h_min(t0, t1, span):
