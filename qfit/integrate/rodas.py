@@ -42,10 +42,16 @@ f_y (the W-order conditions, checked in the tableau).  That allows
    for a Rosenbrock method whose order needs the exact Jacobian (RODAS4,
    RODAS5P) the directions would need the derivative of J along D (a second
    derivative of f per direction and stage), or their order drops
-   (measured in ``tests/test_rodas.py`` with the exact-Jacobian method
-   RODAS3 of Sandu et al. 1997: sensitivity error slope 2 against 3 for the
-   state).  ROS34PW2 is also L-stable, stiffly accurate (R(inf) = 0) and
-   satisfies the index-1 DAE condition of order 3.
+   (measured in ``tests/test_rodas.py`` with fixed steps and the
+   exact-Jacobian method RODAS3 of Sandu et al. 1997 in this very stepper:
+   its state error falls with slope 3, the error of G_x and G_p with slope
+   1; ROS34PW2's with slope 3 for all three).  ROS34PW2 is also L-stable,
+   stiffly accurate (R(inf) = 0) and satisfies the index-1 DAE condition
+   of order 3.  The price of order 3 is paid on the way: on Robertson's
+   kinetics at rtol 1e-6 .. 1e-8 it takes about 3 to 5 times the steps of
+   scipy's Radau (order 5), and a fast transient at a tight tolerance is
+   resolved in fewer steps by RKF4(5), which is what ``method="auto"``
+   exploits.
 
 *Dense output.*  A Rosenbrock piece is stored in the format of the RKF4(5)
 pieces (y_k, h f_k, y_k+1, h f_k+1, eta_3/5) with eta_3/5 the value at
@@ -53,9 +59,10 @@ tau = 3/5 of the cubic Hermite interpolant of the two end points and slopes
 (:func:`hermite_mid`); the quartic of seed eq. 4.57/4.58 through these data
 *is* that cubic (it reproduces cubics), so Store, switch location (Brent on
 the dense output) and output sensitivities work unchanged, with an
-interpolation error O(h^4), one order above the method's local error
-order.  The directions are interpolated the same way with their slopes
-f_x D + f_p e.
+interpolation error O(h^4), the order of the method's local error.  The
+directions are interpolated the same way with their slopes f_x D + f_p e.
+The "slopes" of an algebraic state are values of its equation g, so its
+pieces are linear (:func:`qfit.integrate.dense.linear_rows`).
 
 Bad input: a W that is singular or not finite stops with a message naming
 the model, trajectory, time and step size (the algebraic part of a DAE with
