@@ -231,6 +231,9 @@ class JointProblem(UnknownLayout):
     unknowns: tuple
     y_order: tuple[int, ...]
     sens_params: np.ndarray            # model parameters free in some experiment
+    #: the stepper of the one batched integration: the first experiment's
+    #: (``integrator`` key), or the command line's
+    integrator: str = "rkf45"
 
     @property
     def first(self) -> Problem:
@@ -284,7 +287,8 @@ class JointProblem(UnknownLayout):
 
         pieces = []
         for e, part in enumerate(self.parts):
-            nodes = start_nodes(part.problem, part.q_of(q), rtol, atol, start)
+            own = replace(part.problem, integrator=self.integrator)
+            nodes = start_nodes(own, part.q_of(q), rtol, atol, start)
             if e:
                 nodes[0] = part.initial_state(q)
             pieces.append(nodes)
@@ -342,7 +346,8 @@ def build_joint_problem(joint, bounds, require_outputs: bool = True) -> JointPro
     return JointProblem(
         project=joint, parts=tuple(parts), model=model, control=control,
         nodes=np.concatenate([p.nodes + c for p, c in zip(problems, offsets)]),
-        unknowns=tuple(layout.unknowns), y_order=tuple(layout.y_order), sens_params=sens)
+        unknowns=tuple(layout.unknowns), y_order=tuple(layout.y_order), sens_params=sens,
+        integrator=problems[0].integrator)
 
 
 def _check_shared_names(joint, model) -> None:
@@ -490,7 +495,7 @@ class JointShooting(Shooting):
                              control=problem.control, rtol=self.rtol, atol=self.atol,
                              sensitivities=sensitivities,
                              sens_params=problem.sens_params if sensitivities else None,
-                             max_steps=self.step_budget)
+                             max_steps=self.step_budget, method=problem.integrator)
         except TrajectoryError as exc:
             raise exc.named(problem.interval_name(exc.trajectory)) from None
 
@@ -614,7 +619,8 @@ class JointShooting(Shooting):
         try:
             sol = integrate(problem.model, starts, ends, self.initial_states(s0, q).T, p,
                             control=problem.control, rtol=self.rtol, atol=self.atol,
-                            max_steps=step_limit(self.rtol, self.atol, intervals=most))
+                            max_steps=step_limit(self.rtol, self.atol, intervals=most),
+                            method=problem.integrator)
         except TrajectoryError as exc:
             part = problem.parts[exc.trajectory]
             raise exc.named(f"the simulation of experiment '{part.name}' over its horizon") \

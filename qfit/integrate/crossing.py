@@ -12,7 +12,9 @@ simultaneous and fire in index order; a switch within ``sim_tol`` of t1 fires
 at t1.  The step is recomputed with the shortened length t_s - t_k ("compute
 and perform step for new step length"), stored for dense output, then the
 switches fire (jump, mode flip, sensitivity update, seed 4.47-4.48) and k1 is
-evaluated at the post-switch state for the next step.
+evaluated at the post-switch state for the next step.  The recomputed step
+is made by the stepper that made the crossing one (RKF4(5) or ROS34PW2,
+:mod:`qfit.integrate.rodas`, with its J at the step start).
 
 More than MAX_BURST consecutive switches of one trajectory, each within
 BURST_WINDOW (times the interval length) of the previous one, is chattering
@@ -23,9 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from qfit.integrate import rodas
 from qfit.integrate.rkf45 import rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import brent_roots, fire_switches
+from qfit.integrate.dense import linear_rows
 from qfit.integrate.tableau import interpolant_weights
 
 BURST_WINDOW = 1e-6
@@ -58,7 +62,7 @@ def locate_and_fire(ctx, store, events, ws, step, ic):
     step sizes; modes, sides and switch counters of ``ws`` are updated in
     place.  Returns the mask (over ic) of steps that ended at t1."""
     start, end = ws.take(ic), step.take(ic)
-    ts, fire, slope, at_end = _switch_times(ctx, start, end)
+    ts, fire, slope, at_end = _switch_times(ctx, start, end, store)
     hs = ts - end.t_start
     _shorten(ctx.rhs, start, end, ts, hs)
     if store is not None:
@@ -86,10 +90,11 @@ class _DenseSigma:
     """g(t) of the crossing pairs (switch ``sw[k]``, step ``pair_k[k]``) on
     the dense output; callable as brent_roots wants it, g(t, live)."""
 
-    def __init__(self, ctx, start, end, pair_sw, pair_k):
+    def __init__(self, ctx, start, end, pair_sw, pair_k, store):
         self.model, self.rhs = ctx.model, ctx.rhs
         t0, h = end.t_start, end.length
         V = np.stack([start.x, h * start.k1, end.x, h * end.k1, end.x35])  # (5, nx, m)
+        V = linear_rows(V, None if store is None else store.algebraic)
         self.V, self.p = V[:, :, pair_k], ctx.p[:, start.cols[pair_k]]
         self.sw, self.t0, self.h = pair_sw, t0[pair_k], h[pair_k]
         self.ar = np.arange(pair_k.size)
@@ -145,12 +150,12 @@ def _brackets(ctx, start, end, pair_sw, pair_k, g):
     return lo, hi, flo, fhi
 
 
-def _switch_times(ctx, start, end):
+def _switch_times(ctx, start, end, store):
     """(t_s (m,), fire (nsw, m): the switches that fire at t_s, slope
     (nsw, m): mean |d sigma/dt| over each bracket, at_end (m,): t_s is t1)
     of the crossing steps."""
     pair_sw, pair_k = np.nonzero(end.cross)              # switch index, column
-    g = _DenseSigma(ctx, start, end, pair_sw, pair_k)
+    g = _DenseSigma(ctx, start, end, pair_sw, pair_k, store)
     lo, hi, flo, fhi = _brackets(ctx, start, end, pair_sw, pair_k, g)
     t0_pair = g.t0
     tb_pair = t0_pair + g.h
@@ -182,11 +187,10 @@ def _shorten(rhs, start, end, ts, hs):
     if redo.size:
         r = redo
         cols, sign = start.cols[r], start.sign[:, r]
-        Dr0 = start.D[:, :, r] if nd else None
-        KDr0 = start.KD1[:, :, r] if nd else None
-        xr, Dr, _, x35r, D35r = rk_step(rhs, cols, end.t_start[r], hs[r], start.x[:, r],
-                                        start.k1[:, r], Dr0, KDr0, sign)
+        xr, Dr, x35r, D35r, implicit = _redo_steps(rhs, start, r, end.t_start[r], hs[r])
         k1r, KDr = rhs(cols, ts[r], xr, Dr, sign)
+        if implicit is not None:
+            _implicit_mid(start, r, implicit, hs[r], (xr, k1r, Dr, KDr), (x35r, D35r))
         xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
         if nd:
             Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
@@ -200,6 +204,50 @@ def _shorten(rhs, start, end, ts, hs):
     if nd:
         end.D, end.KD1, end.D35 = Dm, KDm, D35m
     end.t, end.length = ts, np.maximum(hs, 0.0)
+
+
+def _redo_steps(rhs, start, r, t, h):
+    """(x, D, x35, D35, implicit) of the steps of length h from the columns
+    ``r`` of ``start``, each by the stepper that made it: RKF4(5), or
+    ROS34PW2 for the ``implicit`` ones (indices into r, None if none; their
+    x35 and D35 are filled by :func:`_implicit_mid` once f at the end is
+    known).  ROS34PW2 uses the J of the crossing step."""
+    nd = start.nd
+    imp = start.implicit[r]
+    if not imp.any():
+        xr, Dr, _, x35r, D35r = rk_step(rhs, start.cols[r], t, h, start.x[:, r],
+                                        start.k1[:, r], start.D[:, :, r] if nd else None,
+                                        start.KD1[:, :, r] if nd else None, start.sign[:, r])
+        return xr, Dr, x35r, D35r, None
+    nx, n = start.x.shape[0], r.size
+    xr, x35r = np.empty((nx, n)), np.empty((nx, n))
+    Dr = D35r = None
+    if nd:
+        Dr, D35r = np.empty((nx, nd, n)), np.empty((nx, nd, n))
+    ex, im = np.flatnonzero(~imp), np.flatnonzero(imp)
+    if ex.size:
+        xe, De, x35e, D35e, _ = _redo_steps(rhs, start, r[ex], t[ex], h[ex])
+        xr[:, ex], x35r[:, ex] = xe, x35e
+        if nd:
+            Dr[:, :, ex], D35r[:, :, ex] = De, D35e
+    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], h[im], rodas.mass_of(rhs.model),
+                                         refresh=False)
+    xr[:, im] = xi
+    if nd:
+        Dr[:, :, im] = Di
+    return xr, Dr, x35r, D35r, im
+
+
+def _implicit_mid(start, r, im, h, ends, mids):
+    """eta_3/5 and its directions (``mids``, written into) of the implicit
+    recomputed steps ``im`` from the ``ends`` x, k1, D, KD1 of the steps r."""
+    (x, k1, D, KD), (x35, D35) = ends, mids
+    ri, hi = r[im], h[im]
+    x35[:, im] = rodas.hermite_mid(start.x[:, ri], hi * start.k1[:, ri], x[:, im],
+                                   hi * k1[:, im])
+    if D is not None:
+        D35[:, :, im] = rodas.hermite_mid(start.D[:, :, ri], hi * start.KD1[:, :, ri],
+                                          D[:, :, im], hi * KD[:, :, im])
 
 
 def _fire(ctx, events, start, end, fire, slope):

@@ -3,14 +3,26 @@
 ``integrate`` advances N independent trajectories together: each has its own
 t0, t1 and step size; every loop iteration attempts one step for all
 trajectories still running (masked accept/reject, no Python loop over
-trajectories; the working set, :mod:`qfit.integrate.working`).  Per
-iteration:
+trajectories; the working set, :mod:`qfit.integrate.working`).
 
- 1. step: RKF4(5) step of the running trajectories (5 rhs calls: stages
-    2..6), ending at the next kink of the controls or at t1 if it is near.
+``method`` chooses the stepper: ``rkf45`` (explicit RKF4(5), seed ch. 4),
+``rodas`` (the linearly implicit Rosenbrock-W method ROS34PW2 for stiff
+models and for models with algebraic states, :mod:`qfit.integrate.rodas`)
+or ``auto``: every trajectory starts with RKF4(5) and continues with
+ROS34PW2 once a stiffness test confirms that its steps are held at RKF4(5)'s
+stability bound (:class:`qfit.integrate.failure.StiffnessSwitch`).  A
+per-column flag says which stepper a column takes; an iteration runs each
+stepper once on its columns.  Both steppers make pieces of the same form,
+so the rest of the loop does not depend on the method.  Per iteration:
+
+ 1. step: a step of the running trajectories (RKF4(5): 5 rhs calls, stages
+    2..6; ROS34PW2: J, one batched inverse of W, 3 rhs calls), ending at
+    the next kink of the controls or at t1 if it is near.
  2. control: error norm on the nominal solutions, accept/reject, next step
-    sizes (:mod:`qfit.integrate.control`); then k1 at the new points (1 rhs
-    call; needed by the next step and by the interpolant, eq. 4.57).
+    sizes (:mod:`qfit.integrate.control`, the exponent of each column's
+    method); then k1 at the new points (1 rhs call; needed by the next step
+    and by the interpolant, eq. 4.57; for ROS34PW2 pieces eta_3/5 follows
+    from it, :func:`qfit.integrate.rodas.hermite_mid`).
  3. detect switches: the sign of every sigma_j at the step end and at
     tau = 3/5, where the dense output equals eta_3/5 exactly (which catches
     many double crossings), against its side (seed 4.3.3).
@@ -45,18 +57,23 @@ from __future__ import annotations
 import numpy as np
 
 from qfit.errors import ModelError
+from qfit.integrate import rodas
 from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step,
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
 from qfit.integrate.dense import Solution, Store
-from qfit.integrate.failure import (CollapseWatch, FailedColumn, StiffnessWatch,
-                                    default_h_min, point_context, stop_at_point,
-                                    stop_not_finite)
+from qfit.integrate.failure import (SWITCH_BACK, CollapseWatch, FailedColumn, StiffnessSwitch,
+                                    StiffnessWatch, default_h_min, point_context,
+                                    stop_at_point, stop_not_finite)
 from qfit.integrate.model_warnings import watch_model_warnings
 from qfit.integrate.rkf45 import BatchRHS, rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import SwitchContext
 from qfit.integrate.working import Batch, EndValues, Step, WorkingSet
+
+#: the steppers integrate() takes: explicit RKF4(5), the linearly implicit
+#: method, or a per-trajectory choice between them by a stiffness test
+METHODS = ("rkf45", "rodas", "auto")
 
 #: roots closer than this (times max(1, |t|, span)) are simultaneous switches
 SIMULTANEOUS = 1e-11
@@ -64,7 +81,7 @@ SIMULTANEOUS = 1e-11
 
 def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e-8,
               sensitivities=False, sens_params=None, max_steps=None, h_min=None,
-              dense=True, controller=StepSizeController()):
+              dense=True, controller=StepSizeController(), method="rkf45"):
     """Integrate N trajectories of ``model`` from t0 to t1 (see module doc).
 
     t0, t1: (N,); x0: (n_states, N); p: (n_params, N); control: callable
@@ -74,23 +91,51 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
     ``max_steps``: steps per trajectory (None: :func:`step_limit` at rtol,
     atol), plus KINK_STEPS per kink of the controls in its interval;
     ``h_min``: the collapse floor (None: :func:`default_h_min`).
+    ``method``: one of :data:`METHODS`, the stepper (module doc).
     Returns a :class:`Solution`; raises TrajectoryError (an IntegrationError)
     on failure.
     """
+    method = _checked_method(model, method)
+    if getattr(model, "n_algebraic", 0):
+        from qfit.integrate.dae import integrate_algebraic
+
+        return integrate_algebraic(integrate, model, t0, t1, x0, p, method=method,
+                                   control=control, sign0=sign0, rtol=rtol, atol=atol,
+                                   sensitivities=sensitivities, sens_params=sens_params,
+                                   max_steps=max_steps, h_min=h_min, dense=dense,
+                                   controller=controller)
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
     limits = _step_limits(batch, control, rtol, atol, max_steps)
     # overflow and NaN in a trial step are the error control's business (the step
     # is rejected, or the trajectory fails as NOT_FINITE)
     with watch_model_warnings():
-        ws, end = _start(batch, sign0, rtol, atol, h_min)
+        ws, end = _start(batch, sign0, rtol, atol, h_min, method)
         store = None
         if dense:
             unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
+            mass = rodas.mass_of(model)
             store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
-                          np.int8 if unit else float)
-        loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits)
+                          np.int8 if unit else float,
+                          None if mass is None else np.flatnonzero(mass == 0.0))
+        loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits, method)
         loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
+
+
+def _checked_method(model, method) -> str:
+    """``method``, or ``rodas`` for ``auto`` with algebraic states (an
+    explicit step cannot solve them); ModelError for ``rkf45`` with them."""
+    if method not in METHODS:
+        raise ValueError(f"integrate: method must be one of {', '.join(METHODS)}, "
+                         f"got {method!r}")
+    mass = rodas.mass_of(model)
+    if mass is None:
+        return method
+    if method == "rkf45":
+        names = ", ".join(name for name, m in zip(model.states, mass) if m == 0.0)
+        raise ModelError(f"model {model.name} has algebraic states ({names}, mass_diagonal "
+                         f"0.0): integrate it with the implicit method ('rodas' or 'auto')")
+    return "rodas"
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:
@@ -144,9 +189,10 @@ def _batch(model, t0, t1, x0, p, control, sensitivities, sens_params) -> Batch:
                  sens_params=sens_params, nd=nd)
 
 
-def _start(batch, sign0, rtol, atol, h_min):
+def _start(batch, sign0, rtol, atol, h_min, method):
     """(working set of the trajectories with t1 > t0, end values of all):
-    modes and sides at t0, k1 there and the initial step sizes."""
+    modes and sides at t0, k1 there, the initial step sizes and the stepper
+    of each column (implicit from the start with ``rodas``)."""
     model, rhs, t0, t1, x0 = batch.model, batch.rhs, batch.t0, batch.t1, batch.x0
     N, nx, nsw, nd = t0.shape[0], model.n_states, model.n_switches, batch.nd
     D = None
@@ -168,15 +214,31 @@ def _start(batch, sign0, rtol, atol, h_min):
     X = x0.copy()
     all_cols = np.arange(N)
     K1, KD1 = rhs(all_cols, t0, X, D, sign)
+    implicit = method == "rodas"
     h = initial_step(K1, X, lambda hh: rhs(all_cols, t0 + hh, X + hh * K1, None, sign)[0],
-                     span, rtol, atol)
+                     span, rtol, atol, order=rodas.ORDER if implicit else 5)
+    implicit_columns = _implicit_columns(N, nx, method)
     columns = dict(t=t0, h=h, x=X, k1=K1, D=D, KD1=KD1, sign=sign, side=side,
                    last_switch=np.full(N, -np.inf), burst=np.zeros(N, dtype=np.int64),
                    t1=t1, h_min=h_min_arr, scale=batch.scale,
                    sim_tol=SIMULTANEOUS * np.maximum(1.0, np.maximum(np.abs(t1), span)),
                    attempts=np.zeros(N, dtype=np.int64), accepted=np.zeros(N, dtype=np.int64),
-                   parked=np.zeros(N, dtype=np.int64))
+                   parked=np.zeros(N, dtype=np.int64), **implicit_columns)
     return WorkingSet(np.flatnonzero(span > 0), columns, rhs), EndValues(X, sign, D)
+
+
+def _implicit_columns(N, nx, method):
+    """The working-set columns of the implicit stepper: which columns it
+    steps, the accepted-step count at which they turned implicit and the
+    implicit steps of their earlier implicit spells, J and f_t
+    and whether J is at the current point (absent for ``rkf45``)."""
+    implicit = method == "rodas"
+    none = method == "rkf45"
+    return dict(implicit=np.full(N, implicit), implicit_from=np.zeros(N, dtype=np.int64),
+                rodas_done=np.zeros(N, dtype=np.int64),
+                jac=None if none else np.zeros((nx, nx, N)),
+                ft=None if none else np.zeros((nx, N)),
+                jac_fresh=np.zeros(N, dtype=bool), jac_age=np.zeros(N, dtype=np.int64))
 
 
 class _Loop:
@@ -184,7 +246,7 @@ class _Loop:
     -> locate and fire (module doc).  Trajectories that reach t1 leave the
     working set for the end values."""
 
-    def __init__(self, batch, ws, end, store, rtol, atol, controller, limits):
+    def __init__(self, batch, ws, end, store, rtol, atol, controller, limits, method):
         self.model, self.rhs = batch.model, batch.rhs
         self.nsw = batch.model.n_switches
         self.ws, self.end, self.store = ws, end, store
@@ -193,7 +255,12 @@ class _Loop:
         # no column has more attempts than iterations: below this, none is over
         self.fewest_limit = int(limits.min()) if limits.size else 0
         self.collapse = CollapseWatch(limits.size)
+        self.method = method
+        self.mass = rodas.mass_of(batch.model) if method != "rkf45" else None
+        self.implicit_controller = controller.for_order(rodas.ORDER_LOW)
         self.stiffness = StiffnessWatch(limits.size, limits)
+        self.switch = StiffnessSwitch(limits.size, batch.model.n_states) \
+            if method == "auto" else None
         control = batch.control
         self.breakpoints = np.asarray(getattr(control, "breakpoints", np.zeros(0)),
                                       dtype=float).reshape(-1)
@@ -209,10 +276,17 @@ class _Loop:
             self.iteration += 1
             step = self.step()
             if not self.control(step):
+                if self.method != "rkf45":
+                    ws.jac_fresh &= ws.jac_age == 0    # a lagged J is renewed
                 continue
             self.complete(step)
-            self.stiffness.test(ws, step, self.rhs)
+            if self.switch is None:
+                self.stiffness.test(ws, step, self.rhs)
+            elif self.switch.due(self.iteration):
+                self.test_stiffness(step)
             crossing = self.detect(step)
+            if self.method != "rkf45":
+                rodas.age_jacobians(ws, step, crossing)
             if crossing is None:
                 leave = self.advance(step)
             else:
@@ -236,10 +310,94 @@ class _Loop:
         ha = np.where(land, remaining, ws.h)
         finish = (land & (target == ws.t1)) if bp.size else land
         step = Step(ta, ha, target, land, finish)
-        step.x, step.D, step.est, step.x35, step.D35 = rk_step(
-            self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
-            self.stiffness.probe_for(self.iteration))
+        probe = self.stiffness.probe_for(self.iteration) if self.switch is None else None
+        if self.method == "rkf45":
+            step.x, step.D, step.est, step.x35, step.D35 = rk_step(
+                self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
+                probe)
+        elif ws.implicit.all():
+            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ha, self.mass,
+                                                                ws.perturbation)
+            step.x35 = np.empty_like(step.x)
+            step.D35 = None if step.D is None else np.empty_like(step.D)
+        elif not ws.implicit.any():
+            step.x, step.D, step.est, step.x35, step.D35 = rk_step(
+                self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
+                probe)
+        else:
+            self.mixed_step(step, probe)
         return step
+
+    def mixed_step(self, step, probe):
+        """RKF4(5) on the explicit columns, ROS34PW2 on the implicit ones."""
+        ws, rhs = self.ws, self.rhs
+        imp = np.flatnonzero(ws.implicit)
+        exp = np.flatnonzero(~ws.implicit)
+        ta, ha = step.t_start, step.length
+        pert = ws.perturbation
+        nx, n, nd = ws.x.shape[0], ws.n, ws.nd
+        step.x, step.est, step.x35 = np.empty((nx, n)), np.empty((nx, n)), np.empty((nx, n))
+        step.D = step.D35 = None
+        if nd:
+            step.D, step.D35 = np.empty((nx, nd, n)), np.empty((nx, nd, n))
+        sub = ws.take(exp)
+        xe, De, ee, x35e, D35e = rk_step(rhs, sub.cols, ta[exp], ha[exp], sub.x, sub.k1, sub.D,
+                                         sub.KD1, sub.sign,
+                                         None if pert is None else rhs.keep_columns(pert, exp),
+                                         probe)
+        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert)
+        for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
+                           ("D", De, Di), ("D35", D35e, None)):
+            a = getattr(step, name)
+            if a is None:
+                continue
+            a[..., exp] = e
+            if i is not None:
+                a[..., imp] = i
+
+    def test_stiffness(self, step):
+        """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
+        steps: rho(J) of a difference J at the ends of the explicit ones,
+        of their own J for the implicit ones; columns change their method."""
+        ws = self.ws
+        tested = step.accepted.copy() if step.rejected is not None else np.ones(ws.n, bool)
+        rate = np.full(ws.n, np.nan)
+        exp = np.flatnonzero(tested & ~ws.implicit)
+        if exp.size:
+            rate[exp] = self.switch.power_step(self.rhs, ws.cols[exp], step.t[exp],
+                                               step.x[:, exp], step.k1[:, exp], ws.sign[:, exp])
+        imp = np.flatnonzero(tested & ws.implicit)
+        if imp.size:
+            rate[imp] = rodas.radii_of(ws.jac[:, :, imp])
+        to_implicit, to_explicit = self.switch.update(ws.cols, step.length, rate, tested,
+                                                      ws.implicit, self.iteration)
+        if to_implicit.size:
+            self.trial_steps(step, to_implicit)
+        if to_explicit.size:
+            ws.rodas_done[to_explicit] += ws.accepted[to_explicit] - ws.implicit_from[to_explicit]
+            ws.implicit[to_explicit] = False
+
+    def trial_steps(self, step, idx):
+        """The candidates ``idx`` turn implicit if a ROS34PW2 step of
+        SWITCH_BACK times their last step passes the error control from
+        their new point (failure module doc)."""
+        ws = self.ws
+        start = rodas.StepStart(ws.cols[idx], step.t[idx], step.x[:, idx], step.k1[:, idx],
+                                None, None, ws.sign[:, idx], None, None)
+        jac, ft = rodas.jacobian_and_time_derivative(self.rhs, start.cols, start.t, start.x,
+                                                     start.k1, start.sign, ws.scale[idx])
+        x1, _, est, _, _ = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft),
+                                            SWITCH_BACK * step.length[idx], self.mass)
+        longer = scaled_error_norm(est, start.x, x1, self.rtol, self.atol) <= 1.0
+        self.switch.hold_back(start.cols[~longer], self.iteration)
+        self.turn_implicit(idx[longer])
+
+    def turn_implicit(self, idx):
+        """The columns ``idx`` continue with the implicit method."""
+        ws = self.ws
+        ws.implicit[idx] = True
+        ws.implicit_from[idx] = ws.accepted[idx]
+        ws.jac_fresh[idx] = False
 
     def control(self, step) -> bool:
         """Accept or reject, next step sizes; False if every step was
@@ -253,7 +411,7 @@ class _Loop:
             if not np.logical_and.reduce(finite):
                 self.stop_where_no_step_leaves(np.flatnonzero(~finite))
             err = np.where(finite, err, np.inf)
-        fac = self.controller.factor(err, acc, all_accepted)
+        fac = self.step_factor(err, acc, all_accepted)
         ws.count_attempts()
         if self.iteration > self.fewest_limit:
             self.stop_over_limit()
@@ -276,6 +434,18 @@ class _Loop:
             step.rejected = np.flatnonzero(~acc)
         self.collapse.update(ws, step, self.rhs, self.iteration)
         return True
+
+    def step_factor(self, err, acc, all_accepted):
+        """The controller's factors, with the exponent of each column's method."""
+        if self.method == "rkf45":
+            return self.controller.factor(err, acc, all_accepted)
+        imp = self.ws.implicit
+        if imp.all():
+            return self.implicit_controller.factor(err, acc, all_accepted)
+        fac = self.controller.factor(err, acc, all_accepted)
+        if imp.any():
+            fac = np.where(imp, self.implicit_controller.factor(err, acc, all_accepted), fac)
+        return fac
 
     def stop_where_no_step_leaves(self, idx):
         """Stop a column among ``idx`` (steps that were not finite) whose
@@ -319,6 +489,33 @@ class _Loop:
         step.k1 = k1
         if rej is not None:
             step.hold_slopes(ws, rej)
+        if self.method != "rkf45" and ws.implicit.any():
+            self.implicit_mid(step)
+
+    def implicit_mid(self, step):
+        """eta_3/5 of the implicit steps: the cubic Hermite value (rodas doc)."""
+        ws = self.ws
+        imp = None if ws.implicit.all() else np.flatnonzero(ws.implicit)
+        h = step.length if imp is None else step.length[imp]
+
+        def mid(a0, s0, a1, s1):
+            if imp is None:
+                return rodas.hermite_mid(a0, h * s0, a1, h * s1)
+            return rodas.hermite_mid(a0[..., imp], h * s0[..., imp], a1[..., imp],
+                                     h * s1[..., imp])
+        x35 = mid(ws.x, ws.k1, step.x, step.k1)
+        if imp is None:
+            step.x35 = x35
+        else:
+            step.x35[:, imp] = x35
+        if ws.nd:
+            D35 = mid(ws.D, ws.KD1, step.D, step.KD1)
+            if imp is None:
+                step.D35 = D35
+            else:
+                step.D35[:, :, imp] = D35
+        if step.rejected is not None:
+            step.x35[:, step.rejected] = ws.x[:, step.rejected]
 
     def detect(self, step):
         """Mask of the accepted steps in which a switch crossed (None: no
