@@ -276,9 +276,7 @@ def _result_from_summary(data: dict, trajectory=None):
         warnings=tuple(str(w) for w in data.get("warnings") or ()), outputs=outputs,
         trajectory=trajectory, history=(),
         options=dict(data.get("options") or {}), multistart=data.get("multistart"),
-    integrator: {method, steps: {rkf45, rodas}}   # the stepper and the accepted steps
-                                       # per method of the last linearization
-        experiments=experiments)
+        integrator=data.get("integrator"), experiments=experiments)
 
 
 def _read_norms(table) -> tuple:
