@@ -169,38 +169,40 @@ class SwitchedSimulator:
         return out
 
 
-def main(spec_path, out_path):
-    spec = json.loads(open(spec_path).read())
-    controls = Controls(spec)
-    sim = (SwitchedSimulator if spec["model"] == "powertrain" else SmoothSimulator)(spec, controls)
-    states, params, outputs = spec["states"], spec["params"], spec["outputs"]
-    T = spec["nodes"][-1]
-    observed = []
-    for o in outputs:
-        values = np.loadtxt(o["file"], ndmin=1)
-        observed.append(values[np.asarray(o["index"])])
-    taus = [np.asarray(o["index"]) * o["sample_time"] for o in outputs]
-    factors = [np.asarray(o["factor"]) for o in outputs]
+class SingleShooting:
+    """One project's residual r(y) by single shooting (module doc), y its
+    unknowns in qfit's order (free x0, free params, free delays, free
+    offsets) with their start ``y0``, bounds ``lower``/``upper`` and
+    ``scale``; ``entries[j]`` = (kind, index, row) says what y[j] is."""
 
-    # unknowns in qfit's order: free x0, free params, free delays, free offsets
-    entries = ([("state", i, s) for i, s in enumerate(states) if s["free"]]
-               + [("param", i, p) for i, p in enumerate(params) if p["free"]]
-               + [("delay", i, o["delay"]) for i, o in enumerate(outputs) if o["delay"]["free"]]
-               + [("offset", i, o["offset"]) for i, o in enumerate(outputs) if o["offset"]["free"]])
-    y0 = np.array([e[2]["init"] for e in entries])
-    lo = np.array([e[2]["lower"] for e in entries])
-    hi = np.array([e[2]["upper"] for e in entries])
-    scale = np.array([e[2]["scale"] for e in entries])
-    x0_base = np.array([s["init"] for s in states])
-    p_base = np.array([p["init"] for p in params])
-    n_res = sum(len(tau) for tau in taus)
-    counter = {"sim": 0}
+    def __init__(self, spec):
+        self.sim = (SwitchedSimulator if spec["model"] == "powertrain"
+                    else SmoothSimulator)(spec, Controls(spec))
+        states, params, outputs = spec["states"], spec["params"], spec["outputs"]
+        self.outputs = outputs
+        self.T = spec["nodes"][-1]
+        self.observed = [np.loadtxt(o["file"], ndmin=1)[np.asarray(o["index"])] for o in outputs]
+        self.taus = [np.asarray(o["index"]) * o["sample_time"] for o in outputs]
+        self.factors = [np.asarray(o["factor"]) for o in outputs]
+        self.entries = ([("state", i, s) for i, s in enumerate(states) if s["free"]]
+                        + [("param", i, p) for i, p in enumerate(params) if p["free"]]
+                        + [("delay", i, o["delay"]) for i, o in enumerate(outputs)
+                           if o["delay"]["free"]]
+                        + [("offset", i, o["offset"]) for i, o in enumerate(outputs)
+                           if o["offset"]["free"]])
+        column = lambda key: np.array([e[2][key] for e in self.entries])
+        self.y0, self.lower, self.upper, self.scale = (column(k) for k in
+                                                       ("init", "lower", "upper", "scale"))
+        self.x0_base = np.array([s["init"] for s in states])
+        self.p_base = np.array([p["init"] for p in params])
+        self.n_res = sum(len(tau) for tau in self.taus)
+        self.simulations = 0
 
-    def unpack(y):
-        x0, p = x0_base.copy(), p_base.copy()
-        d = [o["delay"]["init"] for o in outputs]
-        off = [o["offset"]["init"] for o in outputs]
-        for (kind, i, _), v in zip(entries, y):
+    def unpack(self, y):
+        x0, p = self.x0_base.copy(), self.p_base.copy()
+        d = [o["delay"]["init"] for o in self.outputs]
+        off = [o["offset"]["init"] for o in self.outputs]
+        for (kind, i, _), v in zip(self.entries, y):
             if kind == "state":
                 x0[i] = v
             elif kind == "param":
@@ -211,31 +213,45 @@ def main(spec_path, out_path):
                 off[i] = v
         return x0, p, d, off
 
-    def residual(y):
-        x0, p, d, off = unpack(y)
-        times = [np.clip(tau + d[i], 0.0, T) for i, tau in enumerate(taus)]
+    def residual(self, y):
+        x0, p, d, off = self.unpack(y)
+        times = [np.clip(tau + d[i], 0.0, self.T) for i, tau in enumerate(self.taus)]
         t_all = np.concatenate(times)
-        counter["sim"] += 1
-        z = sim.outputs(x0, p, t_all)
+        self.simulations += 1
+        z = self.sim.outputs(x0, p, t_all)
         if z is None or not np.all(np.isfinite(z)):
-            return np.full(n_res, 1e10)
+            return np.full(self.n_res, 1e10)
         parts, start = [], 0
-        for i, o in enumerate(outputs):
+        for i, o in enumerate(self.outputs):
             n = len(times[i])
             zi = z[o["model_output"], start:start + n]
-            parts.append(factors[i] * (zi - observed[i] - off[i]))
+            parts.append(self.factors[i] * (zi - self.observed[i] - off[i]))
             start += n
         return np.concatenate(parts)
 
-    res = least_squares(residual, y0, bounds=(lo, hi), x_scale=scale, method="trf",
-                        jac="2-point", diff_step=1e-3)
-    r = residual(res.x)
-    labels = spec["unknowns"]
-    result = dict(tool="scipy", objective=0.5 * float(r @ r), values=dict(zip(labels, res.x.tolist())),
-                  iterations=int(res.njev), nfev=int(res.nfev), simulations=counter["sim"],
-                  status=int(res.status), success=bool(res.success), message=res.message)
-    if isinstance(sim, SwitchedSimulator):
-        result["switches"] = sim.switches
+
+def fit(residual, y0, lower, upper, scale):
+    """least_squares as every scipy peer calls it (module doc)."""
+    return least_squares(residual, y0, bounds=(lower, upper), x_scale=scale, method="trf",
+                         jac="2-point", diff_step=1e-3)
+
+
+def result_record(res, r, labels, simulations) -> dict:
+    """What a scipy peer writes to OUT.json, r the residual at res.x."""
+    return dict(tool="scipy", objective=0.5 * float(r @ r),
+                values=dict(zip(labels, res.x.tolist())), iterations=int(res.njev),
+                nfev=int(res.nfev), simulations=simulations, status=int(res.status),
+                success=bool(res.success), message=res.message)
+
+
+def main(spec_path, out_path):
+    spec = json.loads(open(spec_path).read())
+    shooting = SingleShooting(spec)
+    res = fit(shooting.residual, shooting.y0, shooting.lower, shooting.upper, shooting.scale)
+    r = shooting.residual(res.x)
+    result = result_record(res, r, spec["unknowns"], shooting.simulations)
+    if isinstance(shooting.sim, SwitchedSimulator):
+        result["switches"] = shooting.sim.switches
     open(out_path, "w").write(json.dumps(result))
 
 

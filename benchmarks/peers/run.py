@@ -1,6 +1,7 @@
 """Peer benchmark (issue 7): qfit against scipy and CasADi on the same fits.
 
-    python benchmarks/peers/run.py [--problems small,large,twomass,powertrain] [--repeat 3]
+    python benchmarks/peers/run.py [--problems small,large,twomass,powertrain,joint]
+                                   [--repeat 3]
                                    [--tools qfit,scipy,casadi] [--timeout 1800]
 
 For every problem, the same model is fitted to the same data from the same
@@ -116,14 +117,28 @@ def drive(path: Path, T=30.0, dt=0.01, seed=11):
     path.write_text("".join(f"{float(v)!r}\n" for v in u))
 
 
-def make_data(truth: str, noise: float, seed: int, before=None):
+def make_data(truth: str, noise: float, seed: int, before=None, folder=None):
     if before:
         before()
-    folder = DATA / Path(truth).stem.replace("_truth", "")
+    folder = folder or DATA / Path(truth).stem.replace("_truth", "")
     folder.mkdir(parents=True, exist_ok=True)
     run(qfit_command() + ["simulate", str(HERE / truth), "-o", str(DATA),
                           "--write-measurements", str(folder),
                           "--noise", str(noise), "--seed", str(seed), "-q", "-t", "1e-11"])
+
+
+#: the joint problem's experiments (joint/NAME.qfp): the input each one's
+#: u.txt gets, and the seed of its measurement noise
+JOINT_EXPERIMENTS = {"sweep": (lambda path: multisine(path, T=12.0, seed=7), 4),
+                     "drive": (lambda path: drive(path, T=12.0, seed=11), 5),
+                     "kick": (lambda path: multisine(path, T=12.0, seed=5), 6)}
+
+
+def make_joint_data():
+    for name, (make_input, seed) in JOINT_EXPERIMENTS.items():
+        folder = DATA / "joint" / name
+        make_data(f"joint/{name}_truth.qfp", 0.01, seed, folder=folder,
+                  before=lambda: make_input(folder / "u.txt"))
 
 
 PROBLEMS = {
@@ -150,6 +165,17 @@ PROBLEMS = {
                        skip={"casadi": "CasADi's integrators cannot integrate across implicit "
                                        "switches (and smoothing the model would make it a "
                                        "different fit)"}),
+    "joint": dict(project=HERE / "joint" / "joint.qfp", model="duffing", data=make_joint_data,
+                  tools=("qfit", "scipy"), joint=True,
+                  scripts={"scipy": "peer_scipy_joint.py"},
+                  skip={"casadi": "peer_casadi.py fits one project"},
+                  truth={"k": 4.0, "c": 0.3, "a": 1.0,
+                         "x[sweep]": 0.5, "v[sweep]": 0.0, "b[sweep]": 2.0,
+                         "delay(z_x)[sweep]": -0.03, "offset(z_x)[sweep]": 0.05,
+                         "x[drive]": -0.8, "v[drive]": 0.3, "b[drive]": 1.6,
+                         "delay(z_x)[drive]": 0.02, "offset(z_x)[drive]": -0.04,
+                         "x[kick]": 0.0, "v[kick]": 1.2, "b[kick]": 2.4,
+                         "delay(z_x)[kick]": -0.01, "offset(z_x)[kick]": 0.1}),
 }
 
 
@@ -169,12 +195,15 @@ def fit_once(tool, problem, spec_path, workdir: Path, timeout):
                            ("offsets", "offset({})")):
             for name, e in (data.get(group) or {}).items():
                 if not e["fixed"]:
-                    values[fmt.format(name)] = e["value"]
-                    std[fmt.format(name)] = e["std"]
+                    # a joint fit keys its delays "z_x[one]"; its label is "delay(z_x)[one]"
+                    output, bracket, experiment = name.partition("[")
+                    label = fmt.format(output) + bracket + experiment
+                    values[label] = e["value"]
+                    std[label] = e["std"]
         return wall, dict(objective=data["objective"], iterations=data["iterations"],
                           values=values, std=std, success=bool(data["converged"]),
                           status=data["status"])
-    script = HERE / f"peer_{tool}.py"
+    script = HERE / PROBLEMS[problem].get("scripts", {}).get(tool, f"peer_{tool}.py")
     result = workdir / f"{tool}.json"
     out, wall = run([sys.executable, str(script), str(spec_path), str(result)], timeout=timeout)
     if out is None:
@@ -183,7 +212,7 @@ def fit_once(tool, problem, spec_path, workdir: Path, timeout):
 
 
 def bench_problem(problem, tools, repeat, timeout, single_above):
-    from spec import build_spec, write_spec
+    from spec import build_joint_spec, build_spec, write_spec
 
     cfg = PROBLEMS[problem]
     project = cfg["project"]
@@ -198,7 +227,8 @@ def bench_problem(problem, tools, repeat, timeout, single_above):
         print(f"[{problem}] skipped: qfit check failed:\n{out.stdout}{out.stderr}")
         return None
     work = Path(tempfile.mkdtemp(prefix=f"qfit-peers-{problem}-"))
-    spec_path = write_spec(build_spec(project, cfg["model"], TOL), work / "spec.json")
+    make_spec = build_joint_spec if cfg.get("joint") else build_spec
+    spec_path = write_spec(make_spec(project, cfg["model"], TOL), work / "spec.json")
     rows = {}
     active = []
     for tool in tools:
@@ -346,7 +376,7 @@ def machine() -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problems", default="small,large,twomass,powertrain")
+    ap.add_argument("--problems", default="small,large,twomass,powertrain,joint")
     ap.add_argument("--tools", default="qfit,scipy,casadi")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")

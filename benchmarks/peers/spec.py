@@ -18,6 +18,13 @@ Layout::
      "unknowns": [label, ...]}                             # qfit's order and labels
 
 Labels are qfit's: the state or parameter name, ``delay(OUT)``, ``offset(OUT)``.
+
+A joint project (several experiments, qfit.project.joint) gets
+:func:`build_joint_spec`: ``{"problem", "model", "tol", "shared": [name, ...],
+"experiments": [{"name", **one spec as above}], "unknowns": [...]}``, each
+experiment's spec made from its project as the joint fit sees it (the joint
+file's shared rows in place of its own), the labels qfit's joint ones
+(``k``, ``b[one]``, ``delay(z_x)[one]``).
 """
 
 from __future__ import annotations
@@ -35,8 +42,29 @@ def build_spec(project_path: Path, model_key: str, tol: float) -> dict:
     from qfit.project import load_project
 
     project_path = Path(project_path).resolve()
-    problem = build_problem(bind(load_project(project_path)))
+    return problem_spec(build_problem(bind(load_project(project_path))), model_key, tol)
+
+
+def build_joint_spec(joint_path: Path, model_key: str, tol: float) -> dict:
+    """The spec of a joint project: {problem, model, tol, shared (the shared
+    parameters' names), experiments: [{name, **the spec of its project as
+    the joint fit sees it (shared rows in place)}], unknowns (qfit's joint
+    labels: ``k``, ``b[one]``, ``delay(z)[one]``)}."""
+    from qfit.api import load_problem
+
+    joint_path = Path(joint_path).resolve()
+    problem = load_problem(joint_path)
+    experiments = [dict(name=part.name, **problem_spec(part.problem, model_key, tol))
+                   for part in problem.parts]
+    return dict(problem=joint_path.stem, model=model_key, tol=tol,
+                shared=list(problem.project.shared), experiments=experiments,
+                unknowns=problem.labels)
+
+
+def problem_spec(problem, model_key: str, tol: float) -> dict:
+    """The spec (module doc) of one project's qfit.fit.problem.Problem."""
     project, model, bound = problem.project, problem.model, problem.bound
+    project_path = Path(project.path).resolve()
     folder = project_path.parent
 
     def rows(kind, order, free_mask):
