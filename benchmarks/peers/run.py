@@ -255,8 +255,37 @@ def bench_problem(problem, tools, repeat, timeout, single_above):
             if i == 0 and wall > single_above and repeat > 1:
                 print(f"[{problem}] {tool}: first run over {single_above:g} s, not repeated")
                 active.remove(tool)
+    if cfg.get("joint"):
+        recheck_objectives(problem, spec_path, rows)
     shutil.rmtree(work, ignore_errors=True)
     return rows
+
+
+#: lines printed after the tables (recheck_objectives)
+NOTES: list[str] = []
+RECHECK_TOL = 1e-11
+
+
+def recheck_objectives(problem, spec_path, rows):
+    """Each tool's estimate through the scipy peer's own residual (single
+    shooting) at a 1000x tighter tolerance: whether the objectives differ
+    by more than the integration error, i.e. whether both found one optimum."""
+    from peer_scipy_joint import JointShooting
+
+    spec = json.loads(Path(spec_path).read_text())
+    for experiment in spec["experiments"]:
+        experiment["tol"] = RECHECK_TOL
+    shooting = JointShooting(spec)
+    parts = []
+    for tool, row in rows.items():
+        values = (row.get("result") or {}).get("values")
+        if values:
+            r = shooting.residual(np.array([values[label] for label in shooting.labels]))
+            parts.append(f"{tool} {0.5 * float(r @ r):.10g}")
+    if parts:
+        NOTES.append(f"{problem}: ½‖r‖² of each estimate by single shooting at "
+                     f"{RECHECK_TOL:g}: {', '.join(parts)}")
+        print(f"[{problem}] {NOTES[-1]}", flush=True)
 
 
 # -- start-up -------------------------------------------------------------------------
@@ -404,6 +433,8 @@ def main(argv=None):
     print()
     print(f"Machine: {machine()}\n")
     print(text)
+    if NOTES:
+        print("\n" + "\n".join(NOTES))
 
 
 if __name__ == "__main__":
