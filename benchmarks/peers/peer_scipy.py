@@ -22,6 +22,8 @@ ODE model.
 
 Writes {objective (1/2 |r|^2), values {label: value}, iterations (Jacobian
 evaluations), nfev, simulations, status, message} to OUT.json.
+:class:`SingleShooting` (one project's r(y)) is also what
+peer_scipy_joint.py stacks for a joint project.
 """
 
 from __future__ import annotations
