@@ -150,7 +150,7 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
         jac = _user_jacobian(rhs, cols, t, x, p, u, sign)
         rhs.n_calls += 1
         f_dt = model.eval_rhs(t + dt, x, p, rhs.controls(t + dt), sign)
-        return jac, (f_dt - f) / dt
+        return jac, _finite_or_zero((f_dt - f) / dt)
     dx = FD_STEP * (1.0 + np.abs(x))                   # (nx, n)
     dx = (x + dx) - x
     wide = np.empty((nx, nx + 1, n))
@@ -167,7 +167,16 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
     F -= f[:, None, :]
     ft = F[:, nx, :] / dt
     # J[i, j, k] = d f_i / d x_j of column k
-    return F[:, :nx, :] / dx[None, :, :], ft
+    return _finite_or_zero(F[:, :nx, :] / dx[None, :, :]), _finite_or_zero(ft)
+
+
+def _finite_or_zero(a):
+    """a with 0 where it is not finite: a difference that leaves the model's
+    domain (the step itself may stay inside it) gives no information, and
+    a W-method keeps its order with any matrix and any f_t."""
+    if math.isfinite(np.add.reduce(a, axis=None)):
+        return a
+    return np.where(np.isfinite(a), a, 0.0)
 
 
 def spectral_radii(rhs, cols, t, x, f, sign, scale):
