@@ -229,8 +229,8 @@ def test_a_step_with_a_nan_stage_is_marked_even_when_later_stages_hide_it(direct
 # -- stiff, blow-up, step limit --------------------------------------------------------
 def test_a_stiff_model_stops_with_a_message_that_says_so(folder):
     """eigenvalue -1e6: the step is held at RKF4(5)'s stability bound; the fit
-    stops with exit 2 and says the model looks stiff, without promising an
-    option that does not exist."""
+    stops with exit 2, says the model looks stiff and names the option that
+    integrates it (tests/test_integrator_choice.py: it does)."""
     out = qfit(fit_project(folder, "failing.py:StiffDecay", 1e6), cwd=folder)
     assert out.returncode == EXIT_BAD_INPUT, out.stderr
     error = [line for line in out.stderr.splitlines() if line.startswith("qfit: error:")]
@@ -238,9 +238,8 @@ def test_a_stiff_model_stops_with_a_message_that_says_so(folder):
                                                     "(t = 0 .. 1) at t = ")
     assert ": the model looks stiff here: for 15 steps the step size " in error[0]
     assert "a rate |lambda| ~ 1e+06 per time unit" in error[0]
-    assert "more than max_steps = 100000 steps allow. qfit has no stiff integrator yet" \
-        in error[0]
-    assert "integrator" not in error[0].replace("stiff integrator yet", "")
+    assert ("more than max_steps = 100000 steps allow. integrate it with the implicit method: "
+            "'integrator = auto' (or rodas) in the project, or --integrator auto") in error[0]
     assert "  parameters k = 1e+06" in out.stderr
 
 

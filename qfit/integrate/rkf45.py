@@ -45,6 +45,8 @@ import numpy as np
 from qfit.integrate.tableau import RKF45
 
 FD_STEP = 1.4901161193847656e-08  # sqrt(machine epsilon)
+#: directions smaller than this take eps = FD_STEP (as zero ones do)
+TINY_DIRECTION = 1e-290
 
 ALPHA, B, C4, C5, W35 = RKF45.as_float()   # W35: Horn's eta_3/5 weights
 C_ERR = C5 - C4
@@ -77,7 +79,8 @@ def direction_eps(x, D, p_term):
         np.maximum(size, p_term, out=size)
     else:
         size = p_term
-    return FD_STEP / np.where(size > 0, size, 1.0)
+    # a subnormal size would make eps overflow (and the directions NaN)
+    return FD_STEP / np.where(size > TINY_DIRECTION, size, 1.0)
 
 
 def perturbed_columns(v, V, eps, out):

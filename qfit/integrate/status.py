@@ -12,7 +12,8 @@ import enum
 from qfit.errors import EXIT_BAD_INPUT, IntegrationError
 
 #: what qfit can offer where an explicit Runge-Kutta method is the wrong tool
-NO_STIFF_SOLVER = "qfit has no stiff integrator yet"
+NO_STIFF_SOLVER = ("integrate it with the implicit method: 'integrator = auto' (or rodas) in "
+                   "the project, or --integrator auto")
 
 
 class IntegrationStatus(enum.Enum):
@@ -35,7 +36,7 @@ class IntegrationStatus(enum.Enum):
              "{h_lambda:.2g}, a rate |lambda| ~ {rate:.3g} per time unit), not by the "
              "tolerance; at this step size the interval would need about {needed:.3g} more "
              "steps, more than max_steps = {max_steps} steps allow. "
-             f"{NO_STIFF_SOLVER}: a mode this fast can often be replaced by its quasi-steady "
+             f"{NO_STIFF_SOLVER}; or replace a mode this fast by its quasi-steady "
              "state in the model, or check the parameter values")
     SINGULAR_MATRIX = ("the iteration matrix M/(h gamma) - J of the implicit method is "
                        "singular at step size {h:.3g}: {why}")
