@@ -75,14 +75,13 @@ def sweep(problem, methods, tolerances, batch, repeats):
     """{tool: [Run per tolerance]} plus the qfit batched runs as
     ``<tool>-x<batch>``."""
     runs = {}
+    variants = [(m, False) for m in methods]
+    if problem.dae_model is not None:
+        variants += [(m, True) for m in methods if m != "rkf45"]
     for tol in tolerances:
-        for method in methods:
-            try:
-                one = best_of(repeats, lambda: peers.run_qfit(problem, tol, method))
-                many = best_of(repeats, lambda: peers.run_qfit(problem, tol, method, n=batch))
-            except NotImplementedError as exc:
-                print(f"  qfit-{method}: {exc}")
-                continue
+        for method, dae in variants:
+            one = best_of(repeats, lambda: peers.run_qfit(problem, tol, method, dae=dae))
+            many = best_of(repeats, lambda: peers.run_qfit(problem, tol, method, n=batch, dae=dae))
             runs.setdefault(one.tool, []).append(one)
             runs.setdefault(f"{one.tool}-x{batch}", []).append(many)
         for name, run in peers.PEERS.items():

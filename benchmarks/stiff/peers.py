@@ -15,6 +15,8 @@ included) and the wall time per trajectory.
   its difference-quotient Jacobian, through scikit-sundae
   (``sksundae.cvode.CVODE``; the forward solver of CVODES without the
   sensitivity module), output at ``tspan``.
+* ``qfit-rodas-dae``: qfit's linearly implicit method on the mass-matrix
+  form of a problem's model with algebraic states (index 1).
 * ``ida``: SUNDIALS IDA on the DAE form (residual F(t, y, y') = 0) of a
   problem with a ``constraint``; consistent y'(0) from the ODE form.
 
@@ -56,9 +58,10 @@ def _single(model, p):
     return f
 
 
-def run_qfit(problem, rtol, method="rkf45", n=1, seed=0):
-    """qfit on n trajectories at once (the first is the nominal one)."""
-    model = problem.model
+def run_qfit(problem, rtol, method="rkf45", n=1, seed=0, dae=False):
+    """qfit on n trajectories at once (the first is the nominal one); with
+    ``dae`` the problem's model with algebraic states."""
+    model = problem.dae_model if dae else problem.model
     x0, p = problem.batch(n, seed)
     t0, t1 = np.zeros(n), np.full(n, problem.t1)
     model.reset()
@@ -70,7 +73,8 @@ def run_qfit(problem, rtol, method="rkf45", n=1, seed=0):
     t_out = problem.t_out
     states = sol.states(t_out, np.zeros(t_out.size, int))
     steps = getattr(sol, "steps_by_method", {"rkf45": sol.n_steps})
-    return Run(f"qfit-{method}", rtol, states, columns, seconds / n, steps, n)
+    tool = f"qfit-{method}" + ("-dae" if dae else "")
+    return Run(tool, rtol, states, columns, seconds / n, steps, n)
 
 
 def run_scipy(problem, rtol, method):

@@ -136,6 +136,31 @@ class Pendulum(Counted):
         return [x[0], x[1]]
 
 
+class PendulumDAE(Model):
+    """The same pendulum with the multiplier as an algebraic state: what
+    qfit's mass-matrix form integrates (module doc).  Counts the columns of
+    rhs (each comes with one of the constraint, as IDA's residual does)."""
+
+    states = Pendulum.states
+    algebraic = ("lam",)
+    params = Pendulum.params
+    outputs = Pendulum.outputs
+    columns = 0
+
+    def rhs(self, t, x, z, p, u):
+        self.columns += np.shape(x)[1]
+        return Pendulum.rhs_with_multiplier(x, z, p)
+
+    def constraint(self, t, x, z, p, u):
+        return Pendulum.constraint(self, t, x, z, p, u)
+
+    def output(self, t, x, z, p, u):
+        return [x[0], x[1]]
+
+    def reset(self):
+        self.columns = 0
+
+
 @dataclass
 class StiffProblem:
     """One test problem: the model, its nominal start and parameters, the
@@ -151,6 +176,8 @@ class StiffProblem:
     tolerances: np.ndarray = field(default_factory=lambda: 10.0 ** -np.arange(3.0, 10.0))
     #: relative perturbation of the parameters across a batch of trajectories
     spread: float = 0.05
+    #: the same problem as a model with algebraic states (index-1 DAE), or None
+    dae_model: Model | None = None
 
     @property
     def t1(self) -> float:
@@ -183,7 +210,8 @@ def driveline() -> StiffProblem:
 
 def pendulum() -> StiffProblem:
     return StiffProblem("pendulum", Pendulum(), np.array([1.0, 0.0, 0.0, 0.0]),
-                        np.array([1.0, 9.81]), np.linspace(0.5, 5.0, 10), spread=0.02)
+                        np.array([1.0, 9.81]), np.linspace(0.5, 5.0, 10), spread=0.02,
+                        dae_model=PendulumDAE())
 
 
 PROBLEMS = {"robertson": robertson, "driveline": driveline, "pendulum": pendulum}
