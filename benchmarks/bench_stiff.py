@@ -77,7 +77,7 @@ def sweep(problem, methods, tolerances, batch, repeats):
     runs = {}
     variants = [(m, False) for m in methods]
     if problem.dae_model is not None:
-        variants += [(m, True) for m in methods if m != "rkf45"]
+        variants += [(m, True) for m in methods if m == "rodas"]
     for tol in tolerances:
         for method, dae in variants:
             one = best_of(repeats, lambda: peers.run_qfit(problem, tol, method, dae=dae))
@@ -97,18 +97,19 @@ def check_reference(problem):
     return ref, peers.error(other, ref)
 
 
-def at_equal_error(qfit_runs, peer_runs, errors):
-    """[(qfit error, qfit columns / peer columns at that error)] for qfit's
-    points inside the peer's error range (log-log interpolation)."""
+def at_equal_error(qfit_runs, peer_runs, errors, cost="columns"):
+    """[(qfit error, qfit cost / the peer's cost at that error)] for qfit's
+    points inside the peer's error range; the peer's log cost interpolated
+    linearly in log error.  ``cost``: "columns" or "seconds"."""
     pe = np.log([errors[id(r)] for r in peer_runs])
-    pc = np.log([r.columns for r in peer_runs])
+    pc = np.log([getattr(r, cost) for r in peer_runs])
     order = np.argsort(pe)
     pe, pc = pe[order], pc[order]
     out = []
     for r in qfit_runs:
         e = math.log(errors[id(r)])
         if pe[0] <= e <= pe[-1]:
-            out.append((errors[id(r)], r.columns / math.exp(np.interp(e, pe, pc))))
+            out.append((errors[id(r)], getattr(r, cost) / math.exp(np.interp(e, pe, pc))))
     return out
 
 
@@ -129,7 +130,8 @@ def verdict(ok: bool) -> str:
 def targets(name, runs, errors, batch, lines):
     """The ratios of the issue's targets for one problem (module doc)."""
     cvode = runs["cvode"]
-    radau = {r.rtol: r for r in runs["scipy-Radau"]}
+    radau = runs["scipy-Radau"]
+    radau_at = {r.rtol: r for r in radau}
     for tool in [t for t in runs if t.startswith("qfit-") and "-x" not in t]:
         pairs = at_equal_error(runs[tool], cvode, errors)
         if pairs:
@@ -141,13 +143,19 @@ def targets(name, runs, errors, batch, lines):
         else:
             lines.append(f"| {name} | {tool} evaluations / CVODE's | no overlap of error ranges | - |")
         many = runs.get(f"{tool}-x{batch}", [])
-        ratios = [(r.rtol, radau[r.rtol].seconds / r.seconds) for r in many if r.rtol in radau]
+        ratios = [(r.rtol, radau_at[r.rtol].seconds / r.seconds) for r in many
+                  if r.rtol in radau_at]
         if ratios:
             least = min(q for _, q in ratios)
-            detail = ", ".join(f"{q:.0f} at {t:.0e}" for t, q in ratios)
-            lines.append(f"| {name} | one Radau solve / {tool} per trajectory (x{batch}) | "
-                         f"{detail} | least {least:.1f} (>= {BATCH_TARGET:g}: "
+            detail = ", ".join(f"{q:.2g} at {t:.0e}" for t, q in ratios)
+            lines.append(f"| {name} | one Radau solve / {tool} per trajectory (x{batch}), "
+                         f"same rtol | {detail} | least {least:.2g} (>= {BATCH_TARGET:g}: "
                          f"{verdict(least >= BATCH_TARGET)}) |")
+        equal = at_equal_error(many, radau, errors, cost="seconds")
+        if equal:
+            detail = ", ".join(f"{1 / q:.2g} at {e:.0e}" for e, q in equal)
+            lines.append(f"| {name} | one Radau solve / {tool} per trajectory (x{batch}), "
+                         f"equal error | {detail} | (not a target) |")
 
 
 def figure(problem, runs, errors, path):
@@ -175,7 +183,7 @@ def figure(problem, runs, errors, path):
     for ax in (ax_n, ax_t):
         ax.grid(True, which="both", alpha=0.3)
     ax_n.legend(fontsize=7, loc="best")
-    ax_t.legend(fontsize=7, loc="upper right")
+    ax_t.legend(fontsize=7, loc="lower left")
     fig.suptitle(f"work-precision: {problem.name} (tolerance sweep "
                  f"{min(r.rtol for s in runs.values() for r in s):.0e}"
                  f"..{max(r.rtol for s in runs.values() for r in s):.0e})")
@@ -249,7 +257,8 @@ def powertrain_fit(duration, iterations, lines):
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problems", default="robertson,driveline,pendulum")
+    ap.add_argument("--problems", default="robertson,driveline,pendulum",
+                    help="comma-separated; empty: only the Powertrain fit")
     ap.add_argument("--methods", default="rkf45,rodas,auto")
     ap.add_argument("--tolerances", default="1e-3,1e-4,1e-5,1e-6,1e-7,1e-8,1e-9")
     ap.add_argument("--batch", type=int, default=30)
@@ -267,7 +276,7 @@ def main(argv=None):
     tolerances = [float(t) for t in args.tolerances.split(",")]
     methods = args.methods.split(",")
     tables, target_lines = [], ["| problem | ratio | measured | target |", "|---|---|---|---|"]
-    for name in args.problems.split(","):
+    for name in [n for n in args.problems.split(",") if n]:
         problem = problems.PROBLEMS[name]()
         ref, ref_check = check_reference(problem)
         print(f"{name}: reference (Radau 1e-13) vs CVODE 1e-12: {ref_check:.1e}", flush=True)

@@ -23,7 +23,7 @@ from qfit import api
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 8.0
-INTEGRATOR = "rkf45"
+INTEGRATOR = "auto"
 
 
 def _powertrain_data():
