@@ -25,6 +25,11 @@ Three measurements in one run, printed as ratios side by side:
    against ``--integrator rkf45``, both as CLI processes in this run, their
    wall times, iterations and the largest difference of the estimates in
    standard deviations (target: auto >= 5x faster at the same estimates).
+   The drive is cut to its first 8 s (one tip-in and tip-out) by default:
+   on the whole 37 s drive both fits stall at the same wrong local optimum
+   from the demo project's start (line search failed after 28 iterations,
+   objective 15750 against 14750 at the truth), so no "same estimates" can
+   be compared there; ``--fit-duration 37`` runs it anyway.
 
 A ratio that misses its target is printed as a miss.  ``--figures`` writes
 docs/figures/stiff_<problem>.png (error vs evaluations and vs wall time),
@@ -32,7 +37,7 @@ docs/figures/stiff_<problem>.png (error vs evaluations and vs wall time),
 
 Run: python benchmarks/bench_stiff.py [--problems robertson,driveline,pendulum]
      [--methods rkf45,rodas,auto] [--tolerances 1e-3,...] [--batch 30]
-     [--no-fit] [--fit-duration 37] [--fit-iterations N] [--figures] [--markdown FILE]
+     [--no-fit] [--fit-duration 8] [--fit-iterations N] [--figures] [--markdown FILE]
 """
 
 from __future__ import annotations
@@ -86,7 +91,7 @@ def sweep(problem, methods, tolerances, batch, repeats):
             runs.setdefault(f"{one.tool}-x{batch}", []).append(many)
         for name, run in peers.PEERS.items():
             runs.setdefault(name, []).append(best_of(repeats, lambda: run(problem, tol)))
-        if hasattr(problem.model, "constraint"):
+        if problem.dae_model is not None:
             runs.setdefault("ida", []).append(best_of(repeats, lambda: peers.run_ida(problem, tol)))
     return runs
 
@@ -244,7 +249,8 @@ def powertrain_fit(duration, iterations, lines):
     for name, (t, d) in results.items():
         steps = (d.get("integrator") or {}).get("steps", {})
         lines.append(f"| powertrain fit, {duration:g} s drive | --integrator {name} | "
-                     f"{t:.1f} s, {d['iterations']} iterations, objective "
+                     f"{t:.1f} s, {d['iterations']} iterations "
+                     f"({t / max(d['iterations'], 1):.2f} s each), objective "
                      f"{d['objective']:.6e}, {d['status']} | steps {steps} |")
     lines.append(f"| powertrain fit | rkf45 time / auto time | {ratio:.2f} | "
                  f">= {FIT_TARGET:g}: {verdict(ratio >= FIT_TARGET)} |")
@@ -264,7 +270,7 @@ def parse_args(argv):
     ap.add_argument("--batch", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-fit", action="store_true")
-    ap.add_argument("--fit-duration", type=float, default=37.0)
+    ap.add_argument("--fit-duration", type=float, default=8.0)
     ap.add_argument("--fit-iterations", type=int, default=0, help="-i of both fits (0: qfit's)")
     ap.add_argument("--figures", action="store_true")
     ap.add_argument("--markdown", type=Path)
