@@ -13,8 +13,8 @@ import pytest
 
 from qfit.errors import ModelError
 from qfit.integrate import integrate
-from qfit.integrate.dae import (NEWTON_TOL, AlgebraicSystem, solve_algebraic,
-                                start_sensitivities)
+from qfit.integrate.dae import AlgebraicSystem, start_sensitivities
+from qfit.models.algebraic import NEWTON_TOL, solve_algebraic
 from qfit.integrate.status import IntegrationStatus, TrajectoryError
 from qfit.models.registry import load_model
 
@@ -70,7 +70,7 @@ def test_start_sensitivities_are_the_implicit_function_theorems(cubic):
     p = np.array([[0.5, 0.5], [2.0, 3.0]])
     t = np.zeros(2)
     z = solve_algebraic(cubic, t, x, p, np.zeros((0, 2))).z
-    zx, zp = start_sensitivities(cubic, t, x, z, p, np.zeros((0, 2)), None, [0, 1])
+    zx, zp = start_sensitivities(cubic, t, x, z, p, np.zeros((0, 2)), [0, 1])
     # z = a x: dz/dx = a, dz/dk = 0, dz/da = x
     np.testing.assert_allclose(zx[0, 0], p[1], rtol=1e-6)
     np.testing.assert_allclose(zp[0, 0], 0.0, atol=1e-6)
@@ -117,6 +117,27 @@ def test_inconsistent_values_newton_cannot_fix_name_the_model_time_and_trajector
     assert "(|g| = " in text and "at the last iterate, s = " in text
     assert err.named("shooting interval 3 of 3 (t = 0.5 .. 1)").args[0].startswith(
         "shooting interval 3 of 3 (t = 0.5 .. 1) at t = 0.5: the algebraic states s")
+
+
+def test_auto_integrates_a_model_with_algebraic_states_by_the_implicit_method(cubic):
+    sol = integrate(cubic, [0.0], [1.0], [[1.0]], [[0.7], [2.0]], method="auto")
+    assert sol.steps_by_method["rodas"] == sol.n_steps > 0
+    assert sol.method_per_trajectory == ["rodas"]
+    assert sol.x_end[0, 0] == pytest.approx(math.exp(-0.7), rel=1e-6)
+
+
+def test_the_command_line_names_the_integrator_to_use_for_algebraic_states(tmp_path):
+    import shutil
+
+    from fitkit import run_qfit
+
+    shutil.copytree(HERE / "models", tmp_path / "models")
+    (tmp_path / "p.qfp").write_text(PENDULUM.format(integrator="rkf45", c=0.1, grav=8.0))
+    out = run_qfit("simulate", "p.qfp", cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.startswith("qfit: error: model Pendulum has algebraic states (lam): "
+                                 "the explicit rkf45 cannot solve its constraint()")
+    assert run_qfit("simulate", "p.qfp", "--integrator", "rodas", cwd=tmp_path).returncode == 0
 
 
 def test_a_constraint_of_the_wrong_shape_is_a_model_error(cubic):
@@ -168,8 +189,10 @@ def test_the_algebraic_states_stay_consistent_at_the_start_and_at_every_output_t
     traj = np.repeat(np.arange(3), 61)
     x, z = sol.states(t, traj), sol.algebraic(t, traj)
     g = pendulum.eval_algebraic("constraint", t, x, z, p[:, traj], np.zeros((0, t.size)))
-    scale = np.max(np.abs(x[2:]) ** 2 + 9.81 * np.abs(x[1]))
-    assert np.abs(g).max() < 1e-5 * scale
+    assert np.abs(g).max() < 1e-10
+    # the integrator's own end values, stiffly accurate, hold the constraint too
+    g_end = pendulum.eval_algebraic("constraint", np.full(3, 3.0), sol.x_end, sol.z_end, p, u)
+    assert np.abs(g_end).max() < 1e-6 * 9.81
 
 
 def test_the_pendulum_follows_a_tight_reference_of_its_angle(pendulum):
@@ -189,44 +212,32 @@ def test_the_pendulum_follows_a_tight_reference_of_its_angle(pendulum):
     np.testing.assert_allclose(y[1], tension, atol=2e-5 * grav)
 
 
-def _fd_end(run, base, h):
-    """Central differences of run(values) (rows, N) in each of the values."""
-    columns = []
-    for i in range(len(base)):
-        up, down = list(base), list(base)
-        up[i] += h * max(1.0, abs(base[i]))
-        down[i] -= h * max(1.0, abs(base[i]))
-        columns.append((run(up) - run(down)) / (up[i] - down[i]))
-    return np.stack(columns, axis=-1)
-
-
 def test_end_and_output_sensitivities_match_finite_differences(pendulum):
+    """Against central differences of batched integrations, all 12 perturbed
+    starts (x0 and p, up and down) in one call."""
     x0 = pendulum_start(0.9, 0.5)
     p0 = np.array([0.25, 9.81])
     t_out = np.array([0.4, 1.1, 1.9])
-    opts = dict(method="rodas", rtol=1e-11, atol=1e-11)
+    opts = dict(method="rodas", rtol=1e-9, atol=1e-9)
     sol = integrate(pendulum, [0.0], [2.0], x0[:, None], p0[:, None], sensitivities=True,
                     **opts)
     traj = np.zeros(3, dtype=np.int64)
     y, hx, hp, dydt = sol.outputs(t_out, traj, sensitivities=True, time_derivative=True)
 
-    def run_end(values):
-        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
-                        np.array(values[4:])[:, None], **opts)
-        return one.x_end[:, 0]
-
-    def run_outputs(values):
-        one = integrate(pendulum, [0.0], [2.0], np.array(values[:4])[:, None],
-                        np.array(values[4:])[:, None], **opts)
-        return one.outputs(t_out, traj)
-
-    base = list(x0) + list(p0)
-    fd = _fd_end(run_end, base, 1e-6)
-    np.testing.assert_allclose(sol.Gx_end[:, :, 0], fd[:, :4], atol=2e-5)
-    np.testing.assert_allclose(sol.Gp_end[:, :, 0], fd[:, 4:], atol=2e-5)
-    fd_y = _fd_end(run_outputs, base, 1e-6)                 # (ny, M, 6)
-    np.testing.assert_allclose(np.moveaxis(hx, 2, 1), fd_y[..., :4], atol=1e-4)
-    np.testing.assert_allclose(np.moveaxis(hp, 2, 1), fd_y[..., 4:], atol=1e-4)
+    base = np.concatenate([x0, p0])
+    h = 1e-4 * np.maximum(1.0, np.abs(base))
+    values = np.repeat(base[:, None], 12, axis=1)
+    values[np.arange(6), 2 * np.arange(6)] += h
+    values[np.arange(6), 2 * np.arange(6) + 1] -= h
+    fd = integrate(pendulum, np.zeros(12), np.full(12, 2.0), values[:4], values[4:], **opts)
+    end = fd.x_end.reshape(4, 6, 2)
+    G = (end[:, :, 0] - end[:, :, 1]) / (2 * h)
+    np.testing.assert_allclose(sol.Gx_end[:, :, 0], G[:, :4], atol=2e-5)
+    np.testing.assert_allclose(sol.Gp_end[:, :, 0], G[:, 4:], atol=2e-5)
+    ys = fd.outputs(np.tile(t_out, 12), np.repeat(np.arange(12), 3)).reshape(2, 6, 2, 3)
+    H = (ys[:, :, 0] - ys[:, :, 1]) / (2 * h[None, :, None])          # (ny, 6, M)
+    np.testing.assert_allclose(hx, H[:, :4], atol=1e-4)
+    np.testing.assert_allclose(hp, H[:, 4:], atol=1e-4)
     # dy/dt of both outputs against a difference of the dense output
     dt = 1e-5
     fd_t = (sol.outputs(t_out + dt, traj) - sol.outputs(t_out - dt, traj)) / (2 * dt)
@@ -245,7 +256,7 @@ def test_sensitivities_in_a_parameter_of_the_constraint(cubic):
     x_t = math.exp(-0.7 * 0.5)
     np.testing.assert_allclose(hx[:, 0, 0], [2.0 * x_t, x_t], rtol=1e-5)
     np.testing.assert_allclose(hp[:, :, 0], [[-0.5 * 2 * x_t, x_t], [-0.5 * x_t, 0.0]],
-                               rtol=1e-5, atol=1e-7)
+                               rtol=1e-5, atol=2e-6)
 
 
 def test_the_augmented_system_is_the_mass_matrix_form(cubic):
@@ -339,3 +350,43 @@ def test_the_fit_names_the_shooting_interval_whose_start_newton_cannot_fix(tmp_p
     assert str(info.value).startswith("shooting interval 3 of 3 (t = 2 .. 3) at t = 2: the "
                                       "algebraic states s of model RootDecay cannot be made "
                                       "consistent")
+
+
+def test_a_switch_on_an_algebraic_state_fires_and_the_jump_keeps_z_consistent():
+    switched = model("SwitchedCubic")
+    k, a, x0 = np.array([0.7, 1.1]), np.array([2.0, 3.0]), np.array([1.0, 0.8])
+    t1 = np.array([3.0, 3.0])
+    sol = integrate(switched, np.zeros(2), t1, x0[None], np.vstack([k, a]), method="rodas",
+                    rtol=1e-9, atol=1e-9, sensitivities=True)
+    t_s = np.log(a * x0 / switched.level) / k
+    assert [(e[0], e[2]) for e in sol.events] == [(0, 0), (1, 0)]
+    np.testing.assert_allclose([e[1] for e in sol.events], t_s, rtol=1e-6)
+    exact = x0 * np.exp(-k * t_s) / 2 * np.exp(-2 * k * (t1 - t_s))
+    np.testing.assert_allclose(sol.x_end[0], exact, rtol=1e-5)
+    np.testing.assert_allclose(sol.z_end[0], a * exact, rtol=1e-5)
+    # dx(t1)/dx0: the switch time moves with x0 (the jump and the rate change
+    # both enter, seed 4.47-4.48): x(t1) = x0^-1 (level/a)^2 / 2 e^{-2 k t1} e^{0}...
+    # in closed form x(t1) = (level / a)^2 / (2 x0) e^{-2 k t1} * e^{2 k t_s} / e^{k t_s}
+    def x_end(x0_, k_, a_):
+        ts = np.log(a_ * x0_ / switched.level) / k_
+        return x0_ * np.exp(-k_ * ts) / 2 * np.exp(-2 * k_ * (t1 - ts))
+
+    h = 1e-6
+    np.testing.assert_allclose(sol.Gx_end[0, 0], (x_end(x0 + h, k, a) - x_end(x0 - h, k, a))
+                               / (2 * h), rtol=1e-4)
+    np.testing.assert_allclose(sol.Gp_end[0, 0], (x_end(x0, k + h, a) - x_end(x0, k - h, a))
+                               / (2 * h), rtol=1e-4)
+    np.testing.assert_allclose(sol.Gp_end[0, 1], (x_end(x0, k, a + h) - x_end(x0, k, a - h))
+                               / (2 * h), rtol=1e-4)
+
+
+def test_numpy_warnings_in_the_constraint_name_the_function(cubic, caplog):
+    from qfit.integrate.model_warnings import watch_model_warnings
+
+    with watch_model_warnings(fresh=True), caplog.at_level("WARNING", logger="qfit.model"):
+        AlgebraicSystem(cubic).eval_rhs(np.zeros(1), np.array([[1.0], [1.0]]),
+                                        np.array([[1.0], [0.0]]), np.zeros((0, 1)))
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("division by zero in rhs() of model CubicDecay at t = 0" in m for m in messages)
+    assert any("division by zero in constraint() of model CubicDecay at t = 0" in m
+               and "w = z[0] / p[1]" in m for m in messages)

@@ -29,6 +29,7 @@ from qfit.integrate import rodas
 from qfit.integrate.rkf45 import rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import brent_roots, fire_switches
+from qfit.integrate.dense import linear_rows
 from qfit.integrate.tableau import interpolant_weights
 
 BURST_WINDOW = 1e-6
@@ -61,7 +62,7 @@ def locate_and_fire(ctx, store, events, ws, step, ic):
     step sizes; modes, sides and switch counters of ``ws`` are updated in
     place.  Returns the mask (over ic) of steps that ended at t1."""
     start, end = ws.take(ic), step.take(ic)
-    ts, fire, slope, at_end = _switch_times(ctx, start, end)
+    ts, fire, slope, at_end = _switch_times(ctx, start, end, store)
     hs = ts - end.t_start
     _shorten(ctx.rhs, start, end, ts, hs)
     if store is not None:
@@ -89,10 +90,11 @@ class _DenseSigma:
     """g(t) of the crossing pairs (switch ``sw[k]``, step ``pair_k[k]``) on
     the dense output; callable as brent_roots wants it, g(t, live)."""
 
-    def __init__(self, ctx, start, end, pair_sw, pair_k):
+    def __init__(self, ctx, start, end, pair_sw, pair_k, store):
         self.model, self.rhs = ctx.model, ctx.rhs
         t0, h = end.t_start, end.length
         V = np.stack([start.x, h * start.k1, end.x, h * end.k1, end.x35])  # (5, nx, m)
+        V = linear_rows(V, None if store is None else store.algebraic)
         self.V, self.p = V[:, :, pair_k], ctx.p[:, start.cols[pair_k]]
         self.sw, self.t0, self.h = pair_sw, t0[pair_k], h[pair_k]
         self.ar = np.arange(pair_k.size)
@@ -148,12 +150,12 @@ def _brackets(ctx, start, end, pair_sw, pair_k, g):
     return lo, hi, flo, fhi
 
 
-def _switch_times(ctx, start, end):
+def _switch_times(ctx, start, end, store):
     """(t_s (m,), fire (nsw, m): the switches that fire at t_s, slope
     (nsw, m): mean |d sigma/dt| over each bracket, at_end (m,): t_s is t1)
     of the crossing steps."""
     pair_sw, pair_k = np.nonzero(end.cross)              # switch index, column
-    g = _DenseSigma(ctx, start, end, pair_sw, pair_k)
+    g = _DenseSigma(ctx, start, end, pair_sw, pair_k, store)
     lo, hi, flo, fhi = _brackets(ctx, start, end, pair_sw, pair_k, g)
     t0_pair = g.t0
     tb_pair = t0_pair + g.h
@@ -188,7 +190,7 @@ def _shorten(rhs, start, end, ts, hs):
         xr, Dr, x35r, D35r, implicit = _redo_steps(rhs, start, r, end.t_start[r], hs[r])
         k1r, KDr = rhs(cols, ts[r], xr, Dr, sign)
         if implicit is not None:
-            _implicit_mid(start, r, implicit, hs[r], xr, k1r, Dr, KDr, x35r, D35r)
+            _implicit_mid(start, r, implicit, hs[r], (xr, k1r, Dr, KDr), (x35r, D35r))
         xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
         if nd:
             Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
@@ -209,7 +211,7 @@ def _redo_steps(rhs, start, r, t, h):
     ``r`` of ``start``, each by the stepper that made it: RKF4(5), or
     ROS34PW2 for the ``implicit`` ones (indices into r, None if none; their
     x35 and D35 are filled by :func:`_implicit_mid` once f at the end is
-    known).  ROS34PW2 reuses J at the step start."""
+    known).  ROS34PW2 uses the J of the crossing step."""
     nd = start.nd
     imp = start.implicit[r]
     if not imp.any():
@@ -228,15 +230,18 @@ def _redo_steps(rhs, start, r, t, h):
         xr[:, ex], x35r[:, ex] = xe, x35e
         if nd:
             Dr[:, :, ex], D35r[:, :, ex] = De, D35e
-    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], t[im], h[im], rodas.mass_of(rhs.model))
+    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], h[im], rodas.mass_of(rhs.model),
+                                         refresh=False)
     xr[:, im] = xi
     if nd:
         Dr[:, :, im] = Di
     return xr, Dr, x35r, D35r, im
 
 
-def _implicit_mid(start, r, im, h, x, k1, D, KD, x35, D35):
-    """eta_3/5 (and its directions) of the implicit recomputed steps ``im``."""
+def _implicit_mid(start, r, im, h, ends, mids):
+    """eta_3/5 and its directions (``mids``, written into) of the implicit
+    recomputed steps ``im`` from the ``ends`` x, k1, D, KD1 of the steps r."""
+    (x, k1, D, KD), (x35, D35) = ends, mids
     ri, hi = r[im], h[im]
     x35[:, im] = rodas.hermite_mid(start.x[:, ri], hi * start.k1[:, ri], x[:, im],
                                    hi * k1[:, im])

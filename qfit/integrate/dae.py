@@ -19,17 +19,14 @@ cannot solve g = 0).
 
 *Consistent initial values.*  Every trajectory starts from differential
 states x0 only (or x0 with a start for z): z0 solves g(t0, x0, z0, p, u) =
-0 by a batched damped Newton method (:func:`solve_algebraic`),
+0 by the batched damped Newton method of :mod:`qfit.models.algebraic`
+(:func:`~qfit.models.algebraic.solve_algebraic`),
 
 .. math::  z^{k+1} = z^k - \lambda_k\, g_z(z^k)^{-1} g(z^k),
 
-g_z by forward differences, :math:`\lambda_k` halved from 1 until
-:math:`\|g\|_2` decreases by the Armijo factor (at most
-:data:`NEWTON_HALVINGS` times), until the full step is below
-:data:`NEWTON_TOL` (1 + |z|) in every component.  It starts from
-``Model.algebraic_guess``; a column that does not converge in
-:data:`NEWTON_ITERATIONS` iterations, meets a singular g_z or values that
-are not finite stops the integration with a message naming the model, the
+from ``Model.algebraic_guess`` (or the given start); a column that does not
+converge, meets a singular g_z or values that are not finite stops the
+integration with a message naming the model, the
 time and the trajectory (a shooting interval in a fit).  In multiple
 shooting this makes every node's algebraic part consistent before its
 interval is integrated; the nodes stay the differential states.
@@ -52,9 +49,16 @@ trajectory (end states, outputs) by the chain rule,
 :math:`\dot z = -g_z^{-1}(g_t + g_x \dot x)`, is a central difference
 along :math:`(1, \dot x, \dot z)`.
 
-*Switches.*  ``switch`` sees (x, z); after a switch fires the states jump
-by the model's ``jump`` (if any) and z is made consistent again from its
-left value, in the same Newton method, as the integrator's jump map.
+*Switches.*  ``switch`` sees (x, z) with z made consistent with x by the
+same Newton method (from the integrator's value; between the steps that
+is an interpolant, which would shift the located switch time), so the
+switching functions, their time derivatives along (x', z') and their
+derivatives along the sensitivity directions are those of the state-space
+form.  After a switch fires the states jump by the model's ``jump`` (if
+any) and z is made consistent again from its left value, as the
+integrator's jump map; the switch handling takes z' from
+:meth:`AlgebraicSystem.velocity` (the rhs rows of z are g, not z').  The
+constraint is the same in every mode (it takes no ``sign``).
 """
 
 from __future__ import annotations
@@ -67,168 +71,17 @@ from qfit.errors import ModelError
 from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import TIME_FD
+from qfit.models.algebraic import (constraint_jacobian, constraint_of, regular_solve,
+                                   solve_algebraic, tiled)
 from qfit.models.base import Model
 
-#: Newton's method on g: the full step is below NEWTON_TOL (1 + |z|) in every
-#: component; at most NEWTON_ITERATIONS iterations, the step halved at most
-#: NEWTON_HALVINGS times per iteration
-NEWTON_TOL = 1e-12
-NEWTON_ITERATIONS = 50
-NEWTON_HALVINGS = 10
-#: the sufficient decrease of ||g|| a damped step must give (Armijo)
-ARMIJO = 1e-4
 
+# -- consistent starts -------------------------------------------------------------------
 
-# -- Newton's method on the constraint ------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class AlgebraicSolve:
-    """The outcome of :func:`solve_algebraic` for N columns: z (nz, N) (NaN
-    where it failed), ``converged`` (N,), the residual norm |g|_2 (N,) at the
-    last iterate and why each failed column failed (index -> reason)."""
-
-    z: np.ndarray
-    converged: np.ndarray
-    g_norm: np.ndarray
-    last: np.ndarray
-    reasons: dict
-
-    def first_failure(self) -> int | None:
-        bad = np.flatnonzero(~self.converged)
-        return int(bad[0]) if bad.size else None
-
-
-def _guess(model, t, x, p, u, z_start):
-    if z_start is not None:
-        return np.array(z_start, dtype=float).reshape(model.n_algebraic, t.shape[0])
-    from qfit.models.base import as_rows
-
-    return as_rows(model.algebraic_guess(t, x, p, u), model.n_algebraic, t.shape[0],
-                   model.name, "algebraic_guess")
-
-
-def _constraint(model, t, x, z, p, u, sign):
-    return model.eval_algebraic("constraint", t, x, z, p, u, sign)
-
-
-def _columns(a, reps):
-    """a (rows, n) repeated ``reps`` times along the columns (block-major)."""
-    return np.tile(a, (1, reps)) if a is not None else None
-
-
-def constraint_jacobian(model, t, x, z, p, u, sign, g):
-    """g_z (n, nz, nz) by forward differences, one model call over nz n columns."""
-    nz, n = z.shape
-    delta = FD_STEP * np.maximum(1.0, np.abs(z))                      # (nz, n)
-    zz = np.repeat(z[:, None, :], nz, axis=1)                          # (nz, nz(dir), n)
-    zz[np.arange(nz), np.arange(nz), :] += delta
-    gg = _constraint(model, np.tile(t, nz), _columns(x, nz), zz.reshape(nz, nz * n),
-                     _columns(p, nz), _columns(u, nz), _columns(sign, nz))
-    J = (gg.reshape(nz, nz, n) - g[:, None, :]) / delta[None, :, :]     # (row, dir, n)
-    return np.moveaxis(J, 2, 0)
-
-
-def _newton_steps(J, g):
-    """-J^{-1} g per column (n, nz, nz), (nz, n); NaN columns where J is singular."""
-    n, nz = J.shape[0], J.shape[1]
-    ok = np.isfinite(J).all(axis=(1, 2))
-    if ok.any():
-        # a singular matrix fails the whole stack: solve only the regular ones
-        sv = np.linalg.svd(np.where(ok[:, None, None], J, 0.0), compute_uv=False)
-        ok &= sv[:, -1] > 1e-13 * np.maximum(sv[:, 0], 1e-300)
-    step = np.full((nz, n), np.nan)
-    if ok.any():
-        step[:, ok] = -np.linalg.solve(J[ok], g[:, ok].T[:, :, None])[:, :, 0].T
-    return step, ok
-
-
-def solve_algebraic(model, t, x, p, u, sign=None, z_start=None) -> AlgebraicSolve:
-    """z with g(t, x, z, p, u) = 0 for every column (module doc), from
-    ``z_start`` (nz, N) or the model's algebraic_guess.  Never raises for a
-    column that fails: its z is NaN and its reason recorded."""
-    t = np.asarray(t, dtype=float).reshape(-1)
-    z = _guess(model, t, x, p, u, z_start)
-    n = t.shape[0]
-    with np.errstate(all="ignore"):
-        g = _constraint(model, t, x, z, p, u, sign)
-    state = _NewtonState(z, g, n)
-    active = np.flatnonzero(np.isfinite(g).all(axis=0) & np.isfinite(z).all(axis=0))
-    state.fail(np.setdiff1d(np.arange(n), active), "gave a constraint() value that is not "
-               "finite at the start")
-    for _ in range(NEWTON_ITERATIONS):
-        if not active.size:
-            break
-        active = state.iterate(model, active, t, x, p, u, sign)
-    state.fail(active, f"did not converge in {NEWTON_ITERATIONS} iterations")
-    return state.outcome()
-
-
-class _NewtonState:
-    """The iterates of :func:`solve_algebraic` (all columns) and the columns' fates."""
-
-    def __init__(self, z, g, n):
-        self.z, self.g = z.copy(), g.copy()
-        self.last = z.copy()
-        self.converged = np.zeros(n, dtype=bool)
-        self.reasons = {}
-
-    def fail(self, cols, reason):
-        for k in np.asarray(cols, dtype=np.int64):
-            self.reasons.setdefault(int(k), reason)
-
-    def iterate(self, model, cols, t, x, p, u, sign):
-        """One damped Newton step of the columns ``cols``; returns those still running."""
-        sel = (t[cols], x[:, cols], p[:, cols], None if u is None else u[:, cols],
-               None if sign is None else sign[:, cols])
-        z, g = self.z[:, cols], self.g[:, cols]
-        with np.errstate(all="ignore"):
-            J = constraint_jacobian(model, sel[0], sel[1], z, sel[2], sel[3], sel[4], g)
-        step, regular = _newton_steps(J, g)
-        self.fail(cols[~regular], "met a singular Jacobian dg/dz (the model is not of "
-                  "index 1 there, or the start lies where the constraint has no regular root)")
-        done = regular & (np.abs(step) <= NEWTON_TOL * (1.0 + np.abs(z))).all(axis=0)
-        z_new, g_new = self._damped(model, sel, z, g, np.where(regular, step, 0.0), done)
-        finite = np.isfinite(g_new).all(axis=0) & np.isfinite(z_new).all(axis=0)
-        self.fail(cols[regular & ~finite], "reached values where constraint() is not finite")
-        keep = regular & finite
-        self.z[:, cols[keep]], self.g[:, cols[keep]] = z_new[:, keep], g_new[:, keep]
-        self.last[:, cols] = np.where(keep, z_new, z)
-        self.converged[cols[keep & done]] = True
-        return cols[keep & ~done]
-
-    @staticmethod
-    def _damped(model, sel, z, g, step, done):
-        """z + lambda step, g there: lambda halved until ||g|| decreases enough."""
-        t, x, p, u, sign = sel
-        norm = np.linalg.norm(g, axis=0)
-        lam = np.ones(z.shape[1])
-        z_new, g_new = z + step, None
-        with np.errstate(all="ignore"):
-            g_new = _constraint(model, t, x, z_new, p, u, sign)
-            for _ in range(NEWTON_HALVINGS):
-                worse = ~done & ~(np.linalg.norm(g_new, axis=0) <= (1 - ARMIJO * lam) * norm)
-                if not worse.any():
-                    break
-                lam[worse] *= 0.5
-                idx = np.flatnonzero(worse)
-                z_new[:, idx] = z[:, idx] + lam[idx] * step[:, idx]
-                g_new[:, idx] = _constraint(model, t[idx], x[:, idx], z_new[:, idx], p[:, idx],
-                                            None if u is None else u[:, idx],
-                                            None if sign is None else sign[:, idx])
-        return z_new, g_new
-
-    def outcome(self) -> AlgebraicSolve:
-        z = self.z.copy()
-        z[:, ~self.converged] = np.nan
-        return AlgebraicSolve(z=z, converged=self.converged.copy(),
-                              g_norm=np.linalg.norm(self.g, axis=0), last=self.last,
-                              reasons=self.reasons)
-
-
-def consistent_start(model, t, x, p, u, sign=None, z_start=None) -> np.ndarray:
+def consistent_start(model, t, x, p, u, z_start=None) -> np.ndarray:
     """z (nz, N) consistent with x at t; raises the TrajectoryError of the first
     column where Newton's method fails (names the model, time and trajectory)."""
-    solved = solve_algebraic(model, t, x, p, u, sign, z_start)
+    solved = solve_algebraic(model, t, x, p, u, z_start)
     k = solved.first_failure()
     if k is not None:
         _fail_start(model, solved, k, t, x, p, u)
@@ -251,14 +104,14 @@ def check_declaration(model) -> None:
                          f"but does not implement constraint(t, x, z, p, u)")
 
 
-def check_start(model, t, x, p, u, sign=None) -> None:
+def check_start(model, t, x, p, u) -> None:
     """Raise the error of :func:`consistent_start` at a model's initial values,
     naming them "the start (the initial values)"."""
     from qfit.integrate.status import TrajectoryError
 
     check_declaration(model)
     try:
-        consistent_start(model, t, x, p, u, sign)
+        consistent_start(model, t, x, p, u)
     except TrajectoryError as exc:
         raise exc.named("the start (the initial values)") from None
 
@@ -276,7 +129,7 @@ def _fail_start(model, solved, k, t, x, p, u):
          why=why)
 
 
-def start_sensitivities(model, t, x, z, p, u, sign, sens_params):
+def start_sensitivities(model, t, x, z, p, u, sens_params):
     """(dz0/dx0 (nz, nx, N), dz0/dp (nz, n_sens, N)) by the implicit function
     theorem, g_x, g_p and g_z by forward differences in one model call."""
     nx, nz, n = x.shape[0], z.shape[0], t.shape[0]
@@ -290,15 +143,14 @@ def start_sensitivities(model, t, x, z, p, u, sign, sens_params):
     xs[np.arange(nx), np.arange(nx)] += dx
     ps[sens_params, nx + np.arange(npd)] += dp
     zs[np.arange(nz), nx + npd + np.arange(nz)] += dz
-    g = _constraint(model, t, x, z, p, u, sign)
-    gg = _constraint(model, np.tile(t, m), xs.reshape(nx, m * n), zs.reshape(nz, m * n),
-                     ps.reshape(p.shape[0], m * n), _columns(u, m), _columns(sign, m))
+    g = constraint_of(model, t, x, z, p, u)
+    gg = constraint_of(model, np.tile(t, m), xs.reshape(nx, m * n), zs.reshape(nz, m * n),
+                       ps.reshape(p.shape[0], m * n), tiled(u, m))
     delta = np.concatenate([dx, dp, dz])                                 # (m, n)
     D = (gg.reshape(nz, m, n) - g[:, None, :]) / delta[None]             # (nz, m, n)
     Jz = np.moveaxis(D[:, nx + npd:], 2, 0)                              # (n, nz, nz)
     rhs = np.moveaxis(D[:, :nx + npd], 2, 0)                             # (n, nz, nx+npd)
-    Z = -np.linalg.solve(Jz, rhs)                                        # (n, nz, nx+npd)
-    Z = np.moveaxis(Z, 0, 2)
+    Z = np.moveaxis(-regular_solve(Jz, rhs)[0], 0, 2)                   # (nz, nx+npd, n)
     return Z[:, :nx], Z[:, nx:]
 
 
@@ -331,17 +183,19 @@ class AlgebraicSystem(Model):
 
     def eval_rhs(self, t, y, p, u, sign=None) -> np.ndarray:
         x, z = self.split(y)
-        out = np.empty(y.shape)
-        out[:self.nx] = self.model.eval_algebraic("rhs", t, x, z, p, u, sign)
-        out[self.nx:] = self.model.eval_algebraic("constraint", t, x, z, p, u, sign)
-        return out
+        return self.model.eval_mass_form(t, x, z, p, u, sign, np.empty(y.shape))
 
     def eval_output(self, t, y, p, u, sign=None) -> np.ndarray:
         x, z = self.split(y)
         return self.model.eval_algebraic("output", t, x, z, p, u, sign)
 
     def eval_switch(self, t, y, p, u) -> np.ndarray:
+        """sigma at (x, z) with z made consistent with x (the dense output's z
+        between the steps is only an interpolant; at points of the
+        trajectory the projection changes nothing)."""
         x, z = self.split(y)
+        consistent = solve_algebraic(self.model, t, x, p, u, z_start=z).z
+        z = np.where(np.isfinite(consistent), consistent, z)
         return self.model.eval_algebraic("switch", t, x, z, p, u)
 
     def jump(self, index, t, y, p, u, sign):
@@ -349,7 +203,7 @@ class AlgebraicSystem(Model):
         model = self.model
         if type(model).jump is not Model.jump:
             x = model.eval_algebraic_jump(index, t, x, z, p, u, sign)
-        z_new = solve_algebraic(model, t, x, p, u, sign, z_start=z).z
+        z_new = solve_algebraic(model, t, x, p, u, z_start=z).z
         return np.concatenate([x, z_new])
 
     def eval_jump(self, index, t, y, p, u, sign) -> np.ndarray:
@@ -360,26 +214,24 @@ class AlgebraicSystem(Model):
         x, z = self.split(y)
         model = self.model
         f = model.eval_algebraic("rhs", t, x, z, p, u, sign)
-        g = _constraint(model, t, x, z, p, u, sign)
+        g = constraint_of(model, t, x, z, p, u)
         dt = TIME_FD * np.maximum(1.0, np.abs(t))
         tt = np.concatenate([t + dt, t - dt])
-        gg = _constraint(model, tt, np.concatenate([x + dt * f, x - dt * f], axis=1),
-                         _columns(z, 2), _columns(p, 2), _columns(u, 2), _columns(sign, 2))
+        gg = constraint_of(model, tt, np.concatenate([x + dt * f, x - dt * f], axis=1),
+                           tiled(z, 2), tiled(p, 2), tiled(u, 2))
         n = t.shape[0]
         g_dot = (gg[:, :n] - gg[:, n:]) / (2 * dt)
-        J = constraint_jacobian(model, t, x, z, p, u, sign, g)
-        z_dot = -np.linalg.solve(J, g_dot.T[:, :, None])[:, :, 0].T
+        J = constraint_jacobian(model, t, x, z, p, u, g)
+        z_dot = -regular_solve(J, g_dot.T[:, :, None])[0][:, :, 0].T
         return np.concatenate([f, z_dot])
 
 
-def integrate_algebraic(model, t0, t1, x0, p, *, method, control=None, sign0=None,
-                        sensitivities=False, sens_params=None, **options):
-    """:func:`qfit.integrate.integrate` of a model with algebraic states:
-    x0 (nx, N) or, with starts for z, (nx + nz, N); the start made
-    consistent, the mass-matrix system integrated by the linearly implicit
-    method (module doc).  Returns an :class:`AlgebraicSolution`."""
-    from qfit.integrate.solve import integrate
-
+def integrate_algebraic(integrate, model, t0, t1, x0, p, *, method, control=None,
+                        sign0=None, sensitivities=False, sens_params=None, **options):
+    """:func:`qfit.integrate.integrate` (passed as ``integrate``) of a model with
+    algebraic states: x0 (nx, N) or, with starts for z, (nx + nz, N); the
+    start made consistent, the mass-matrix system integrated by the linearly
+    implicit method (module doc).  Returns an :class:`AlgebraicSolution`."""
     check_declaration(model)
     if method == "rkf45":
         raise ModelError(
@@ -396,27 +248,23 @@ def integrate_algebraic(model, t0, t1, x0, p, *, method, control=None, sign0=Non
     x, z_start = y0[:nx], (y0[nx:] if y0.shape[0] > nx else None)
     p = np.asarray(p, dtype=float).reshape(model.n_params, n)
     u = None if control is None else np.asarray(control(t0), dtype=float).reshape(-1, n)
-    sign = _start_modes(model, t0, x, p, u, sign0, z_start)
-    z = consistent_start(model, t0, x, p, u, sign, z_start)
+    z = consistent_start(model, t0, x, p, u, z_start)
+    sign = _start_modes(model, t0, x, z, p, u, sign0)
     system = AlgebraicSystem(model)
     inner = integrate(system, t0, t1, np.concatenate([x, z]), p, control=control, sign0=sign,
                       sensitivities=sensitivities, sens_params=sens_params, method="rodas",
                       **options)
     zx = zp = None
     if sensitivities:
-        zx, zp = start_sensitivities(model, t0, x, z, p, u, sign, inner.sens_params)
+        zx, zp = start_sensitivities(model, t0, x, z, p, u, inner.sens_params)
     return AlgebraicSolution(system, inner, zx, zp)
 
 
-def _start_modes(model, t0, x, p, u, sign0, z_start):
+def _start_modes(model, t0, x, z, p, u, sign0):
     """The modes at t0 (nsw, N): ``sign0``, or the side of each switching
-    function at the consistent start (z found in the modes of the guess)."""
+    function at the consistent start (zero: +1); None without switches."""
     if sign0 is not None or not model.n_switches:
         return None if sign0 is None else np.asarray(sign0, dtype=float)
-    z = _guess(model, t0, x, p, u, z_start)
-    for _ in range(2):
-        sign = np.where(model.eval_algebraic("switch", t0, x, z, p, u) >= 0, 1.0, -1.0)
-        z = consistent_start(model, t0, x, p, u, sign, z)
     return np.where(model.eval_algebraic("switch", t0, x, z, p, u) >= 0, 1.0, -1.0)
 
 
@@ -433,13 +281,34 @@ def _chain(w_y, nx, zx, zp, w_p, traj=None):
             w_p + np.einsum("azn,zqn->aqn", w_z, zp))
 
 
+@dataclass(eq=False)
+class _Points:
+    """Consistent points of a solution at (t, traj): x, z (z projected onto
+    g = 0), p, u, modes, and with sensitivities the total directions of x
+    and z, Dx (nx, nd, M) and Dz (nz, nd, M) (columns of G_x, then of G_p)."""
+
+    t: np.ndarray
+    traj: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    sign: np.ndarray
+    Dx: np.ndarray | None = None
+    Dz: np.ndarray | None = None
+
+
 class AlgebraicSolution:
     """A :class:`qfit.integrate.dense.Solution` of a model with algebraic
     states, read through its differential states: x_end, Gx_end = dx/dx0
     and Gp_end = dx/dp (nx rows) are total derivatives (module doc), z_end
-    the algebraic states at t1; :meth:`states`, :meth:`algebraic` and
-    :meth:`outputs` as the Solution's.  Everything else (events, modes,
-    step counts) is the integration's."""
+    the algebraic states at t1.  Between the steps the dense output gives x
+    and its directions; z there is x's consistent value, g(t, x, z) = 0 by
+    Newton's method from the interpolated z, and its directions follow
+    from the implicit function theorem at t, Dz = -g_z^{-1} (g_x Dx + g_p e).
+    :meth:`states`, :meth:`algebraic` and :meth:`outputs` as the
+    Solution's; everything else (events, modes, step counts) is the
+    integration's."""
 
     def __init__(self, system: AlgebraicSystem, inner, zx, zp):
         self.system, self._inner = system, inner
@@ -462,41 +331,102 @@ class AlgebraicSolution:
         sens = self._inner.sensitivities if sensitivities is None else sensitivities
         if not sens:
             return self._inner.states(t, traj, sensitivities=False)[:self.nx]
+        t, traj = _times(t, traj)
         y, gx, gp = self._inner.states(t, traj, sensitivities=True)
-        traj = np.broadcast_to(np.asarray(traj, dtype=np.int64), np.shape(y[0]))
         gx, gp = _chain(gx[:self.nx], self.nx, self._zx, self._zp, gp[:self.nx], traj)
         return y[:self.nx], gx, gp
 
     def algebraic(self, t, traj):
-        """z (nz, M) at (t, traj), from the dense output."""
-        return self._inner.states(t, traj, sensitivities=False)[self.nx:]
+        """z (nz, M) at (t, traj), consistent with the states there."""
+        t, traj = _times(t, traj)
+        return self._points(t, traj, False).z
 
-    def outputs(self, t, traj, sensitivities=False, time_derivative=False, **options):
-        """As :meth:`qfit.integrate.dense.Solution.outputs`: y, and the total
-        derivatives Hx = dy/dx0, Hp = dy/dp, and dy/dt."""
-        inner = self._inner
-        t = np.asarray(t, dtype=float).reshape(-1)
-        traj = np.broadcast_to(np.asarray(traj, dtype=np.int64), t.shape)
-        got = inner.outputs(t, traj, sensitivities=sensitivities, **options)
-        res = [got] if not sensitivities else list(got)
+    def _points(self, t, traj, sensitivities) -> _Points:
+        inner, nx = self._inner, self.nx
         if sensitivities:
-            res[1], res[2] = _chain(res[1], self.nx, self._zx, self._zp, res[2], traj)
-        if time_derivative:
-            res.append(self._output_rate(t, traj))
+            y, gx, gp = inner.states(t, traj, sensitivities=True)
+        else:
+            y = inner.states(t, traj, sensitivities=False)
+        x = y[:nx]
+        p, u = inner.p[:, traj], inner._rhs.controls(t)
+        sign = inner._sign[:, inner._locate(t, traj)].astype(float, copy=False)
+        z = solve_algebraic(self.model, t, x, p, u, z_start=y[nx:]).z
+        points = _Points(t, traj, x, z, p, u, sign)
+        if sensitivities:
+            Gx, Gp = _chain(gx[:nx], nx, self._zx, self._zp, gp[:nx], traj)
+            Zx, Zp = start_sensitivities(self.model, t, x, z, p, u, inner.sens_params)
+            points.Dx = np.concatenate([Gx, Gp], axis=1)
+            points.Dz = np.einsum("zan,adn->zdn", Zx, points.Dx)
+            points.Dz[:, nx:] += Zp
+        return points
+
+    def outputs(self, t, traj, sensitivities=False, time_derivative=False, chunk=200_000):
+        """As :meth:`qfit.integrate.dense.Solution.outputs`: y, and the total
+        derivatives Hx = dy/dx0, Hp = dy/dp, and dy/dt (by columns in chunks
+        of about ``chunk`` model columns)."""
+        from qfit.integrate.model_warnings import watch_model_warnings
+
+        if sensitivities and not self._inner.sensitivities:
+            raise ValueError("output sensitivities need integrate(..., sensitivities=True)")
+        t, traj = _times(t, traj)
+        nd = self._inner.Gx_end.shape[0] + len(self._inner.sens_params) if sensitivities else 0
+        step = max(1, chunk // (1 + nd + self.model.n_algebraic))
+        parts = []
+        with watch_model_warnings():
+            for a in range(0, max(t.size, 1), step):
+                sl = slice(a, min(a + step, t.size))
+                parts.append(self._outputs_chunk(t[sl], traj[sl], sensitivities,
+                                                 time_derivative))
+        res = [np.concatenate(pieces, axis=-1) for pieces in zip(*parts)]
         return res[0] if len(res) == 1 else tuple(res)
 
-    def _output_rate(self, t, traj):
+    def _outputs_chunk(self, t, traj, sensitivities, time_derivative):
+        points = self._points(t, traj, sensitivities)
+        model = self.model
+        y = model.eval_algebraic("output", t, points.x, points.z, points.p, points.u, points.sign)
+        res = [y]
+        if sensitivities:
+            res += self._output_directions(points, y)
+        if time_derivative:
+            res.append(self._output_rate(points))
+        return res
+
+    def _output_directions(self, points, y):
+        """(dy/dx0, dy/dp): directional differences of the output along (Dx, Dz, e)."""
+        nx, sens = self.nx, self._inner.sens_params
+        x, z, p, Dx, Dz = points.x, points.z, points.p, points.Dx, points.Dz
+        nd, M = Dx.shape[1], x.shape[1]
+        size = np.maximum(np.max(np.abs(Dx) / (1.0 + np.abs(x))[:, None], axis=0, initial=0.0),
+                          np.max(np.abs(Dz) / (1.0 + np.abs(z))[:, None], axis=0, initial=0.0))
+        size[nx:] = np.maximum(size[nx:], 1.0 / (1.0 + np.abs(p[sens])))
+        eps = FD_STEP / np.where(size > 0, size, 1.0)                          # (nd, M)
+        xd = x[:, None] + eps[None] * Dx
+        zd = z[:, None] + eps[None] * Dz
+        pd = np.repeat(p[:, None], nd, axis=1)
+        pd[sens, nx + np.arange(len(sens))] += eps[nx:]
+        flat = lambda a: a.reshape(a.shape[0], nd * M)  # noqa: E731 - direction-major columns
+        yd = self.model.eval_algebraic("output", np.tile(points.t, nd), flat(xd), flat(zd),
+                                       flat(pd), tiled(points.u, nd),
+                                       tiled(points.sign, nd)).reshape(-1, nd, M)
+        H = (yd - y[:, None]) / eps[None]
+        return [H[:, :nx], H[:, nx:]]
+
+    def _output_rate(self, points):
         """dy/dt: a central difference along (1, x', z') (module doc)."""
         inner, system = self._inner, self.system
-        y = inner.states(t, traj, sensitivities=False)
-        sign = inner._sign[:, inner._locate(t, traj)].astype(float, copy=False)
-        p = inner.p[:, traj]
-        u = inner._rhs.controls(t)
-        v = system.velocity(t, y, p, u, sign)
+        t, traj = points.t, points.traj
+        y = np.concatenate([points.x, points.z])
+        v = system.velocity(t, y, points.p, points.u, points.sign)
         dt = TIME_FD * np.maximum(inner.t1[traj] - inner.t0[traj], 1e-3 * np.abs(t))
         dt = np.where(dt > 0, dt, TIME_FD)
         tt = np.concatenate([t + dt, t - dt])
         yy = system.eval_output(tt, np.concatenate([y + dt * v, y - dt * v], axis=1),
-                                _columns(p, 2), inner._rhs.controls(tt), _columns(sign, 2))
+                                tiled(points.p, 2), inner._rhs.controls(tt),
+                                tiled(points.sign, 2))
         M = t.size
         return (yy[:, :M] - yy[:, M:]) / (2 * dt)
+
+
+def _times(t, traj):
+    t = np.asarray(t, dtype=float).reshape(-1)
+    return t, np.broadcast_to(np.asarray(traj, dtype=np.int64), t.shape)

@@ -40,10 +40,32 @@ non-stiff steps in a row) confirm it.  A confirmed trajectory stops if at its
 current step size the rest of its interval would take more steps than its
 limit allows (``max_steps``).  One whose rest fits in the limit goes on (a
 mildly stiff problem is solved, only slowly), and so does the burst that
-runs out; no test follows for :data:`BACKOFF` iterations.  With
-``integrate(method="auto")`` a confirmed trajectory is not stopped but
-continues with the implicit method (:mod:`qfit.integrate.rodas`), and the
-test runs every :data:`AUTO_TEST_EVERY` iterations.
+runs out; no test follows for :data:`BACKOFF` iterations.
+
+*Switching to the implicit method* (``integrate(method="auto")``,
+:class:`StiffnessSwitch`).  The estimate h rho above sees the dominant
+eigenvalue only where x_k+1 - g5 points along its eigenvector; on
+Robertson's kinetics, whose fast mode lives in a state of size 1e-5, it
+stays below the bound for hundreds of steps held at it.  So ``auto`` runs
+a power iteration instead: every :data:`AUTO_TEST_EVERY` iterations one
+forward difference J v ~ (f(x + delta v) - f(x)) / delta at the ends of the
+explicit columns' accepted steps (one model call of one column per
+trajectory), rho = |J v| and v <- J v / |J v|, which converges to the
+dominant eigenvalue's |lambda| in a few tests (for implicit columns rho is
+the spectral radius of their own J);
+:data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND make the
+trajectory a candidate for ROS34PW2 (:mod:`qfit.integrate.rodas`).  A
+non-stiff problem has h rho(J) far below the bound (its steps are set by
+the tolerance), so it never pays more than the test.  A ROS34PW2 step
+costs about one and a half RKF4(5) steps, and at its order 3 the tolerance
+may hold it near the explicit bound on a mildly stiff problem (LSODA's
+question, Petzold 1983: which method takes the longer steps?).  So a
+candidate makes one trial ROS34PW2 step of :data:`SWITCH_BACK` times its
+last explicit step (with that J) and turns implicit only if the error
+control accepts it; and a trajectory whose implicit steps stay below
+SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)
+returns to RKF4(5).  Either is not tested again for :data:`AUTO_BACKOFF`
+iterations, twice as long each time.
 """
 
 from __future__ import annotations
@@ -52,7 +74,7 @@ import os
 
 import numpy as np
 
-from qfit.integrate.rkf45 import ALPHA, B
+from qfit.integrate.rkf45 import ALPHA, B, FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 
 #: accepted steps in a row below h_min that are a collapse
@@ -69,8 +91,15 @@ CALM = 6
 #: the longest burst of tests, and the pause after a burst that ends without a stop
 MAX_BURST = 60
 BACKOFF = 1000
-#: with integrate(method="auto"): a test every AUTO_TEST_EVERY iterations
+#: integrate(method="auto"): a test every AUTO_TEST_EVERY iterations;
+#: AUTO_CONFIRM stiff tests in a row switch a trajectory to the implicit method
 AUTO_TEST_EVERY = 4
+AUTO_CONFIRM = 4
+#: an implicit trajectory whose steps stay below SWITCH_BACK times RKF4(5)'s
+#: stability bound goes back to RKF4(5); it is not tested for stiffness
+#: again for AUTO_BACKOFF iterations, twice as long after every return
+SWITCH_BACK = 2.0
+AUTO_BACKOFF = 12
 
 
 def default_h_min(t0, t1, span):
@@ -272,21 +301,12 @@ class StiffnessWatch:
     that runs out, is followed by BACKOFF iterations without a test (so a
     mildly stiff problem, which is solved, pays for few tests)."""
 
-    def __init__(self, n_trajectories: int, max_steps, to_implicit=False):
-        """``to_implicit``: a confirmed trajectory is handed to the implicit
-        method (``integrate(method="auto")``, :attr:`confirmed`) instead of
-        being judged; the test then runs on every AUTO_TEST_EVERY-th
-        iteration and pauses as briefly after a burst."""
-        self.to_implicit = to_implicit
-        self.test_every = AUTO_TEST_EVERY if to_implicit else TEST_EVERY
-        self.backoff = AUTO_TEST_EVERY if to_implicit else BACKOFF
-        #: working-set columns confirmed stiff by the last test (to_implicit), or None
-        self.confirmed = None
+    def __init__(self, n_trajectories: int, max_steps):
         self.stiff = np.zeros(n_trajectories, dtype=np.int64)
         self.calm = np.zeros(n_trajectories, dtype=np.int64)
         self.max_steps = max_steps          # (N,) limits
         self.burst = 0                      # tests in the current burst (0: none)
-        self.next_test = self.test_every    # the iteration of the next burst
+        self.next_test = TEST_EVERY         # the iteration of the next burst
         self.iteration = 0
         self.probe = StiffnessProbe()
 
@@ -303,7 +323,6 @@ class StiffnessWatch:
         accepted steps; stop a confirmed stiff trajectory whose rest does not
         fit in its limit."""
         probe = self.probe
-        self.confirmed = None
         if probe.g5 is None:
             return
         df, dx = step.k1 - probe.k5, step.x - probe.g5
@@ -322,22 +341,17 @@ class StiffnessWatch:
         counts = np.where(calm >= CALM, 0, counts)
         self.stiff[cols], self.calm[cols] = counts, calm
         confirmed = counts >= CONFIRM
-        if self.to_implicit and confirmed.any():
-            self.confirmed = np.flatnonzero(confirmed)
-            counts = np.where(confirmed, 0, counts)
-            self.stiff[cols] = counts
-        elif confirmed.any():
+        if confirmed.any():
             with np.errstate(all="ignore"):
                 rho = np.sqrt(df2 / dx2)
             self._judge(ws, step, rhs, np.flatnonzero(confirmed), rho)
-            self._end_burst(self.backoff)       # affordable: solved, only slowly
-            return
-        if not counts.any():
-            self._end_burst(self.test_every)
+            self._end_burst(BACKOFF)       # affordable: solved, only slowly
+        elif not counts.any():
+            self._end_burst(TEST_EVERY)
         else:
             self.burst += 1
             if self.burst > MAX_BURST:
-                self._end_burst(self.backoff)
+                self._end_burst(BACKOFF)
 
     def _end_burst(self, pause: int):
         self.stiff[:] = 0
@@ -362,3 +376,60 @@ class StiffnessWatch:
              point_context(rhs.model, column.t, column.x, column.p, column.controls(column.t)),
              count=CONFIRM, h=length, h_lambda=length * rate, rate=rate,
              needed=float(needed[j]), max_steps=int(limit[j]))
+
+
+class StiffnessSwitch:
+    """The test of ``integrate(method="auto")`` (module doc): per
+    trajectory, the tests in a row that ask for the other method, and when
+    it may next turn implicit."""
+
+    def __init__(self, n_trajectories: int, n_states: int):
+        self.count = np.zeros(n_trajectories, dtype=np.int64)
+        self.blocked_until = np.zeros(n_trajectories, dtype=np.int64)
+        self.returns = np.zeros(n_trajectories, dtype=np.int64)
+        # the power iteration's vectors, unit length (no symmetry of the states favoured)
+        v = 1.0 + np.arange(n_states) / max(n_states, 1)
+        v /= np.sqrt(np.add.reduce(v * v)) if n_states else 1.0
+        self.v = np.repeat(v[:, None], n_trajectories, axis=1)
+
+    def power_step(self, rhs, cols, t, x, f, sign):
+        """|J v| (n,) for the unit vectors v of the trajectories ``cols`` at
+        (t, x), f = f(t, x), by one forward difference in one model call;
+        J v / |J v| becomes their next v (one step of the power iteration
+        towards the dominant eigenvalue).  NaN where it is not finite."""
+        v = self.v[:, cols]
+        delta = FD_STEP * (1.0 + np.sqrt(np.add.reduce(x * x, axis=0)))
+        rhs.n_calls += 1
+        moved = rhs.model.eval_rhs(t, x + delta * v, rhs.select(cols)[0], rhs.controls(t), sign)
+        w = (moved - f) / delta
+        size = np.sqrt(np.add.reduce(w * w, axis=0)) if w.shape[0] else np.zeros(w.shape[1])
+        ok = np.isfinite(size) & (size > 0)
+        self.v[:, cols[ok]] = w[:, ok] / size[ok]
+        return np.where(np.isfinite(size), size, np.nan)
+
+    @staticmethod
+    def due(iteration: int) -> bool:
+        return iteration % AUTO_TEST_EVERY == 0
+
+    def update(self, cols, length, rate, tested, implicit, iteration):
+        """Count the tests of the working-set columns ``tested`` (mask) with
+        step lengths ``length``, spectral radii ``rate`` (n,) and the method
+        mask ``implicit``.  Returns the indices of the columns to turn
+        implicit and of those to turn explicit again."""
+        ratio = length * rate
+        with np.errstate(invalid="ignore"):        # NaN rates ask for nothing
+            want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND, ratio > STIFF_BOUND)
+        want &= tested & (implicit | (self.blocked_until[cols] <= iteration))
+        counts = np.where(want, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
+        confirmed = counts >= AUTO_CONFIRM
+        counts[confirmed] = 0
+        self.count[cols] = counts
+        back = np.flatnonzero(confirmed & implicit)
+        self.hold_back(cols[back], iteration)
+        return np.flatnonzero(confirmed & ~implicit), back
+
+    def hold_back(self, traj, iteration):
+        """No test for turning implicit of the trajectories ``traj`` for
+        AUTO_BACKOFF iterations, twice as long each time."""
+        self.blocked_until[traj] = iteration + AUTO_BACKOFF * 2 ** self.returns[traj]
+        self.returns[traj] += 1

@@ -23,8 +23,10 @@ f_y (the W-order conditions, checked in the tableau).  That allows
 
  * J from ``model.jacobian()`` or from batched forward differences (one
    model call with nx perturbed columns and one time-perturbed column per
-   trajectory, :func:`jacobian_and_time_derivative`), kept after a rejected
-   step (the same point);
+   trajectory, :func:`jacobian_and_time_derivative`), kept for JAC_REUSE
+   accepted steps and after a rejected step at its point; it is renewed
+   after a switch and after a rejection with a lagged J
+   (:func:`age_jacobians`);
  * sensitivities by internal numerical differentiation, the same scheme for
    the augmented system (x, D) with the nominal W for every direction: the
    directions D (columns of G_x, G_p) solve
@@ -40,10 +42,16 @@ f_y (the W-order conditions, checked in the tableau).  That allows
    for a Rosenbrock method whose order needs the exact Jacobian (RODAS4,
    RODAS5P) the directions would need the derivative of J along D (a second
    derivative of f per direction and stage), or their order drops
-   (measured in ``tests/test_rodas.py`` with the exact-Jacobian method
-   RODAS3 of Sandu et al. 1997: sensitivity error slope 2 against 3 for the
-   state).  ROS34PW2 is also L-stable, stiffly accurate (R(inf) = 0) and
-   satisfies the index-1 DAE condition of order 3.
+   (measured in ``tests/test_rodas.py`` with fixed steps and the
+   exact-Jacobian method RODAS3 of Sandu et al. 1997 in this very stepper:
+   its state error falls with slope 3, the error of G_x and G_p with slope
+   1; ROS34PW2's with slope 3 for all three).  ROS34PW2 is also L-stable,
+   stiffly accurate (R(inf) = 0) and satisfies the index-1 DAE condition
+   of order 3.  The price of order 3 is paid on the way: on Robertson's
+   kinetics at rtol 1e-6 .. 1e-8 it takes about 3 to 5 times the steps of
+   scipy's Radau (order 5), and a fast transient at a tight tolerance is
+   resolved in fewer steps by RKF4(5), which is what ``method="auto"``
+   exploits.
 
 *Dense output.*  A Rosenbrock piece is stored in the format of the RKF4(5)
 pieces (y_k, h f_k, y_k+1, h f_k+1, eta_3/5) with eta_3/5 the value at
@@ -51,9 +59,10 @@ tau = 3/5 of the cubic Hermite interpolant of the two end points and slopes
 (:func:`hermite_mid`); the quartic of seed eq. 4.57/4.58 through these data
 *is* that cubic (it reproduces cubics), so Store, switch location (Brent on
 the dense output) and output sensitivities work unchanged, with an
-interpolation error O(h^4), one order above the method's local error
-order.  The directions are interpolated the same way with their slopes
-f_x D + f_p e.
+interpolation error O(h^4), the order of the method's local error.  The
+directions are interpolated the same way with their slopes f_x D + f_p e.
+The "slopes" of an algebraic state are values of its equation g, so its
+pieces are linear (:func:`qfit.integrate.dense.linear_rows`).
 
 Bad input: a W that is singular or not finite stops with a message naming
 the model, trajectory, time and step size (the algebraic part of a DAE with
@@ -65,6 +74,9 @@ with a message naming the model's method.
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 
 from qfit.errors import ModelError
@@ -73,9 +85,15 @@ from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.tableau import ROS34PW2
 
-GAMMA, A_T, C_T, M_T, M_HAT_T, ALPHA, GAMMA_SUM = ROS34PW2.transformed()
-STAGES = ROS34PW2.stages
-ERR_T = M_T - M_HAT_T
+#: J (and f_t) serve this many accepted steps (a W-method keeps its order
+#: with a lagged J; module doc).  Measured: 3 saves a tenth of the time on a
+#: linear problem, but on Robertson's kinetics it costs 12-19 % more step
+#: attempts for the same model calls, so J is formed at every new point.
+JAC_REUSE = 1
+
+#: the stepper's floats: ROS34PW2 in the transformed form (tableau.py)
+COEFFICIENTS = ROS34PW2.transformed()
+GAMMA = COEFFICIENTS[0]
 #: the order of the embedded solution (the controller's exponent is 1/(ORDER_LOW + 1))
 ORDER = ROS34PW2.order
 ORDER_LOW = ROS34PW2.order_low
@@ -152,6 +170,23 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
     return F[:, :nx, :] / dx[None, :, :], ft
 
 
+def spectral_radii(rhs, cols, t, x, f, sign, scale):
+    """max |eigenvalue| of J at (t, x) per column (n,), NaN where J is not
+    finite (the test of integrate(method="auto"), qfit.integrate.failure)."""
+    return radii_of(jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale)[0])
+
+
+def radii_of(jac):
+    """max |eigenvalue| (n,) of the matrices jac (nx, nx, n), NaN where not finite."""
+    J = np.ascontiguousarray(jac.transpose(2, 0, 1))
+    bad = ~np.isfinite(J).all(axis=(1, 2))
+    if bad.any():
+        J[bad] = 0.0
+    rate = np.abs(np.linalg.eigvals(J)).max(axis=1) if J.shape[1] else np.zeros(J.shape[0])
+    rate[bad] = np.nan
+    return rate
+
+
 def has_jacobian(model) -> bool:
     from qfit.models.base import Model
     return type(model).jacobian is not Model.jacobian
@@ -183,32 +218,32 @@ def _fail_jacobian(rhs, cols, t, x, p, u, k, what):
 
 
 # -- the iteration matrix -------------------------------------------------------------
-def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass):
+def inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass, gamma=GAMMA):
     """W^-1 (n, nx, nx) for W = M/(h gamma) - J (J ``jac`` (nx, nx, n)), and
-    the mask (n,) of the columns where W is singular or not finite (their
-    W^-1 is the identity, their step is rejected).  With algebraic rows
-    such a W stops."""
+    the mask (n,) of the columns where W is singular or not finite (None:
+    none; their W^-1 is the identity, their step is rejected).  With
+    algebraic rows such a W stops."""
     nx = x.shape[0]
     W = np.negative(jac.transpose(2, 0, 1), order="C")
     diag = np.arange(nx)
-    scale = 1.0 / (h * GAMMA)                        # (n,)
+    scale = 1.0 / (h * gamma)                        # (n,)
     W[:, diag, diag] += scale[:, None] if mass is None else scale[:, None] * mass[None, :]
-    bad = ~np.isfinite(W).all(axis=(1, 2))
-    if bad.any():
-        W[bad] = np.eye(nx)
     try:
         inv = np.linalg.inv(W)
     except np.linalg.LinAlgError:
         sign, _ = np.linalg.slogdet(W)
-        bad |= sign == 0
+        bad = (sign == 0) | ~np.isfinite(W).all(axis=(1, 2))
         W[bad] = np.eye(nx)
         inv = np.linalg.inv(W)
+    else:
+        if math.isfinite(np.add.reduce(inv, axis=None)):
+            return inv, None
+        bad = np.zeros(h.shape, dtype=bool)
     bad |= ~np.isfinite(inv).all(axis=(1, 2))
-    if bad.any():
-        inv[bad] = np.eye(nx)
-        if mass is not None:
-            k = int(np.flatnonzero(bad)[0])
-            _fail_singular(rhs, cols, t, h, x, jac, mass, k)
+    inv[bad] = np.eye(nx)
+    if mass is not None:
+        k = int(np.flatnonzero(bad)[0])
+        _fail_singular(rhs, cols, t, h, x, jac, mass, k)
     return inv, bad
 
 
@@ -235,61 +270,107 @@ def _solve(inv, R):
 
 
 # -- the step -----------------------------------------------------------------------------
-def rodas_step(rhs, cols, t, h, x, k1, D, KD1, sign, jac, ft, mass, perturbation=None):
-    """One ROS34PW2 step of length h (n,) for the trajectories ``cols``
-    from (t, x) with f(t, x) = k1, J = ``jac`` (nx, nx, n), f_t = ``ft``,
-    the mass diagonal ``mass`` (None: M = I); directions D, KD1 (nx, nd, n)
-    or None, ``perturbation`` as in :func:`qfit.integrate.rkf45.rk_step`.
+class StepStart(NamedTuple):
+    """Where ROS34PW2 steps start: trajectories ``cols``; t (n,); x and
+    k1 = f(t, x) (nx, n); directions D and their slopes KD1 (nx, nd, n) or
+    None; modes ``sign`` (nsw, n); J ``jac`` (nx, nx, n) and f_t ``ft``
+    (nx, n).  A WorkingSet has the same fields."""
+
+    cols: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    k1: np.ndarray
+    D: np.ndarray | None
+    KD1: np.ndarray | None
+    sign: np.ndarray
+    jac: np.ndarray
+    ft: np.ndarray
+
+
+def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS):
+    """One ROS34PW2 step of length h (n,) from ``start`` (a StepStart),
+    with the mass diagonal ``mass`` (None: M = I); ``perturbation`` as in
+    :func:`qfit.integrate.rkf45.rk_step`.
 
     Returns (x1, D1, est, None, None) like rk_step (eta_3/5 is made once
     f at the step end is known, :func:`hermite_mid`); est is NaN where a
-    stage is not finite or W is singular (the step is rejected)."""
+    stage is not finite or W is singular (the step is rejected).
+    ``coefficients``: RosenbrockTableau.transformed() of the method."""
+    cols, t, x, D = start.cols, start.t, start.x, start.D
+    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
     nx, n = x.shape
     nd = 0 if D is None or not rhs.nd else D.shape[1]
-    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, jac, mass)
+    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, start.jac, mass, gamma)
     if nd and perturbation is None:
         perturbation = rhs.perturbation(cols, x, D)
     X = np.empty((nx, nd + 1, n))          # nominal, then the directions
     X[:, 0] = x
     if nd:
         X[:, 1:] = D
-    U = np.empty((STAGES, nx, nd + 1, n))
-    R = np.empty((nx, nd + 1, n))
-    ht = h * GAMMA_SUM[:, None]            # (s, n): gamma_i h
+    U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
+    out = X
+    err = np.zeros((nx, n))
+    for i in range(m.size):
+        out += m[i] * U[i]
+        if m[i] != m_hat[i]:
+            err += (m[i] - m_hat[i]) * U[i, :, 0]
+    if singular is not None or not (math.isfinite(np.add.reduce(out, axis=None))
+                                    and math.isfinite(np.add.reduce(err, axis=None))):
+        bad = ~np.isfinite(err).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
+        if singular is not None:
+            bad |= singular
+        err[:, bad] = np.nan
+    return out[:, 0], (out[:, 1:] if nd else None), err, None, None
+
+
+def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
+    """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
+    the directions from X (nx, nd + 1, n), the states and directions of
+    ``start``, with W^-1 ``inv`` (module doc)."""
+    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    cols, t, sign, ft = start.cols, start.t, start.sign, start.ft
+    stages = m.size
+    nx, k, n = X.shape
+    nd = k - 1
+    U = np.empty((stages, nx, k, n))
+    R = np.empty((nx, k, n))
     inv_h = 1.0 / h
-    for i in range(STAGES):
+    model, p = rhs.model, rhs.select(cols)[0]
+    ts = alpha[1:, None] * h
+    ts += t
+    us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
+    for i in range(stages):
         if i == 0:
-            f, FD = k1, KD1
+            R[:, 0] = start.k1
+            if nd:
+                R[:, 1:] = start.KD1
         else:
             Y = X.copy()
             for j in range(i):
-                if A_T[i, j]:
-                    Y += A_T[i, j] * U[j]
-            ti = t + ALPHA[i] * h
-            f, FD = rhs(cols, ti, Y[:, 0], Y[:, 1:] if nd else None, sign,
-                        perturbation=perturbation)
-        R[:, 0] = f
-        R[:, 0] += ht[i] * ft
-        if nd:
-            R[:, 1:] = FD
+                if a[i, j]:
+                    Y += a[i, j] * U[j]
+            if nd:
+                f, FD = rhs(cols, ts[i - 1], Y[:, 0], Y[:, 1:], sign, u=us[:, i - 1],
+                            perturbation=perturbation)
+                R[:, 1:] = FD
+            else:
+                rhs.n_calls += 1     # the nominal call of BatchRHS, without its wrapper
+                f = model.eval_rhs(ts[i - 1], Y[:, 0], p, us[:, i - 1], sign)
+            R[:, 0] = f
+        if gamma_sum[i]:
+            R[:, 0] += (gamma_sum[i] * h) * ft
         for j in range(i):
-            if C_T[i, j]:
+            if c[i, j]:
                 MU = U[j] if mass is None else mass[:, None, None] * U[j]
-                R += (C_T[i, j] * inv_h) * MU
+                R += (c[i, j] * inv_h) * MU
         U[i] = _solve(inv, R)
-    out = np.tensordot(M_T, U, axes=1)
-    out += X
-    est = np.tensordot(ERR_T, U[:, :, 0], axes=1)
-    bad = singular | ~np.isfinite(est).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
-    if bad.any():
-        est[:, bad] = np.nan
-    return out[:, 0], (out[:, 1:] if nd else None), est, None, None
+    return U
 
 
 # -- for the integration loop ---------------------------------------------------------------
 def refresh_jacobians(rhs, ws, idx=None):
     """J and f_t of the working-set columns ``idx`` (None: all) whose J is
-    not at their current point (``ws.jac_fresh``)."""
+    not usable (``ws.jac_fresh``, :func:`age_jacobians`)."""
     sel = np.arange(ws.n) if idx is None else idx
     stale = sel[~ws.jac_fresh[sel]]
     if not stale.size:
@@ -303,18 +384,37 @@ def refresh_jacobians(rhs, ws, idx=None):
         ws.jac[:, :, stale] = jac
         ws.ft[:, stale] = ft
     ws.jac_fresh[stale] = True
+    ws.jac_age[stale] = 0
 
 
-def step_columns(rhs, ws, idx, t, h, mass, perturbation=None):
+def age_jacobians(ws, step, crossing):
+    """After an iteration: J of an accepted step is one step older; it is
+    renewed after JAC_REUSE steps, after a switch (``crossing``, a mask or
+    None: the rhs changed), and after a rejected step if it is not at the
+    current point (a better W may let the step pass)."""
+    if step.rejected is None:
+        ws.jac_age += 1
+    else:
+        ws.jac_age += step.accepted
+        rej = step.rejected
+        ws.jac_fresh[rej] &= ws.jac_age[rej] == 0
+    ws.jac_fresh &= ws.jac_age < JAC_REUSE
+    if crossing is not None:
+        ws.jac_fresh &= ~crossing
+
+
+def step_columns(rhs, ws, idx, h, mass, perturbation=None, refresh=True):
     """rodas_step of the working-set columns ``idx`` (None: all) from their
-    points, steps of length h (of those columns) starting at t."""
-    refresh_jacobians(rhs, ws, idx)
+    points, steps of length h (of those columns); with
+    ``refresh`` J is renewed first where it is not usable (else the J of
+    the columns is used as it is)."""
+    if refresh:
+        refresh_jacobians(rhs, ws, idx)
     if idx is None:
-        return rodas_step(rhs, ws.cols, t, h, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.jac, ws.ft,
-                          mass, perturbation)
-    cols = ws.cols[idx]
+        return rodas_step(rhs, ws, h, mass, perturbation)
     nd = ws.nd
-    return rodas_step(rhs, cols, t, h, ws.x[:, idx], ws.k1[:, idx],
+    start = StepStart(ws.cols[idx], ws.t[idx], ws.x[:, idx], ws.k1[:, idx],
                       ws.D[:, :, idx] if nd else None, ws.KD1[:, :, idx] if nd else None,
-                      ws.sign[:, idx], ws.jac[:, :, idx], ws.ft[:, idx], mass,
+                      ws.sign[:, idx], ws.jac[:, :, idx], ws.ft[:, idx])
+    return rodas_step(rhs, start, h, mass,
                       None if perturbation is None else rhs.keep_columns(perturbation, idx))

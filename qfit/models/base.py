@@ -34,6 +34,12 @@ model never re-derives it from the state.  ``jump(index, t, x, p, u, sign)``
 may return new states after switch ``index`` fired (default: no jump); there
 ``sign`` is already the mode *after* the switch.
 
+Stiff models may implement ``jacobian(t, x, p, u)`` (with ``sign`` for
+switched models) returning d rhs / d x of shape (n_states, n_states, N),
+element [i, j, k] = d rhs_i / d x_j of trajectory k; the implicit
+integrator (``integrate(method="rodas" | "auto")``) uses it instead of finite
+differences, and checks its shape and values (:meth:`Model.eval_jacobian`).
+
 A model may declare which outputs observe a state directly or through a gain
 and offset, ``observes = {"z_w1": "w1"}`` (output name -> state name): the
 output is then taken as ``z = a x_i + b`` with ``a != 0``, and
@@ -57,12 +63,15 @@ algebraic states as an extra argument right after the states:
 ``output(t, x, z, p, u)``, ``switch(t, x, z, p, u)``, and
 ``jump(index, t, x, z, p, u, sign)`` returning new states x (z then
 follows from the constraint); switched models take ``sign`` last in
-``rhs``, ``constraint`` and ``output`` as usual.  ``states`` stay the
-differential states: they are what a project's states block, the
+``rhs`` and ``output`` as usual, while ``constraint`` never takes it: the
+algebraic equations are the same in every mode, so that z is a function of
+(t, x, p, u) wherever the switching functions are evaluated.  ``states``
+stay the differential states: they are what a project's states block, the
 shooting nodes and the initial values are about.  The algebraic states are
-found by Newton's method on g at every start (:mod:`qfit.integrate.dae`),
-from ``algebraic_guess(t, x, p, u)`` (default 0), and are integrated with
-the linearly implicit method (``integrator = rodas`` or ``auto``).
+found by Newton's method on g at every start (:mod:`qfit.models.algebraic`,
+:mod:`qfit.integrate.dae`), from ``algebraic_guess(t, x, p, u)`` (default
+0), and are integrated with the linearly implicit method (``integrator =
+rodas`` or ``auto``).
 
 Called with the states alone, :meth:`Model.eval_rhs` and
 :meth:`Model.eval_output` of such a model evaluate the state-space form,
@@ -146,7 +155,7 @@ class Model:
         """States right after switch ``index`` fired (default: continuous)."""
         return x
 
-    def constraint(self, t, x, z, p, u, sign=None):  # pragma: no cover - abstract
+    def constraint(self, t, x, z, p, u):  # pragma: no cover - abstract
         """The algebraic equations g(t, x, z, p, u) = 0, shape (n_algebraic, N)."""
         raise NotImplementedError(f"model {self.name} declares algebraic states but does not "
                                   f"implement constraint(t, x, z, p, u)")
@@ -211,8 +220,8 @@ class Model:
     def eval_algebraic(self, what: str, t, x, z, p, u, sign=None) -> np.ndarray:
         """``rhs``, ``constraint``, ``output`` or ``switch`` of a model with
         algebraic states at the states x and the algebraic states z."""
-        if what == "switch":
-            value = self.switch(t, x, z, p, u)
+        if what in ("switch", "constraint"):
+            value = getattr(self, what)(t, x, z, p, u)
         elif self.switches:
             value = getattr(self, what)(t, x, z, p, u, sign)
         else:
@@ -221,15 +230,36 @@ class Model:
                 "output": self.n_outputs, "switch": self.n_switches}[what]
         return self._rows(value, rows, t, what)
 
+    def eval_mass_form(self, t, x, z, p, u, sign, out) -> np.ndarray:
+        """(f, g) of a model with algebraic states into ``out`` (n_states +
+        n_algebraic, N): the rhs of the mass-matrix form, in one pass without
+        the row checks when the rows fit."""
+        what = "rhs"   # read by the model-warning hook (qfit.integrate.model_warnings)
+        f = self.rhs(t, x, z, p, u, sign) if self.switches else self.rhs(t, x, z, p, u)
+        what = "constraint"
+        g = self.constraint(t, x, z, p, u)
+        nx = self.n_states
+        try:
+            if len(f) == nx and len(g) == self.n_algebraic:
+                out[:nx] = f
+                out[nx:] = g
+                return out
+        except (ValueError, TypeError):
+            pass
+        # a value of the wrong shape: the message of the row checks
+        out[:nx] = self._rows(f, nx, t, "rhs")
+        out[nx:] = self._rows(g, self.n_algebraic, t, what)
+        return out
+
     def eval_algebraic_jump(self, index, t, x, z, p, u, sign) -> np.ndarray:
         """The states x after switch ``index`` of a model with algebraic states."""
         return self._rows(self.jump(index, t, x, z, p, u, sign), self.n_states, t, "jump")
 
     def _state_space(self, what, t, x, p, u, sign) -> np.ndarray:
         """``what`` at the states alone: z solved from the constraint (module doc)."""
-        from qfit.integrate.dae import solve_algebraic
+        from qfit.models.algebraic import solve_algebraic
 
-        z = solve_algebraic(self, t, x, p, u, sign).z
+        z = solve_algebraic(self, t, x, p, u).z
         return self.eval_algebraic(what, t, x, z, p, u, sign)
 
     def _rows(self, value, n_rows: int, t, what: str) -> np.ndarray:
