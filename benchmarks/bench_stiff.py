@@ -119,13 +119,17 @@ def at_equal_error(qfit_runs, peer_runs, errors, cost="columns"):
 
 
 def print_sweep(problem, runs, errors, lines):
+    """One table per problem: a row per tool, a column per rtol, each cell
+    the error, the rhs evaluations and the wall ms per trajectory."""
+    tols = sorted({r.rtol for series in runs.values() for r in series}, reverse=True)
     lines.append(f"\n### {problem.name}\n")
-    lines.append("| tool | rtol | error | rhs evaluations | wall ms / trajectory |")
-    lines.append("|---|---|---|---|---|")
+    lines.append("Each cell: error / rhs evaluations / wall ms per trajectory.\n")
+    lines.append("| tool | " + " | ".join(f"rtol {t:.0e}" for t in tols) + " |")
+    lines.append("|---|" + "---|" * len(tols))
     for tool, series in runs.items():
-        for r in series:
-            lines.append(f"| {tool} | {r.rtol:.0e} | {errors[id(r)]:.2e} | {r.columns:.0f} | "
-                         f"{1e3 * r.seconds:.3f} |")
+        cells = {r.rtol: f"{errors[id(r)]:.1e} / {r.columns:.0f} / {1e3 * r.seconds:.3g}"
+                 for r in series}
+        lines.append(f"| {tool} | " + " | ".join(cells.get(t, "-") for t in tols) + " |")
 
 
 def verdict(ok: bool) -> str:
