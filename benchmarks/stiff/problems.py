@@ -31,7 +31,7 @@ driveline
         phi' = w1 - w2
 
     With c = 2e5 Nm/rad and d = 2000 Nm s/rad the shaft gives real
-    eigenvalues near -c/d = -100 and -d (1/J1 + 1/J2) = -1.4e4, while the
+    eigenvalues near -c/d = -100 and -d (1/J1 + 1/J2) = -9000, while the
     drive moves at 2 Hz: stiff as the Powertrain's cardan shaft is.
 
 pendulum
