@@ -241,6 +241,12 @@ def test_a_stiff_model_stops_with_a_message_that_says_so(folder):
     assert ("more than max_steps = 100000 steps allow. integrate it with the implicit method: "
             "'integrator = auto' (or rodas) in the project, or --integrator auto") in error[0]
     assert "  parameters k = 1e+06" in out.stderr
+    # and the option it names integrates the model (k runs to where the data,
+    # exp(-t), are explained least badly: no stiffness message on the way)
+    auto = qfit(fit_project(folder, "failing.py:StiffDecay", 1e6), "--integrator", "auto", "-q",
+                cwd=folder)
+    assert auto.returncode in (0, 3), auto.stderr
+    assert "stiff" not in auto.stderr
 
 
 def test_stiffness_is_found_early_and_a_mildly_stiff_problem_is_solved():
