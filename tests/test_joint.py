@@ -228,3 +228,17 @@ def test_three_experiments_are_linked_and_recovered(tmp_path):
     for label, value in truth.items():
         u = result.unknown(label)
         assert abs(u.value - value) < 3 * u.std, (label, u.value, value, u.std)
+
+
+def test_every_experiment_starts_from_its_own_data(experiments):
+    """A fit of an experiment alone starts an observed initial state from the
+    smoothed data at t = 0; in the joint fit each experiment's does too (its
+    project's init is 1.2 times the truth)."""
+    from qfit import api
+
+    problem = api.load_problem(experiments)
+    nodes = problem.start_nodes(problem.q_init, 1e-8, 1e-8, "data")
+    q = problem.with_start_states(nodes, problem.q_init)
+    column = problem.labels.index("c[two]") - problem.n_s0_free
+    assert problem.q_init[column] == pytest.approx(1.2 * EXPERIMENTS["two"][1])
+    assert q[column] == pytest.approx(EXPERIMENTS["two"][1] - EXPERIMENTS["two"][3], abs=0.01)

@@ -151,6 +151,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         else:
             phase(f"start nodes from the {options.start}")
             s_init = _start_nodes(problem, q_init, shooting, options.start)
+            if joint:
+                q_init = problem.with_start_states(s_init, q_init)
         for state, value in pinned_states.items():
             s_init[0, state] = value
     history = []
@@ -181,6 +183,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         # defined (a concentration below 0); the simulated start does not
         history.clear()
         s_simulated = _start_nodes(problem, q_init, shooting, "simulation")
+        if joint:
+            q_init = problem.with_start_states(s_simulated, q_init)
         for state, value in pinned_states.items():
             s_simulated[0, state] = value
         result = run(s_simulated)

@@ -281,18 +281,24 @@ class JointProblem(UnknownLayout):
             try_model(part.problem)
 
     def start_nodes(self, q, rtol: float, atol: float, start: str) -> np.ndarray:
-        """The chain's start nodes: each experiment's own (qfit.fit.start),
-        its node 0 at its initial state sigma^e(q) (e > 1)."""
+        """The chain's start nodes: each experiment's own (qfit.fit.start);
+        :meth:`with_start_states` puts their node 0 into q."""
         from qfit.fit.start import start_nodes
 
         pieces = []
-        for e, part in enumerate(self.parts):
+        for part in self.parts:
             own = replace(part.problem, integrator=self.integrator)
-            nodes = start_nodes(own, part.q_of(q), rtol, atol, start)
-            if e:
-                nodes[0] = part.initial_state(q)
-            pieces.append(nodes)
+            pieces.append(start_nodes(own, part.q_of(q), rtol, atol, start))
         return np.concatenate(pieces)
+
+    def with_start_states(self, nodes, q) -> np.ndarray:
+        """``q`` with the free initial states of experiments 2.. taken from
+        their node 0 in ``nodes`` (as a fit of the experiment alone starts
+        from its node 0: from the data where an output observes the state)."""
+        q = np.array(q, dtype=float)
+        for part in self.parts[1:]:
+            q[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
+        return q
 
 
     def experiment_restarts(self, restart: dict) -> list[dict]:
