@@ -242,3 +242,27 @@ def test_every_experiment_starts_from_its_own_data(experiments):
     column = problem.labels.index("c[two]") - problem.n_s0_free
     assert problem.q_init[column] == pytest.approx(1.2 * EXPERIMENTS["two"][1])
     assert q[column] == pytest.approx(EXPERIMENTS["two"][1] - EXPERIMENTS["two"][3], abs=0.01)
+
+
+def test_a_failure_names_the_experiment_its_interval_and_its_own_time(tmp_path):
+    """A rate that makes the model blow up: the message names the
+    experiment, its interval and the time on the experiment's own clock
+    (inside that interval, not on the joint clock, where the second
+    experiment starts at 8 s)."""
+    joint = make_experiments(tmp_path)
+    fit = tmp_path / "two" / "fit.qfp"
+    fit.write_text(fit.read_text().replace("0 k 1/s 0.01 1.0 10 inf 1 n",
+                                           "0 k 1/s -1e9 1.0 10 inf 1 n"))
+    text = joint.read_text().replace("0 k 1/s 0.01 1 10 inf 1 n", "0 k 1/s -1e9 -400 10 inf 1 y")
+    joint.write_text(text)
+    out = run_qfit(joint, "-q")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    line = out.stderr.splitlines()[0]
+    import re
+
+    found = re.search(r"experiment '(\w+)', shooting interval (\d+) of \d+ \(t = (\S+) \.\. "
+                      r"(\S+)\) at t = (\S+):", line)
+    assert found, line
+    start, end, at = (float(found.group(i)) for i in (3, 4, 5))
+    assert start <= at <= end, line
+    assert end <= EXPERIMENTS[found.group(1)][0]

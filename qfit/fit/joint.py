@@ -259,13 +259,26 @@ class JointProblem(UnknownLayout):
     def n_trajectories(self) -> int:
         return sum(part.n_intervals for part in self.parts)
 
-    def interval_name(self, traj: int) -> str:
-        """How messages name trajectory ``traj`` of the joint integration."""
+    def part_of(self, traj: int) -> ExperimentPart:
+        """The experiment that trajectory ``traj`` of the joint integration belongs to."""
         for part in self.parts:
             if part.first_traj <= traj < part.first_traj + part.n_intervals:
-                return (f"experiment '{part.name}', "
-                        f"{interval_name(part.problem.nodes, traj - part.first_traj)}")
-        return f"trajectory {traj}"
+                return part
+        return self.parts[-1]
+
+    def interval_name(self, traj: int) -> str:
+        """How messages name trajectory ``traj`` of the joint integration."""
+        part = self.part_of(traj)
+        return (f"experiment '{part.name}', "
+                f"{interval_name(part.problem.nodes, traj - part.first_traj)}")
+
+    def failure_named(self, exc, part: ExperimentPart, where: str):
+        """A TrajectoryError of the joint integration as the experiment sees
+        it: named ``where``, at its own time."""
+        from qfit.integrate.status import TrajectoryError
+
+        return TrajectoryError(exc.status, exc.trajectory, exc.time - part.offset, exc.reason,
+                               where)
 
     def trajectory_params(self, q) -> np.ndarray:
         """(np, N): the parameter column of every interval of every experiment."""
@@ -503,7 +516,8 @@ class JointShooting(Shooting):
                              sens_params=problem.sens_params if sensitivities else None,
                              max_steps=self.step_budget, method=problem.integrator)
         except TrajectoryError as exc:
-            raise exc.named(problem.interval_name(exc.trajectory)) from None
+            raise problem.failure_named(exc, problem.part_of(exc.trajectory),
+                                        problem.interval_name(exc.trajectory)) from None
 
     def residual_times(self, q):
         return self.rows.times(q)
@@ -629,7 +643,8 @@ class JointShooting(Shooting):
                             method=problem.integrator)
         except TrajectoryError as exc:
             part = problem.parts[exc.trajectory]
-            raise exc.named(f"the simulation of experiment '{part.name}' over its horizon") \
+            raise problem.failure_named(
+                exc, part, f"the simulation of experiment '{part.name}' over its horizon") \
                 from None
         experiment_of = np.concatenate([np.full(part.n_intervals, e, np.int64)
                                         for e, part in enumerate(problem.parts)])
