@@ -62,6 +62,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from qfit.errors import IntegrationError
 from qfit.fit.condensing import ShootingEvaluation, ShootingLinearization
 from qfit.fit.problem import Problem, UnknownLayout, build_problem
 from qfit.fit.shooting import NotFiniteHere, ResidualRows, Shooting
@@ -298,11 +299,44 @@ class JointProblem(UnknownLayout):
         :meth:`with_start_states` puts their node 0 into q."""
         from qfit.fit.start import start_nodes
 
+        simulated = self._simulated_nodes(q, rtol, atol)
         pieces = []
-        for part in self.parts:
+        for part, nodes in zip(self.parts, simulated):
             own = replace(part.problem, integrator=self.integrator)
-            pieces.append(start_nodes(own, part.q_of(q), rtol, atol, start))
+            pieces.append(start_nodes(own, part.q_of(q), rtol, atol, start, nodes))
         return np.concatenate(pieces)
+
+    def _simulated_nodes(self, q, rtol: float, atol: float) -> list:
+        """Per experiment the nodes of qfit.fit.start.initial_nodes, all
+        experiments simulated over their horizons in one batched call (None
+        for each if that fails or is not finite: each then simulates alone,
+        interval by interval where it must)."""
+        from qfit.fit.start import INITIAL_TOL
+        from qfit.integrate import integrate
+
+        parts = self.parts
+        first = np.array([part.first_node for part in parts])
+        last = first + np.array([part.n_intervals for part in parts])
+        rtol = max(rtol, INITIAL_TOL)
+        x0 = np.stack([part.problem.s0_init for part in parts], axis=1)
+        p = np.stack([part.problem.params(part.q_of(q)) for part in parts], axis=1)
+        most = max(part.n_intervals for part in parts)
+        try:
+            sol = integrate(self.model, self.nodes[first], self.nodes[last], x0, p,
+                            control=self.control, rtol=rtol, atol=atol,
+                            max_steps=step_limit(rtol, atol, intervals=most),
+                            method=self.integrator)
+        except IntegrationError:
+            return [None] * len(parts)
+        out = []
+        for e, part in enumerate(parts):
+            times = self.nodes[part.nodes]
+            nodes = np.empty((times.size, x0.shape[0]))
+            nodes[0] = x0[:, e]
+            nodes[1:-1] = sol.states(times[1:-1], np.full(times.size - 2, e)).T
+            nodes[-1] = sol.x_end[:, e]
+            out.append(nodes if np.isfinite(nodes).all() else None)
+        return out
 
     def with_start_states(self, nodes, q) -> np.ndarray:
         """``q`` with the free initial states of experiments 2.. taken from

@@ -143,13 +143,18 @@ WINDOW_SAMPLES = 10
 MIN_SAMPLES = 7
 
 
-def start_nodes(problem: Problem, q, rtol: float, atol: float, start: str) -> np.ndarray:
-    """Nodes (m+1, nx) to start a fit from the initial guesses (module doc)."""
+def start_nodes(problem: Problem, q, rtol: float, atol: float, start: str,
+                simulated: np.ndarray | None = None) -> np.ndarray:
+    """Nodes (m+1, nx) to start a fit from the initial guesses (module doc);
+    ``simulated``: the nodes of :func:`initial_nodes` if the caller has them
+    (a joint fit simulates all its experiments in one batch)."""
+    if start not in START_CHOICES:
+        raise QfitError(f"unknown start {start!r}; choose one of {', '.join(START_CHOICES)}")
+    if simulated is None:
+        simulated = initial_nodes(problem, q, rtol, atol)
     if start == "simulation":
-        return initial_nodes(problem, q, rtol, atol)
-    if start == "data":
-        return data_nodes(problem, q, rtol, atol)
-    raise QfitError(f"unknown start {start!r}; choose one of {', '.join(START_CHOICES)}")
+        return simulated
+    return data_nodes(problem, q, rtol, atol, simulated)
 
 
 def initial_nodes(problem: Problem, q, rtol: float, atol: float) -> np.ndarray:
@@ -213,10 +218,13 @@ def _failed_intervals(nodes, failed) -> str:
 
 
 # -- start from the data ------------------------------------------------------------
-def data_nodes(problem: Problem, q, rtol: float, atol: float) -> np.ndarray:
+def data_nodes(problem: Problem, q, rtol: float, atol: float,
+               simulated: np.ndarray | None = None) -> np.ndarray:
     """Nodes (m+1, nx): observed states from the smoothed measurements, the
-    others from the forward simulation (module doc)."""
-    simulated = initial_nodes(problem, q, rtol, atol)
+    others from the forward simulation (module doc; ``simulated``: its nodes
+    if the caller has them)."""
+    if simulated is None:
+        simulated = initial_nodes(problem, q, rtol, atol)
     estimates = node_estimates(problem, q, simulated, observing_outputs(problem, q, simulated))
     s = simulated.copy()
     for state, values in estimates.items():
