@@ -347,7 +347,6 @@ class JointProblem(UnknownLayout):
             q[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
         return q
 
-
     def experiment_restarts(self, restart: dict) -> list[dict]:
         """A joint restart file (:func:`qfit.io.restart.read_restart`) as one
         restart dict per experiment, for its own problem (checked against
