@@ -266,3 +266,44 @@ def test_a_failure_names_the_experiment_its_interval_and_its_own_time(tmp_path):
     start, end, at = (float(found.group(i)) for i in (3, 4, 5))
     assert start <= at <= end, line
     assert end <= EXPERIMENTS[found.group(1)][0]
+
+
+def test_rescaled_sigmas_give_the_same_joint_estimates(experiments, joint_fit, tmp_path):
+    """The sigmas times 1e4 in every experiment: the same optimum (the
+    convergence test is in standard deviations, so it does not stop at the
+    start), the same standard deviations (the variance factor absorbs the
+    scale)."""
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    for name in PAIR:
+        fit = folder / name / "fit.qfp"
+        fit.write_text(fit.read_text().replace("n 0.02 0.001 0 y", "n 0.02 10.0 0 y"))
+    result = fit_project(folder / "joint.qfp", kkt_tol=1e-8, rtol=1e-10)
+    assert result.converged and result.iterations >= 3
+    for u in joint_fit.unknowns:
+        if u.fixed:
+            continue
+        v = result.unknown(u.label)
+        assert v.value == pytest.approx(u.value, rel=1e-6, abs=1e-9), u.label
+        assert v.std == pytest.approx(u.std, rel=1e-4), u.label
+
+
+def test_random_starts_reach_the_joint_optimum(experiments, joint_fit):
+    """Ten starts log-uniform in [1/3, 3] times the truth of the shared and
+    local parameters: every one converges to the same optimum (counted, so
+    a regression shows how many fail)."""
+    from qfit import api
+
+    problem = api.load_problem(experiments)
+    rng = np.random.default_rng(16)
+    truth = {"k": 2.0, "a": 0.7, "b[one]": 1.5, "b[two]": 0.8}
+    failures = []
+    for start in range(10):
+        values = {label: value * float(np.exp(rng.uniform(np.log(1 / 3), np.log(3))))
+                  for label, value in truth.items()}
+        result = api.fit(problem, api.FitOptions(kkt_tol=1e-8, rtol=1e-10, plot_samples=2),
+                         start=api.StartPoint(values=values))
+        if not (result.converged
+                and result.objective == pytest.approx(joint_fit.objective, rel=1e-7)):
+            failures.append((start, result.status, result.objective))
+    assert failures == []
