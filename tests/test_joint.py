@@ -307,3 +307,21 @@ def test_random_starts_reach_the_joint_optimum(experiments, joint_fit):
                 and result.objective == pytest.approx(joint_fit.objective, rel=1e-7)):
             failures.append((start, result.status, result.objective))
     assert failures == []
+
+
+def test_the_joint_file_may_choose_the_integrator(experiments, tmp_path):
+    from qfit import api
+
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    joint = folder / "joint.qfp"
+    text = joint.read_text()
+    assert api.load_problem(joint).integrator == "rkf45"
+    joint.write_text(text.replace("experiments: 2", "integrator = rodas\nexperiments: 2"))
+    assert api.load_problem(joint).integrator == "rodas"
+    joint.write_text(text.replace("experiments: 2", "integrator = rodaz\nexperiments: 2"))
+    out = run_qfit("check", joint)
+    assert out.returncode == 2
+    assert out.stderr.splitlines()[0].endswith(
+        "joint.qfp:2:14: unknown integrator 'rodaz'; did you mean 'rodas'? (integrator is "
+        "rkf45, rodas or auto)")

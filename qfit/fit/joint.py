@@ -232,8 +232,8 @@ class JointProblem(UnknownLayout):
     unknowns: tuple
     y_order: tuple[int, ...]
     sens_params: np.ndarray            # model parameters free in some experiment
-    #: the stepper of the one batched integration: the first experiment's
-    #: (``integrator`` key), or the command line's
+    #: the stepper of the one batched integration: the joint file's
+    #: ``integrator`` key, else the first experiment's, or the command line's
     integrator: str = "rkf45"
 
     @property
@@ -399,7 +399,7 @@ def build_joint_problem(joint, bounds, require_outputs: bool = True) -> JointPro
         project=joint, parts=tuple(parts), model=model, control=control,
         nodes=np.concatenate([p.nodes + c for p, c in zip(problems, offsets)]),
         unknowns=tuple(layout.unknowns), y_order=tuple(layout.y_order), sens_params=sens,
-        integrator=problems[0].integrator)
+        integrator=joint.file.integrator or problems[0].integrator)
 
 
 def _check_shared_names(joint, model) -> None:

@@ -130,12 +130,14 @@ def _with_shared_rows(project: Project, file: JointFile) -> Project:
 def validate_joint(file: JointFile) -> None:
     """Checks of the joint file's own rows (those of the experiments run when
     each experiment file is loaded)."""
-    from qfit.project.validate import MAX_PATH_CHARS, check_unknown_rows
+    from qfit.project.validate import MAX_PATH_CHARS, check_integrator, check_unknown_rows
 
     if len(file.model) > MAX_PATH_CHARS:
         raise file.error_at(file.model_span, f"the model is {len(file.model)} characters long "
                             f"(at most {MAX_PATH_CHARS})")
     check_unknown_rows(file, "parameter", file.params)
+    if file.integrator is not None:
+        check_integrator(file)
     for row in file.experiments:
         if "\0" in row.file or len(row.file) > MAX_PATH_CHARS:
             raise file.error(row, "file", f"the file name of experiment '{row.name}' is not "

@@ -468,7 +468,7 @@ def _joint_file(asm: _Assembler, path: Path, text: str) -> t.JointFile:
                            f"experiments and the shared params; put '{name}:' in the "
                            f"experiment files")
     for key, item in asm.keys.items():
-        if key != "model":
+        if key not in t.JOINT_KEYS:
             raise asm.fail(item.key.span, f"key '{key}' does not belong in a joint project: "
                            f"each experiment file sets its own")
     if "model" not in asm.keys:
@@ -483,9 +483,11 @@ def _joint_file(asm: _Assembler, path: Path, text: str) -> t.JointFile:
         raise asm.fail(asm.blocks["experiments"].count_span,
                        "block 'experiments:' needs at least one experiment (object 0)")
     model = asm.keys["model"].value
+    integrator = asm.keys.get("integrator")
     return t.JointFile(
         path=path, model=model.text, params=asm.objects("params"), experiments=experiments,
-        model_span=model.span,
+        integrator=integrator.value.text if integrator else None, model_span=model.span,
+        key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
         block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
         source=text)
 

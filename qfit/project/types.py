@@ -270,8 +270,10 @@ class Project(_SourceErrors):
 
 
 
-#: the blocks of a joint project file; everything else belongs to its experiments
+#: the blocks and keys of a joint project file; everything else belongs to its
+#: experiments (the integrator, for the one batched integration of all of them)
 JOINT_BLOCKS = ("experiments", "params")
+JOINT_KEYS = ("model", "integrator")
 
 
 @dataclass(frozen=True)
@@ -283,9 +285,15 @@ class JointFile(_SourceErrors):
     model: str
     params: tuple[Param, ...]
     experiments: tuple[Experiment, ...]
+    #: the ``integrator`` key of the joint file (None: the first experiment's)
+    integrator: str | None = None
     model_span: Span | None = field(default=None, compare=False, repr=False)
+    key_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     source: str = field(default="", compare=False, repr=False)
+
+    def key_span(self, key: str) -> Span | None:
+        return next((span for name, span in self.key_spans if name == key), None)
 
     @property
     def base_dir(self) -> Path:

@@ -76,7 +76,7 @@ def validate(project: Project, check_files: bool = True) -> None:
         raise err(project.objective, "nstop", f"nstop must be >= 0 (0: one residual per "
                   f"measurement sample), found {project.objective.nstop}")
     _check_residual_grid(project, total)
-    _check_integrator(project)
+    check_integrator(project)
 
     check_unknown_rows(project, "state", project.states)
     check_unknown_rows(project, "parameter", project.params)
@@ -218,7 +218,8 @@ def _check_residual_grid(project: Project, n_intervals: int) -> None:
                             f"{MAX_GRID_POINTS}); lower nstop")
 
 
-def _check_integrator(project: Project) -> None:
+def check_integrator(project) -> None:
+    """The ``integrator`` key's value, at its position."""
     from qfit.project.transform import suggest
 
     name = project.integrator
