@@ -101,7 +101,10 @@ def load_problem(path_or_project, *, force: bool = False, progress=None,
     else:
         bound = bind(project, force=force, progress=progress, simulation=simulation)
         problem = build_problem(bound, require_outputs=not simulation)
-    return problem if integrator is None else replace(problem, integrator=integrator)
+    if integrator is None:
+        return problem
+    return problem.with_integrator(integrator) if is_joint(problem) \
+        else replace(problem, integrator=integrator)
 
 
 def is_joint(project_or_problem) -> bool:

@@ -114,8 +114,19 @@ HEAD = "model = models/decay.py:ForcedDecay\nparams: 0\nexperiments: 2\n"
      "bad.qfp:5:9: experiment file 'three/fit.qfp' of experiment 'two' not found (paths are "
      "relative to the joint file)"),
     ("  0 one one/fit.qfp\n  1 two[x] two/fit.qfp\n",
-     "bad.qfp:5:5: experiment name 'two[x]' may hold only letters, digits and _ . + - (it "
-     "becomes part of labels such as c_roll[coast])"),
+     "bad.qfp:5:5: experiment name 'two[x]' may hold only letters, digits and _ + - (it "
+     "becomes part of labels such as c_roll[coast] and of file names such as "
+     "joint.coast.plot)"),
+    ("  0 one one/fit.qfp\n  1 .. two/fit.qfp\n",
+     "bad.qfp:5:5: experiment name '..' may hold only letters, digits and _ + - (it "
+     "becomes part of labels such as c_roll[coast] and of file names such as "
+     "joint.coast.plot)"),
+    ("  0 one one/fit.qfp\n  1 two two\n",
+     "bad.qfp:5:9: experiment file 'two' of experiment 'two' is a folder; name the project "
+     "file in it"),
+    ("  0 one one/fit.qfp\n  1 two bad.qfp\n",
+     "bad.qfp:5:9: experiment 'two': 'bad.qfp' is a joint project that lists this one (or "
+     "itself): list single projects here"),
 ])
 def test_bad_experiment_rows_are_errors_at_their_line(tmp_path, experiments, rows, message):
     assert _joint_error(tmp_path, experiments, HEAD + rows).endswith(message)
@@ -318,10 +329,51 @@ def test_the_joint_file_may_choose_the_integrator(experiments, tmp_path):
     text = joint.read_text()
     assert api.load_problem(joint).integrator == "rkf45"
     joint.write_text(text.replace("experiments: 2", "integrator = rodas\nexperiments: 2"))
-    assert api.load_problem(joint).integrator == "rodas"
+    problem = api.load_problem(joint)
+    # every experiment's own problem too: simulate and eig integrate those
+    assert {problem.integrator} | {part.problem.integrator for part in problem.parts} == {"rodas"}
+    overridden = api.load_problem(joint, integrator="auto")
+    assert {part.problem.integrator for part in overridden.parts} == {"auto"}
     joint.write_text(text.replace("experiments: 2", "integrator = rodaz\nexperiments: 2"))
     out = run_qfit("check", joint)
     assert out.returncode == 2
     assert out.stderr.splitlines()[0].endswith(
         "joint.qfp:2:14: unknown integrator 'rodaz'; did you mean 'rodas'? (integrator is "
         "rkf45, rodas or auto)")
+
+
+def test_start_values_of_later_experiments_states_are_kept(experiments):
+    """A multistart's or profile's start value of an initial state of the
+    second experiment (a column of q) is where the fit starts, not the data."""
+    from qfit import api
+
+    problem = api.load_problem(experiments)
+    result = api.fit(problem, api.FitOptions(max_iter=0, plot_samples=2),
+                     start=api.StartPoint(values={"c[two]": 3.5}))
+    assert result.unknown("c[two]").value == 3.5
+
+
+def test_simulated_measurements_of_experiments_have_their_own_noise(experiments, tmp_path):
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    clean = run_qfit("simulate", folder / "joint.qfp", "--write-measurements", tmp_path / "c",
+                     "-q")
+    noisy = run_qfit("simulate", folder / "joint.qfp", "--write-measurements", tmp_path / "n",
+                     "--noise", "0.01", "--seed", "5", "-q")
+    assert clean.returncode == noisy.returncode == 0
+    noise = [np.loadtxt(tmp_path / "n" / name / "z.txt")[:151]
+             - np.loadtxt(tmp_path / "c" / name / "z.txt")[:151] for name in PAIR]
+    scaled = [n / np.ptp(n) for n in noise]
+    assert abs(np.corrcoef(scaled[0], scaled[1])[0, 1]) < 0.3
+
+
+def test_plot_refuses_results_of_other_experiments(experiments, tmp_path):
+    folder = tmp_path / "j"
+    shutil.copytree(experiments.parent, folder)
+    assert run_qfit(folder / "joint.qfp", "-q").returncode == 0
+    joint = folder / "joint.qfp"
+    joint.write_text(joint.read_text().replace("experiments: 2", "experiments: 1")
+                     .replace("  1 two two/fit.qfp\n", ""))
+    out = run_qfit("plot", joint)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "the results are of the experiments one, two, the project has one" in out.stderr

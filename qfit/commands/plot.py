@@ -208,6 +208,11 @@ def run(args, progress_factory):
         residuals = read_residuals(paths["residuals"])
     except ResidualFileError as exc:
         raise QfitError(f"{exc}; run 'qfit {project_path}' again") from None
+    if tuple(part.name for part in result.experiments) != names:
+        raise QfitError(f"{summary_path}: the results are of the experiments "
+                        f"{', '.join(p.name for p in result.experiments) or '(none)'}, the "
+                        f"project has {', '.join(names) or 'none'}; run 'qfit {project_path}' "
+                        f"again")
     if names:
         result = replace(result, experiments=tuple(
             replace(part, trajectory=read_trajectory(paths[f"plot:{part.name}"]),

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
 from qfit.commands import options
 from qfit.errors import OptionError
 
+
+#: the seeds of a joint project's experiments lie this far apart
+EXPERIMENT_SEEDS = 1_000_003
 
 HELP = ("integrate with the initial values, write PROJECT.sim.plot and optionally synthetic "
         "measurements")
@@ -23,7 +27,8 @@ def add_arguments(simulate) -> None:
     simulate.add_argument("--write-measurements", metavar="DIR", type=options.folder_name,
                           help="write synthetic measurement files into DIR, each named as "
                           "the last part of its file in the outputs block (a joint "
-                          "project: each experiment's into DIR/EXPERIMENT)")
+                          "project: each experiment's into DIR/EXPERIMENT, with its own "
+                          "noise)")
     simulate.add_argument("--format", choices=("text", "csv"), default="text",
                           help="measurement files: text (one value per line, the default) or "
                           "csv (tables with a time column t)")
@@ -52,9 +57,11 @@ def run(args, progress_factory) -> tuple[int, str]:
         return 0, "\n".join(_simulate(args, problem, folder / f"{project_path.stem}.sim.plot",
                                       f"project {project_path.name}", args.write_measurements))
     lines = []
-    for part in problem.parts:
+    for index, part in enumerate(problem.parts):
         target = args.write_measurements and str(Path(args.write_measurements) / part.name)
-        lines += _simulate(args, part.problem,
+        # each experiment its own noise: the seed of experiment i is seed + i * EXPERIMENT_SEEDS
+        own = argparse.Namespace(**{**vars(args), "seed": args.seed + index * EXPERIMENT_SEEDS})
+        lines += _simulate(own, part.problem,
                            folder / f"{project_path.stem}.{part.name}.sim.plot",
                            f"project {project_path.name}, experiment {part.name}", target)
     return 0, "\n".join(lines)

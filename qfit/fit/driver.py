@@ -131,7 +131,8 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
     phase = on_phase or (lambda label: None)
     deadline = options.deadline()
     if options.integrator is not None:
-        problem = replace(problem, integrator=options.integrator)
+        problem = (problem.with_integrator(options.integrator) if _is_joint(problem)
+                   else replace(problem, integrator=options.integrator))
     phase("checking the model")
     from qfit.fit.joint import shooting_for
 
@@ -152,7 +153,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
             phase(f"start nodes from the {options.start}")
             s_init = _start_nodes(problem, q_init, shooting, options.start)
             if joint:
-                q_init = problem.with_start_states(s_init, q_init)
+                q_init = problem.with_start_states(s_init, q_init, _given_q(problem, start))
         for state, value in pinned_states.items():
             s_init[0, state] = value
     history = []
@@ -184,7 +185,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         history.clear()
         s_simulated = _start_nodes(problem, q_init, shooting, "simulation")
         if joint:
-            q_init = problem.with_start_states(s_simulated, q_init)
+            q_init = problem.with_start_states(s_simulated, q_init, _given_q(problem, start))
         for state, value in pinned_states.items():
             s_simulated[0, state] = value
         result = run(s_simulated)
@@ -222,6 +223,14 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         options={**options.as_dict(), "warm_start": restart is not None},
         nodes=result.s, node_times=problem.nodes, q=result.q, experiments=experiments,
         integrator=_integrator_report(problem, shooting))
+
+
+def _given_q(problem, start: StartPoint) -> list[int]:
+    """The columns of q whose start the start point gives (values, pinned, a warm q)."""
+    if start.q is not None:
+        return list(range(problem.nq))
+    n_s0 = problem.n_s0_free
+    return [index - n_s0 for index in start.y_values(problem) if index >= n_s0]
 
 
 def _is_joint(problem) -> bool:

@@ -87,6 +87,10 @@ def clock_offsets(horizons, spans) -> np.ndarray:
     return np.array(offsets)
 
 
+#: methods of the Model besides its eval_* ones that the integrator calls with a time
+CLOCKED_METHODS = ("algebraic_guess",)
+
+
 def _local_time(offsets: np.ndarray, T) -> np.ndarray:
     """The experiment's own time T - c_e of joint times T."""
     T = np.asarray(T, dtype=float)
@@ -110,7 +114,7 @@ def _shifted(method, position: int):
 
 def on_joint_clock(model, offsets):
     """A copy of ``model`` on the joint clock: every ``eval_*`` call of the
-    integrator at joint time T reaches the model at its experiment's own
+    integrator (and :data:`CLOCKED_METHODS`) at joint time T reaches the model at its experiment's own
     time T - c_e (module doc).  It is an instance of a subclass of the
     model's own class, named as it, so that what the integrator asks of the
     class (its jump(), its source file) is the model's."""
@@ -121,7 +125,7 @@ def on_joint_clock(model, offsets):
     namespace = {"__module__": cls.__module__, "__qualname__": cls.__qualname__}
     for name in dir(cls):
         method = getattr(cls, name)
-        if not (name.startswith("eval_") and callable(method)):
+        if not ((name.startswith("eval_") or name in CLOCKED_METHODS) and callable(method)):
             continue
         parameters = list(inspect.signature(method).parameters)[1:]
         if "t" in parameters:
@@ -278,8 +282,10 @@ class JointProblem(UnknownLayout):
         it: named ``where``, at its own time."""
         from qfit.integrate.status import TrajectoryError
 
-        return TrajectoryError(exc.status, exc.trajectory, exc.time - part.offset, exc.reason,
-                               where)
+        local = exc.time - part.offset
+        # the point's details repeat the time
+        reason = exc.reason.replace(f"at t = {exc.time:.17g}", f"at t = {local:.17g}")
+        return TrajectoryError(exc.status, exc.trajectory, local, reason, where)
 
     def trajectory_params(self, q) -> np.ndarray:
         """(np, N): the parameter column of every interval of every experiment."""
@@ -289,10 +295,17 @@ class JointProblem(UnknownLayout):
         return p
 
     def try_model(self) -> None:
+        """Each experiment's model evaluation at its start (qfit.fit.simulation.try_model),
+        a failure naming the experiment."""
+        from qfit.errors import ModelError
         from qfit.fit.simulation import try_model
 
         for part in self.parts:
-            try_model(part.problem)
+            try:
+                try_model(part.problem)
+            except ModelError as exc:
+                raise ModelError(f"experiment '{part.name}' "
+                                 f"({part.problem.project.path.name}): {exc}") from None
 
     def start_nodes(self, q, rtol: float, atol: float, start: str) -> np.ndarray:
         """The chain's start nodes: each experiment's own (qfit.fit.start);
@@ -302,8 +315,7 @@ class JointProblem(UnknownLayout):
         simulated = self._simulated_nodes(q, rtol, atol)
         pieces = []
         for part, nodes in zip(self.parts, simulated):
-            own = replace(part.problem, integrator=self.integrator)
-            pieces.append(start_nodes(own, part.q_of(q), rtol, atol, start, nodes))
+            pieces.append(start_nodes(part.problem, part.q_of(q), rtol, atol, start, nodes))
         return np.concatenate(pieces)
 
     def _simulated_nodes(self, q, rtol: float, atol: float) -> list:
@@ -338,14 +350,24 @@ class JointProblem(UnknownLayout):
             out.append(nodes if np.isfinite(nodes).all() else None)
         return out
 
-    def with_start_states(self, nodes, q) -> np.ndarray:
+    def with_integrator(self, name: str) -> "JointProblem":
+        """This problem integrated with ``name``, every experiment's own
+        problem too (simulate and eig run those)."""
+        parts = tuple(replace(part, problem=replace(part.problem, integrator=name))
+                      for part in self.parts)
+        return replace(self, integrator=name, parts=parts)
+
+    def with_start_states(self, nodes, q, keep=()) -> np.ndarray:
         """``q`` with the free initial states of experiments 2.. taken from
         their node 0 in ``nodes`` (as a fit of the experiment alone starts
-        from its node 0: from the data where an output observes the state)."""
-        q = np.array(q, dtype=float)
+        from its node 0: from the data where an output observes the state),
+        but for the columns ``keep`` (start values given for them)."""
+        out = np.array(q, dtype=float)
         for part in self.parts[1:]:
-            q[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
-        return q
+            out[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
+        keep = np.asarray(list(keep), dtype=np.int64)
+        out[keep] = np.asarray(q, dtype=float)[keep]
+        return out
 
     def experiment_restarts(self, restart: dict) -> list[dict]:
         """A joint restart file (:func:`qfit.io.restart.read_restart`) as one
@@ -395,11 +417,11 @@ def build_joint_problem(joint, bounds, require_outputs: bool = True) -> JointPro
         control = joint_control(samples, horizons, offsets)
     else:
         control = problems[0].control
-    return JointProblem(
+    problem = JointProblem(
         project=joint, parts=tuple(parts), model=model, control=control,
         nodes=np.concatenate([p.nodes + c for p, c in zip(problems, offsets)]),
-        unknowns=tuple(layout.unknowns), y_order=tuple(layout.y_order), sens_params=sens,
-        integrator=joint.file.integrator or problems[0].integrator)
+        unknowns=tuple(layout.unknowns), y_order=tuple(layout.y_order), sens_params=sens)
+    return problem.with_integrator(joint.file.integrator or problems[0].integrator)
 
 
 def _check_shared_names(joint, model) -> None:

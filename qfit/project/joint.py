@@ -28,9 +28,10 @@ from pathlib import Path
 from qfit.errors import shown
 from qfit.project.types import Experiment, JointFile, Project
 
-#: experiment names become part of labels (``c_roll[coast]``): one word
-#: without brackets
-_NAME = re.compile(r"[A-Za-z0-9_.+-]+")
+#: experiment names become part of labels (``c_roll[coast]``) and of file
+#: names (``joint.coast.plot``, folders of measurements): one word without
+#: brackets, dots or slashes
+_NAME = re.compile(r"[A-Za-z0-9_+-]+")
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +65,18 @@ class JointProject:
 
 def load_joint(file: JointFile, check_files: bool = True) -> JointProject:
     """The experiments of ``file`` loaded and merged (module doc)."""
+    _LOADING.add(file.path.resolve())
+    try:
+        return JointProject(file=file, projects=_experiment_projects(file, check_files))
+    finally:
+        _LOADING.discard(file.path.resolve())
+
+
+#: the joint files being loaded (a joint file among its own experiments is a cycle)
+_LOADING: set = set()
+
+
+def _experiment_projects(file: JointFile, check_files: bool) -> tuple[Project, ...]:
     from qfit.project import load_project
 
     seen_names: dict[str, int] = {}
@@ -72,10 +85,17 @@ def load_joint(file: JointFile, check_files: bool = True) -> JointProject:
     for row in file.experiments:
         _check_name(file, row, seen_names)
         path = file.resolve(row.file)
+        if path.is_dir():
+            raise file.error(row, "file", f"experiment file {shown(row.file)} of experiment "
+                             f"'{row.name}' is a folder; name the project file in it")
         if not path.is_file():
             raise file.error(row, "file", f"experiment file {shown(row.file)} of experiment "
                              f"'{row.name}' not found (paths are relative to the joint file)")
         key = path.resolve()
+        if key in _LOADING:
+            raise file.error(row, "file", f"experiment '{row.name}': {shown(row.file)} is a "
+                             "joint project that lists this one (or itself): list single "
+                             "projects here")
         if key in seen_files:
             raise file.error(row, "file", f"experiment '{row.name}' lists the file "
                              f"{shown(row.file)} of experiment '{seen_files[key].name}' again")
@@ -86,14 +106,14 @@ def load_joint(file: JointFile, check_files: bool = True) -> JointProject:
                              "joint project itself; list its experiments here instead")
         _check_model(file, row, project)
         projects.append(_with_shared_rows(project, file))
-    return JointProject(file=file, projects=tuple(projects))
+    return tuple(projects)
 
 
 def _check_name(file: JointFile, row: Experiment, seen: dict[str, int]) -> None:
     if not _NAME.fullmatch(row.name):
         raise file.error(row, "name", f"experiment name {shown(row.name)} may hold only "
-                         "letters, digits and _ . + - (it becomes part of labels such as "
-                         "c_roll[coast])")
+                         "letters, digits and _ + - (it becomes part of labels such as "
+                         "c_roll[coast] and of file names such as joint.coast.plot)")
     if row.name in seen:
         raise file.error(row, "name", f"experiment name '{row.name}' is used twice (first as "
                          f"experiment {seen[row.name]})")
