@@ -368,6 +368,14 @@ class _Assembler:
             return ()
         return tuple(block.objects[i] for i in sorted(block.objects))
 
+    def source_fields(self, text: str) -> dict:
+        """The fields of a parsed file that locate its parts in ``text``."""
+        return dict(model_span=self.keys["model"].value.span,
+                    key_spans=tuple((key, item.value.span) for key, item in self.keys.items()),
+                    block_spans=tuple((name, block.header.name.span)
+                                      for name, block in self.blocks.items()),
+                    source=text)
+
     def check_references(self) -> None:
         """Geometry rows against the outputs, once both blocks are read."""
         for name, other in _NUMBERED_BY.items():
@@ -451,10 +459,7 @@ def build_project(text: str, path) -> t.Project:
         residual_grid=grid.value.text if grid else t.RESIDUAL_GRIDS[0],
         t0=asm.start_time(t0) if t0 else 0.0,
         integrator=integrator.value.text if integrator else t.INTEGRATORS[0],
-        model_span=model.span,
-        key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
-        block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
-        source=text)
+        **asm.source_fields(text))
 
 
 def _joint_file(asm: _Assembler, path: Path, text: str) -> t.JointFile:
@@ -486,10 +491,7 @@ def _joint_file(asm: _Assembler, path: Path, text: str) -> t.JointFile:
     integrator = asm.keys.get("integrator")
     return t.JointFile(
         path=path, model=model.text, params=asm.objects("params"), experiments=experiments,
-        integrator=integrator.value.text if integrator else None, model_span=model.span,
-        key_spans=tuple((key, item.value.span) for key, item in asm.keys.items()),
-        block_spans=tuple((name, block.header.name.span) for name, block in asm.blocks.items()),
-        source=text)
+        integrator=integrator.value.text if integrator else None, **asm.source_fields(text))
 
 
 def _close_matches(word, choices, **options):

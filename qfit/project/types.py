@@ -161,8 +161,22 @@ RESIDUAL_GRIDS = ("samples", "equidistant")
 INTEGRATORS = ("rkf45", "rodas", "auto")
 
 
-class _SourceErrors:
-    """Errors that point into the file's text (``path``, ``source``)."""
+class _SourceFile:
+    """What a project file and a joint project file share: their folder, the
+    spans of their keys (``path``, ``key_spans``) and errors that point into
+    their text (``source``)."""
+
+    def key_span(self, key: str) -> Span | None:
+        """Where the value of key ``key`` stands (None if the key is not set)."""
+        return next((span for name, span in self.key_spans if name == key), None)
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent
+
+    def resolve(self, relative: str) -> Path:
+        """A data, model or experiment file named in the file, relative to it."""
+        return self.base_dir / relative
 
     def error(self, row: Row | None, column: str | None, message: str):
         """A ProjectError pointing at ``column`` of ``row`` (or the row's number)."""
@@ -184,7 +198,7 @@ class _SourceErrors:
 
 
 @dataclass(frozen=True)
-class Project(_SourceErrors):
+class Project(_SourceFile):
     """A whole project file.  Tuples are ordered by object number.
 
     ``geometry`` has one entry per output (outputs without a geometry row get
@@ -215,18 +229,6 @@ class Project(_SourceErrors):
     key_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     source: str = field(default="", compare=False, repr=False)
-
-    def key_span(self, key: str) -> Span | None:
-        """Where the value of key ``key`` stands (None if the key is not set)."""
-        return next((span for name, span in self.key_spans if name == key), None)
-
-    @property
-    def base_dir(self) -> Path:
-        return self.path.parent
-
-    def resolve(self, relative: str) -> Path:
-        """A data or model file named in the project, relative to the project file."""
-        return (self.base_dir / relative)
 
     @property
     def horizon(self) -> float:
@@ -277,7 +279,7 @@ JOINT_KEYS = ("model", "integrator")
 
 
 @dataclass(frozen=True)
-class JointFile(_SourceErrors):
+class JointFile(_SourceFile):
     """A joint project file as written: the model, the shared parameter rows
     and the experiment rows (:mod:`qfit.project.joint` loads the experiments)."""
 
@@ -291,13 +293,3 @@ class JointFile(_SourceErrors):
     key_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     block_spans: tuple[tuple[str, Span], ...] = field(default=(), compare=False, repr=False)
     source: str = field(default="", compare=False, repr=False)
-
-    def key_span(self, key: str) -> Span | None:
-        return next((span for name, span in self.key_spans if name == key), None)
-
-    @property
-    def base_dir(self) -> Path:
-        return self.path.parent
-
-    def resolve(self, relative: str) -> Path:
-        return self.base_dir / relative
