@@ -1,4 +1,5 @@
-"""Helpers for fitting tests: write projects, make synthetic data, fit."""
+"""Helpers for fitting and integration tests: write projects, make synthetic
+data, fit, load test models, analytic reference values."""
 
 from __future__ import annotations
 
@@ -113,3 +114,31 @@ def fit_project(path: Path, kkt_tol=1e-6, rtol=1e-8, max_iter=100, restart=None,
 
 def copy_models(folder: Path):
     shutil.copytree(HERE / "models", folder / "models", dirs_exist_ok=True)
+
+
+def model_class(file: str, name: str):
+    """A model class of tests/models/FILE.py; the module is loaded once and
+    registered in sys.modules (where inspect looks for its source file)."""
+    import importlib.util
+
+    key = f"_test_models_{file}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, HERE / "models" / f"{file}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return getattr(sys.modules[key], name)
+
+
+def dead_zone_event_times(k: float, c: float, d: float, v0: float) -> list[float]:
+    """The first three switch times of DeadZoneOscillator from x = 0, v = v0:
+    leaving the dead zone (friction only), returning after half a damped
+    period, leaving it on the other side (analytic)."""
+    import numpy as np
+
+    te1 = -np.log(1 - c * d / v0) / c
+    wd = np.sqrt(k - c * c / 4)
+    te2 = te1 + np.pi / wd
+    v2 = -(v0 - c * d) * np.exp(-c * np.pi / (2 * wd))
+    te3 = te2 - np.log(1 + 2 * d * c / v2) / c
+    return [te1, te2, te3]

@@ -4,28 +4,19 @@ confirms it, per trajectory within one batch."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_ivp
 
+from fitkit import model_class
 from qfit.integrate import integrate
 from qfit.integrate.failure import CONFIRM
 from qfit.models.examples import DeadZoneOscillator
 
 
 def stiff_model(name: str):
-    path = Path(__file__).parent / "models" / "stiff.py"
-    key = "_test_models_stiff"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return getattr(sys.modules[key], name)
+    """A model class of tests/models/stiff.py."""
+    return model_class("stiff", name)
 
 
 def test_non_stiff_problems_stay_explicit_with_the_results_of_rkf45():

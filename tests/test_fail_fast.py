@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 import pytest
 
-from fitkit import copy_models, make_data
+from fitkit import copy_models, make_data, model_class
 from qfit.errors import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, IntegrationError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate
 from qfit.integrate.control import step_limit
@@ -65,19 +65,6 @@ def fit_project(folder, model, k, name="fit.qfp"):
 
 def col(*values):
     return np.array(values, dtype=float)[:, None]
-
-
-def model_class(file: str, name: str):
-    """A model class of tests/models/FILE.py."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parent / "models" / f"{file}.py"
-    spec = importlib.util.spec_from_file_location(f"_test_models_{file}", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module      # where inspect looks for the source file
-    spec.loader.exec_module(module)
-    return getattr(module, name)
 
 
 # -- not finite ----------------------------------------------------------------------

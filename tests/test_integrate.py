@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from fitkit import dead_zone_event_times
 from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate
 from qfit.integrate.rkf45 import BatchRHS, rk_step
@@ -224,11 +225,7 @@ def test_dead_zone_event_times_and_modes():
     k, c, d, v0 = 4.0, 0.1, 0.2, 1.0
     sol = integrate(DeadZoneOscillator(), [0.0], [4.0], col(0.0, v0), col(k, c, d),
                     rtol=1e-12, atol=1e-12)
-    te1 = -np.log(1 - c * d / v0) / c
-    wd = np.sqrt(k - c * c / 4)
-    te2 = te1 + np.pi / wd
-    v2 = -(v0 - c * d) * np.exp(-c * np.pi / (2 * wd))
-    te3 = te2 - np.log(1 + 2 * d * c / v2) / c
+    te1, te2, te3 = dead_zone_event_times(k, c, d, v0)
     events = sol.events[:3]
     np.testing.assert_allclose([t for _, t, _ in events], [te1, te2, te3], rtol=1e-9)
     assert [j for _, _, j in events] == [0, 0, 1]

@@ -7,15 +7,13 @@ mass-matrix (index-1 DAE) form, and the messages on bad input."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import sys
 from fractions import Fraction
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from fitkit import dead_zone_event_times, model_class
 from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate, rodas
 from qfit.integrate.rkf45 import BatchRHS
@@ -27,15 +25,8 @@ from qfit.models.examples import BouncingBall, DeadZoneOscillator
 
 
 def stiff_model(name: str):
-    """A model class of tests/models/stiff.py (loaded as the fit tests do)."""
-    path = Path(__file__).parent / "models" / "stiff.py"
-    key = "_test_models_stiff"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return getattr(sys.modules[key], name)
+    """A model class of tests/models/stiff.py."""
+    return model_class("stiff", name)
 
 
 def col(*values):
@@ -260,11 +251,7 @@ def test_switch_times_as_with_rkf45():
     k, c, d, v0 = 4.0, 0.1, 0.2, 1.0
     sol = integrate(DeadZoneOscillator(), [0.0], [4.0], col(0.0, v0), col(k, c, d),
                     rtol=1e-10, atol=1e-10, method="rodas")
-    te1 = -np.log(1 - c * d / v0) / c
-    wd = np.sqrt(k - c * c / 4)
-    te2 = te1 + np.pi / wd
-    v2 = -(v0 - c * d) * np.exp(-c * np.pi / (2 * wd))
-    te3 = te2 - np.log(1 + 2 * d * c / v2) / c
+    te1, te2, te3 = dead_zone_event_times(k, c, d, v0)
     events = sol.events[:3]
     np.testing.assert_allclose([t for _, t, _ in events], [te1, te2, te3], rtol=1e-8)
     assert [j for _, _, j in events] == [0, 0, 1]
