@@ -59,6 +59,28 @@ DRIVEN_DEFAULTS = dict(T=4, c0=0, k=1.0, b=1.0, fix="n", u_unit="-", u_file="u.t
                        u_dt=0.01, sigma=0.001, geometry="")
 
 
+#: the built-in Decay model on 10 s, 5 intervals, data c.txt at 10 Hz; ``key``
+#: lines (with their newline) go before the timing block
+DECAY = """\
+model = Decay
+{key}timing: 1
+  0 10 5
+objective: 1
+  0 LSQ - 0 1 1 {nstop}
+states: 1
+  0 c mol 0 1 2 inf 1 n
+params: 1
+  0 k 1/s 0 0.5 10 inf 1 n
+outputs: 1
+  0 z_c mol c.txt n 0.1 0.01 0 y
+"""
+
+
+def decay_text(key: str = "", nstop: int = 0) -> str:
+    """:data:`DECAY` with ``key`` lines and ``nstop``."""
+    return DECAY.format(key=key, nstop=nstop)
+
+
 def driven_decay_text(**changes) -> str:
     """The driven decay project (:data:`DRIVEN_DECAY`) with ``changes``."""
     values = dict(DRIVEN_DEFAULTS)

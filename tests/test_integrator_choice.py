@@ -3,28 +3,14 @@ override ``--integrator``, and what the results report about it."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from fitkit import copy_models, make_data, run_qfit
+from fitkit import copy_models, decay_text, make_data, run_qfit
 
 from qfit.errors import ProjectError
 from qfit.project import parse_project
 from qfit.project.write import format_project
 
-MINIMAL = """\
-model = Decay
-{key}timing: 1
-  0 10 5
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 1
-  0 c mol 0 1 2 inf 1 n
-params: 1
-  0 k 1/s 0 0.5 10 inf 1 n
-outputs: 1
-  0 z_c mol c.txt n 0.1 0.01 0 y
-"""
 
 #: c' = -k c from c(0) = 1, k = 0.7, sampled at 50 Hz with noise
 DECAY = """\
@@ -43,7 +29,7 @@ outputs: 1
 
 
 def parse(key=""):
-    return parse_project(MINIMAL.format(key=key), "p.qfp", check_files=False)
+    return parse_project(decay_text(key), "p.qfp", check_files=False)
 
 
 def error_of(key) -> ProjectError:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from fitkit import decay_text
+
 from qfit.errors import ProjectError
 from qfit.project import load_project, parse_project
 from qfit.project.transform import convert
@@ -14,19 +16,7 @@ from qfit.project.write import format_project
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
-MINIMAL = """\
-model = Decay
-timing: 1
-  0 10 5
-objective: 1
-  0 LSQ - 0 1 1 0
-states: 1
-  0 c mol 0 1 2 inf 1 n
-params: 1
-  0 k 1/s 0 0.5 10 inf 1 n
-outputs: 1
-  0 z_c mol c.txt n 0.1 0.01 0 y
-"""
+MINIMAL = decay_text()
 
 
 def parse(text, check_files=False):

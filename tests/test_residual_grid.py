@@ -9,29 +9,15 @@ import re
 import numpy as np
 import pytest
 
-from fitkit import fit_project, make_data, run_qfit
+from fitkit import decay_text, fit_project, make_data, run_qfit
 
 from qfit.errors import ProjectError
 from qfit.project import parse_project
 from qfit.project.write import format_project
 
-MINIMAL = """\
-model = Decay
-{key}timing: 1
-  0 10 5
-objective: 1
-  0 LSQ - 0 1 1 {nstop}
-states: 1
-  0 c mol 0 1 2 inf 1 n
-params: 1
-  0 k 1/s 0 0.5 10 inf 1 n
-outputs: 1
-  0 z_c mol c.txt n 0.1 0.01 0 y
-"""
-
 
 def minimal(key="", nstop=4):
-    return MINIMAL.format(key=key, nstop=nstop)
+    return decay_text(key, nstop)
 
 
 def error_of(text) -> ProjectError:
