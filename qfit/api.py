@@ -35,7 +35,7 @@ __all__ = ["FitOptions", "START_CHOICES", "Problem", "FitResult", "Simulation",
            "observed_states", "result_paths", "write_results", "simulate",
            "write_measurements", "write_measurement_tables", "eig", "StartPoint", "multistart",
            "profile_optimum", "profile_tasks", "loaded_problem", "profile_side", "profiles",
-           "profile_document", "is_joint"]
+           "profile_document", "is_joint", "experiment_names"]
 
 
 def load_project(path, check_files: bool = True):
@@ -105,6 +105,11 @@ def load_problem(path_or_project, *, force: bool = False, progress=None,
         return problem
     return problem.with_integrator(integrator) if is_joint(problem) \
         else replace(problem, integrator=integrator)
+
+
+def experiment_names(project) -> tuple[str, ...]:
+    """The experiments of a joint project, in order (none for one project)."""
+    return tuple(getattr(project, "names", ()))
 
 
 def is_joint(project_or_problem) -> bool:

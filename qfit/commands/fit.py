@@ -150,11 +150,6 @@ def format_norms(result) -> str:
     return "\n".join(lines)
 
 
-def experiment_names(project) -> tuple[str, ...]:
-    """The experiments of a joint project (none for one project)."""
-    return tuple(getattr(project, "names", ()))
-
-
 def run(args, progress) -> int:
     from qfit import api
     from qfit.commands.plot import plot_after_fit, wants_plot
@@ -165,7 +160,7 @@ def run(args, progress) -> int:
     progress.begin("reading the project")
     project_path = Path(args.project)
     project = api.load_project(project_path)
-    paths = result_paths(project_path, args.output_dir, experiment_names(project))
+    paths = result_paths(project_path, args.output_dir, api.experiment_names(project))
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     restart = read_restart(paths["restart"]) if args.continue_ else None

@@ -102,7 +102,7 @@ class StartsProgress:
 
 def run(args, progress):
     from qfit import api
-    from qfit.commands.fit import check_output_dir, experiment_names, format_estimates
+    from qfit.commands.fit import check_output_dir, format_estimates
     from qfit.io.yamlfile import write_yaml
     from qfit.parallel import ProblemShipment, executor
     from qfit.plot_multistart import write_waterfall
@@ -111,7 +111,7 @@ def run(args, progress):
     progress.begin("reading the project")
     project_path = Path(args.project)
     project = api.load_project(project_path)
-    paths = api.result_paths(project_path, args.output_dir, experiment_names(project))
+    paths = api.result_paths(project_path, args.output_dir, api.experiment_names(project))
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     fit_options = api.FitOptions(kkt_tol=args.kkt_tol, max_iter=args.max_iter, rtol=args.tol,

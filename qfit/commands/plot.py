@@ -239,7 +239,7 @@ def _experiment_names(project_path: Path) -> tuple[str, ...]:
     from qfit import api
 
     try:
-        return tuple(getattr(api.load_project(project_path, check_files=False), "names", ()))
+        return api.experiment_names(api.load_project(project_path, check_files=False))
     except QfitError:
         return ()
 

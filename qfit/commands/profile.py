@@ -143,7 +143,7 @@ def optimum_result(args, project, problem, paths, progress):
 
 def run(args, progress) -> tuple[int, str]:
     from qfit import api
-    from qfit.commands.fit import check_output_dir, experiment_names
+    from qfit.commands.fit import check_output_dir
     from qfit.io.yamlfile import write_yaml
     from qfit.parallel import ProblemShipment, executor
 
@@ -151,7 +151,7 @@ def run(args, progress) -> tuple[int, str]:
     project_path = Path(args.project)
     progress.begin("reading the project")
     project = api.load_project(project_path)
-    paths = api.result_paths(project_path, args.output_dir, experiment_names(project))
+    paths = api.result_paths(project_path, args.output_dir, api.experiment_names(project))
     check_output_dir(paths["m"].parent)
     problem = api.load_problem(project, force=args.force, progress=progress)
     labels = chosen_unknowns(args.unknowns, problem.labels)

@@ -318,26 +318,33 @@ class JointProblem(UnknownLayout):
             pieces.append(start_nodes(part.problem, part.q_of(q), rtol, atol, start, nodes))
         return np.concatenate(pieces)
 
+    def simulate_horizons(self, x0, q, rtol: float, atol: float, **options):
+        """One trajectory per experiment over its horizon from its initial
+        state ``x0`` (nx, E), all in one batched integration, at most the
+        steps of its longest experiment's intervals (raises IntegrationError)."""
+        from qfit.integrate import integrate
+
+        parts = self.parts
+        first = np.array([part.first_node for part in parts])
+        last = first + np.array([part.n_intervals for part in parts])
+        p = np.stack([part.problem.params(part.q_of(q)) for part in parts], axis=1)
+        most = max(part.n_intervals for part in parts)
+        return integrate(self.model, self.nodes[first], self.nodes[last], x0, p,
+                         control=self.control, rtol=rtol, atol=atol,
+                         max_steps=step_limit(rtol, atol, intervals=most),
+                         method=self.integrator, **options)
+
     def _simulated_nodes(self, q, rtol: float, atol: float) -> list:
         """Per experiment the nodes of qfit.fit.start.initial_nodes, all
         experiments simulated over their horizons in one batched call (None
         for each if that fails or is not finite: each then simulates alone,
         interval by interval where it must)."""
         from qfit.fit.start import INITIAL_TOL
-        from qfit.integrate import integrate
 
         parts = self.parts
-        first = np.array([part.first_node for part in parts])
-        last = first + np.array([part.n_intervals for part in parts])
-        rtol = max(rtol, INITIAL_TOL)
         x0 = np.stack([part.problem.s0_init for part in parts], axis=1)
-        p = np.stack([part.problem.params(part.q_of(q)) for part in parts], axis=1)
-        most = max(part.n_intervals for part in parts)
         try:
-            sol = integrate(self.model, self.nodes[first], self.nodes[last], x0, p,
-                            control=self.control, rtol=rtol, atol=atol,
-                            max_steps=step_limit(rtol, atol, intervals=most),
-                            method=self.integrator)
+            sol = self.simulate_horizons(x0, q, max(rtol, INITIAL_TOL), atol)
         except IntegrationError:
             return [None] * len(parts)
         out = []
@@ -492,6 +499,38 @@ class ExperimentView:
 
     def states(self, t, k, **options):
         return self.solution.states(np.asarray(t) + self.offset, self.traj_of(k), **options)
+
+
+class Horizons:
+    """The experiments' continuous trajectories (one per experiment) read
+    like the multiple-shooting solution: a trajectory index of the joint
+    integration means its experiment's trajectory."""
+
+    def __init__(self, solution, parts):
+        self.solution = solution
+        self.experiment_of = np.concatenate([np.full(part.n_intervals, e, np.int64)
+                                             for e, part in enumerate(parts)])
+
+    def outputs(self, t, k, **options):
+        return self.solution.outputs(t, self.experiment_of[np.asarray(k, np.int64)], **options)
+
+    def states(self, t, k, **options):
+        return self.solution.states(t, self.experiment_of[np.asarray(k, np.int64)], **options)
+
+    def view(self, part: ExperimentPart) -> ExperimentView:
+        """Experiment ``part``'s trajectory on its own clock."""
+        e = int(self.experiment_of[part.first_traj])
+        return ExperimentView(self.solution, part.offset,
+                              lambda k: np.full(np.shape(k), e, dtype=np.int64))
+
+
+def experiment_view(solution, part: ExperimentPart) -> ExperimentView:
+    """Experiment ``part``'s piece of a joint solution (multiple shooting or
+    :class:`Horizons`), on its own clock and interval numbers."""
+    if isinstance(solution, Horizons):
+        return solution.view(part)
+    return ExperimentView(solution, part.offset,
+                          lambda k: np.asarray(k, np.int64) + part.first_traj)
 
 
 class _JointRows:
@@ -680,30 +719,19 @@ class JointShooting(Shooting):
 
     def continuous_solution(self, s0, q):
         """One trajectory per experiment over its horizon from its initial
-        state, all in one integration; read like the multiple-shooting
-        solution (a trajectory index means its experiment's trajectory)."""
-        from qfit.integrate import integrate
+        state, all in one integration (:class:`Horizons`)."""
         from qfit.integrate.status import TrajectoryError
 
         problem = self.problem
-        starts = np.array([problem.nodes[part.first_node] for part in problem.parts])
-        ends = np.array([problem.nodes[part.first_node + part.n_intervals]
-                         for part in problem.parts])
-        p = np.stack([part.problem.params(part.q_of(q)) for part in problem.parts], axis=1)
-        most = max(part.n_intervals for part in problem.parts)
         try:
-            sol = integrate(problem.model, starts, ends, self.initial_states(s0, q).T, p,
-                            control=problem.control, rtol=self.rtol, atol=self.atol,
-                            max_steps=step_limit(self.rtol, self.atol, intervals=most),
-                            method=problem.integrator)
+            sol = problem.simulate_horizons(self.initial_states(s0, q).T, q, self.rtol,
+                                            self.atol)
         except TrajectoryError as exc:
             part = problem.parts[exc.trajectory]
             raise problem.failure_named(
                 exc, part, f"the simulation of experiment '{part.name}' over its horizon") \
                 from None
-        experiment_of = np.concatenate([np.full(part.n_intervals, e, np.int64)
-                                        for e, part in enumerate(problem.parts)])
-        return ExperimentView(sol, 0.0, lambda k: experiment_of[np.asarray(k, np.int64)])
+        return Horizons(sol, problem.parts)
 
     def continuous_objective(self, solution, s, q) -> float:
         t, k = self.residual_times(q)
@@ -746,17 +774,11 @@ class _ExperimentShooting(Shooting):
     def __init__(self, part: ExperimentPart, joint_solution, rtol, atol):
         super().__init__(part.problem, rtol=rtol, atol=atol)
         self.part = part
-        traj = getattr(joint_solution, "traj_of", None)
-        if traj is not None:   # a continuous solution: one trajectory per experiment
-            self.view = ExperimentView(joint_solution.solution, part.offset,
-                                       lambda k: traj(np.asarray(k, np.int64) + part.first_traj))
-        else:
-            self.view = ExperimentView(joint_solution, part.offset,
-                                       lambda k: np.asarray(k, np.int64) + part.first_traj)
+        self.view = experiment_view(joint_solution, part)
 
     def solution_at(self, s, q):
         return self.view
 
 
-__all__ = ["JointProblem", "JointShooting", "shooting_for", "ExperimentPart", "ExperimentView",
+__all__ = ["JointProblem", "JointShooting", "Horizons", "shooting_for", "ExperimentPart", "ExperimentView",
            "on_joint_clock", "build_joint_problem", "clock_offsets"]
