@@ -152,8 +152,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         else:
             phase(f"start nodes from the {options.start}")
             s_init = _start_nodes(problem, q_init, shooting, options.start)
-            if joint:
-                q_init = problem.with_start_states(s_init, q_init, _given_q(problem, start))
+            q_init = _start_point(problem, start, _q_at(problem, s_init))[0]
         for state, value in pinned_states.items():
             s_init[0, state] = value
     history = []
@@ -184,8 +183,7 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         # defined (a concentration below 0); the simulated start does not
         history.clear()
         s_simulated = _start_nodes(problem, q_init, shooting, "simulation")
-        if joint:
-            q_init = problem.with_start_states(s_simulated, q_init, _given_q(problem, start))
+        q_init = _start_point(problem, start, _q_at(problem, s_simulated))[0]
         for state, value in pinned_states.items():
             s_simulated[0, state] = value
         result = run(s_simulated)
@@ -225,12 +223,12 @@ def fit_problem(problem: Problem, options: FitOptions = FitOptions(), restart: d
         integrator=_integrator_report(problem, shooting))
 
 
-def _given_q(problem, start: StartPoint) -> list[int]:
-    """The columns of q whose start the start point gives (values, pinned, a warm q)."""
-    if start.q is not None:
-        return list(range(problem.nq))
-    n_s0 = problem.n_s0_free
-    return [index - n_s0 for index in start.y_values(problem) if index >= n_s0]
+def _q_at(problem, nodes) -> np.ndarray:
+    """The project's start of q for start nodes ``nodes``: in a joint fit the
+    initial states of experiments 2.. (columns of q) at their node 0, as
+    node 0 of the first experiment is (a start point's values go on top)."""
+    return problem.with_start_states(nodes, problem.q_init) if _is_joint(problem) \
+        else problem.q_init
 
 
 def _is_joint(problem) -> bool:

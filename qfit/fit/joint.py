@@ -364,17 +364,14 @@ class JointProblem(UnknownLayout):
                       for part in self.parts)
         return replace(self, integrator=name, parts=parts)
 
-    def with_start_states(self, nodes, q, keep=()) -> np.ndarray:
+    def with_start_states(self, nodes, q) -> np.ndarray:
         """``q`` with the free initial states of experiments 2.. taken from
         their node 0 in ``nodes`` (as a fit of the experiment alone starts
-        from its node 0: from the data where an output observes the state),
-        but for the columns ``keep`` (start values given for them)."""
-        out = np.array(q, dtype=float)
+        from its node 0: from the data where an output observes the state)."""
+        q = np.array(q, dtype=float)
         for part in self.parts[1:]:
-            out[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
-        keep = np.asarray(list(keep), dtype=np.int64)
-        out[keep] = np.asarray(q, dtype=float)[keep]
-        return out
+            q[part.start_columns] = nodes[part.first_node, part.problem.s0_free]
+        return q
 
     def experiment_restarts(self, restart: dict) -> list[dict]:
         """A joint restart file (:func:`qfit.io.restart.read_restart`) as one
