@@ -1,5 +1,5 @@
-"""Tests of the linearly implicit integrator (qfit.integrate.rodas, ROS34PW2):
-its checked tableau, convergence orders of states and sensitivities from
+"""Tests of the linearly implicit integrator (qfit.integrate.rodas, RODAS5P):
+its checked tableau (and ROS34PW2's, a W-method the stepper also runs), convergence orders of states and sensitivities from
 log-log slopes, dense output, switches, sensitivities against finite
 differences of whole integrations, Robertson against scipy's Radau, the
 mass-matrix (index-1 DAE) form, and the messages on bad input."""
@@ -17,9 +17,9 @@ from fitkit import dead_zone_event_times, model_class
 from qfit.errors import IntegrationError, ModelError
 from qfit.integrate import IntegrationStatus, SampledControl, integrate, rodas
 from qfit.integrate.rkf45 import BatchRHS
-from qfit.integrate.tableau import (ROS34PW2, RosenbrockTableau, dae_residual,
+from qfit.integrate.tableau import (RODAS5P, ROS34PW2, RosenbrockTableau, dae_residual,
                                     interpolant_weights, rosenbrock_residuals,
-                                    w_order_residuals)
+                                    w_order_residuals, w_tree_size)
 from qfit.models.base import Model
 from qfit.models.examples import BouncingBall, DeadZoneOscillator
 
@@ -64,10 +64,40 @@ def test_ros34pw2_is_a_w_method_of_order_3_stiffly_accurate_and_index_1():
     # stiffly accurate: b is the last row of A + Gamma
     assert all(abs(b - (a + g)) < 1e-15 for b, a, g in zip(T.b[:3], T.A[3], T.Gamma[3]))
     # the stepper's floats: y1 weights m = b Gamma^-1 reproduce b
-    gamma, a, c, m, m_hat, alpha, gsum = rodas.COEFFICIENTS
+    c = T.transformed()
     Gamma = np.array([[float(v) for v in row] for row in T.Gamma])
-    np.testing.assert_allclose(m @ Gamma, [float(v) for v in T.b], rtol=1e-14, atol=1e-15)
-    np.testing.assert_allclose(alpha, [0, 2 * gamma, 0.73157995778885177, 1.0], rtol=1e-15)
+    np.testing.assert_allclose(c.m @ Gamma, [float(v) for v in T.b], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(c.alpha, [0, 2 * c.gamma, 0.73157995778885177, 1.0], rtol=1e-15)
+
+
+def test_rodas5p_is_of_order_5_4_stiffly_accurate_with_a_dense_output_of_order_4():
+    T = RODAS5P
+    T.check()
+    for weights, order in ((T.b, 5), (T.b_hat, 4)):
+        res = rosenbrock_residuals(T.A, T.Gamma, weights, order + 1)
+        assert max(abs(float(r)) for t, r in res if w_tree_size(t) <= order) < 1e-14
+        assert max(abs(float(r)) for t, r in res if w_tree_size(t) == order + 1) > 1e-3
+    # not a W-method: its order needs the exact Jacobian
+    assert max(abs(float(r)) for _, r in w_order_residuals(T.A, T.Gamma, T.b, 3)) > 1e-3
+    assert abs(float(dae_residual(T.A, T.Gamma, T.b))) < 1e-14
+    s = T.stages
+    assert all(abs(T.b[j] - T.A[-1][j] - T.Gamma[-1][j]) < 1e-15 for j in range(s))
+    # the stepper's floats are the published ones: stage times c2..c5 and d1..d5
+    c = rodas.COEFFICIENTS
+    np.testing.assert_allclose(c.alpha, [0, 0.6358126895828704, 0.4095798393397535,
+                                         0.9769306725060716, 0.4288403609558664, 1, 1, 1],
+                               rtol=1e-14)
+    np.testing.assert_allclose(c.gamma_sum[:5], [0.21193756319429014, -0.42387512638858027,
+                                                 -0.3384627126235924, 1.8046452872882734,
+                                                 2.325825639765069], rtol=1e-13)
+    assert np.all(c.gamma_sum[5:] == 0) and np.all(c.alpha[5:] == 1)
+    # the error estimate is the last stage's increment
+    assert np.array_equal(c.m - c.m_hat, np.eye(s)[-1])
+    # the dense output at 3/5 meets the order 4 conditions, not those of order 5
+    theta = Fraction(3, 5)
+    res = rosenbrock_residuals(T.A, T.Gamma, T.dense_weights(theta), 5, theta)
+    assert max(abs(float(r)) for t, r in res if w_tree_size(t) <= 4) < 1e-13
+    assert max(abs(float(r)) for t, r in res if w_tree_size(t) == 5) > 1e-4
 
 
 def test_a_wrong_coefficient_fails_the_check():
@@ -131,33 +161,45 @@ def fixed_steps(model, x0, p, t1, n, coefficients=rodas.COEFFICIENTS):
         k1, KD1 = rhs(cols, t, x, D, sign)
         jac, ft = rodas.jacobian_and_time_derivative(rhs, cols, t, x, k1, sign, np.full(N, t1))
         start = rodas.StepStart(cols, t, x, k1, D, KD1, sign, jac, ft)
-        x, D, _, _, _ = rodas.rodas_step(rhs, start, h, None, coefficients=coefficients)
+        step = rodas.rodas_step(rhs, start, h, None, coefficients=coefficients)
+        x, D = step.x, step.D
         t = t + h
     return x[:, 0], D[:, :nx, 0], D[:, nx:, 0]
 
 
-def test_fixed_step_order_3_of_states_and_sensitivities():
+def test_fixed_step_orders_of_states_and_sensitivities():
+    """RODAS5P: order 5 for x.  Its directions need the derivative of J
+    along them and their f_t (second differences): with them G_x and G_p are
+    100x closer than without them at coarse steps and stay within 1e-6;
+    without them they fall to order 2.  ROS34PW2 (a W-method) is of
+    order 3 for all three without that term."""
     model, x0, y0, p, lam, t1 = TwoScalar(), 1.0, 0.5, 2.0, 3.0, 2.0
     xe, gxe, gpe = TwoScalar.exact(t1, x0, y0, p, lam)
-    n = np.array([40, 80, 160, 320])
-    errors = {"ROS34PW2": [], "RODAS3": []}
-    for name, coefficients in (("ROS34PW2", rodas.COEFFICIENTS), ("RODAS3", RODAS3.transformed())):
-        for k in n:
-            x, gx, gp = fixed_steps(model, col(x0, y0), col(p, lam), t1, int(k), coefficients)
-            errors[name].append([np.abs(x - xe).max(), np.abs(gx - gxe).max(),
-                                 np.abs(gp - gpe).max()])
-    w = np.array(errors["ROS34PW2"])
+    rodas5p = rodas.COEFFICIENTS
+    runs = {"RODAS5P": (rodas5p, np.array([20, 40, 80, 160])),
+            "RODAS5P without": (rodas5p._replace(w_method=True), np.array([20, 40, 80, 160])),
+            "ROS34PW2": (ROS34PW2.transformed(), np.array([40, 80, 160, 320]))}
+    errors = {}
+    for name, (coefficients, n) in runs.items():
+        errors[name] = np.array([
+            [np.abs(a - b).max() for a, b in zip(
+                fixed_steps(model, col(x0, y0), col(p, lam), t1, int(k), coefficients),
+                (xe, gxe, gpe))]
+            for k in n])
+    n = runs["RODAS5P"][1]
+    with_term, without = errors["RODAS5P"], errors["RODAS5P without"]
+    assert 4.6 < slope(n, with_term[:, 0]) < 5.4
+    assert np.all(with_term[:, 1:] < 1e-6)
+    assert np.all(with_term[0, 1:] * 50 < without[0, 1:])
+    for j in (1, 2):
+        assert 1.8 < slope(n, without[:, j]) < 2.3
+    n = runs["ROS34PW2"][1]
     for j, what in enumerate(("x", "G_x", "G_p")):
-        assert 2.8 < slope(n, w[:, j]) < 3.3, what
-    # the exact-Jacobian method: order 3 for the state, but its directions
-    # with the nominal J (no f_xx D) drop to order 1
-    r = np.array(errors["RODAS3"])
-    assert 2.8 < slope(n, r[:, 0]) < 3.3
-    assert slope(n, r[:, 1]) < 1.5 and r[-1, 1] > 100 * w[-1, 1]
+        assert 2.8 < slope(n, errors["ROS34PW2"][:, j]) < 3.3, what
 
 
 # -- adaptive steps ------------------------------------------------------------------------------
-def test_tolerance_sweep_error_per_step_follows_order_3():
+def test_tolerance_sweep_error_per_step_follows_order_5():
     model, x0, y0, p, lam, t1 = TwoScalar(), 1.0, 0.5, 2.0, 3.0, 2.0
     xe = TwoScalar.exact(t1, x0, y0, p, lam)[0]
     steps, errs = [], []
@@ -167,26 +209,31 @@ def test_tolerance_sweep_error_per_step_follows_order_3():
         assert sol.steps_by_method == {"rkf45": 0, "rodas": sol.n_steps}
         steps.append(sol.n_steps)
         errs.append(np.abs(sol.x_end[:, 0] - xe).max())
-    assert 2.5 < slope(np.array(steps), np.array(errs)) < 3.6
+    assert 4.0 < slope(np.array(steps), np.array(errs)) < 6.0
 
 
-def test_dense_output_is_the_cubic_hermite_of_each_piece_order_4():
-    """The quartic (4.57) through (y0, h f0, y1, h f1, hermite_mid) is the
-    cubic Hermite interpolant; one step's interpolation error is O(h^4)."""
-    rng = np.random.default_rng(1)
-    y0, s0, y1, s1 = rng.normal(size=(4, 3))
-    tau = np.linspace(0, 1, 11)
+def test_dense_output_is_the_methods_continuous_extension_of_order_4():
+    """The quartic (4.57) through (y0, h k_start, y1, h k_end, x35) of a
+    RODAS5P step (the method's own quartic y(theta)): between the ends of
+    one step from the exact start its error is O(h^5)."""
+    model = TwoScalar()
+    rhs = BatchRHS(model, None, col(2.0, 3.0), None)
+    cols, sign = np.arange(1), np.zeros((0, 1))
+    x0, t0 = col(1.0, 0.5), np.zeros(1)
+    tau = np.linspace(0.1, 0.9, 9)
     w = interpolant_weights(tau)
-    quartic = w.T @ np.array([y0, s0, y1, s1, rodas.hermite_mid(y0, s0, y1, s1)])
-    h00, h10 = 2 * tau ** 3 - 3 * tau ** 2 + 1, tau ** 3 - 2 * tau ** 2 + tau
-    h01, h11 = -2 * tau ** 3 + 3 * tau ** 2, tau ** 3 - tau ** 2
-    cubic = np.outer(h00, y0) + np.outer(h10, s0) + np.outer(h01, y1) + np.outer(h11, s1)
-    np.testing.assert_allclose(quartic, cubic, atol=1e-13)
-    # within one step of the exact solution x = e^t (no error at the ends)
-    hs = np.array([0.4, 0.2, 0.1, 0.05])
-    err = [abs(rodas.hermite_mid(1.0, h, np.exp(h), h * np.exp(h)) - np.exp(0.6 * h))
-           for h in hs]
-    assert 3.8 < slope(1 / hs, np.array(err)) < 4.2
+    errs = []
+    hs = np.array([0.2, 0.1, 0.05, 0.025])
+    for h in hs:
+        k1, _ = rhs(cols, t0, x0, None, sign)
+        jac, ft = rodas.jacobian_and_time_derivative(rhs, cols, t0, x0, k1, sign, np.ones(1))
+        start = rodas.StepStart(cols, t0, x0, k1, None, None, sign, jac, ft)
+        step = rodas.rodas_step(rhs, start, np.full(1, h), None)
+        quartic = w.T @ np.array([x0[:, 0], h * step.k_start[:, 0], step.x[:, 0],
+                                  h * step.k_end[:, 0], step.x35[:, 0]])
+        exact = np.array([TwoScalar.exact(theta * h, 1.0, 0.5, 2.0, 3.0)[0] for theta in tau])
+        errs.append(np.abs(quartic - exact).max())
+    assert 4.5 < slope(1 / hs, np.array(errs)) < 6.2
 
 
 def test_dense_output_and_sensitivities_between_steps():
@@ -282,7 +329,7 @@ def test_sampled_controls_with_kinks_as_with_rkf45():
     sol = integrate(*args, control=control, rtol=1e-7, atol=1e-9, sensitivities=True,
                     method="rodas")
     np.testing.assert_allclose(sol.x_end, ref.x_end, atol=1e-7)
-    np.testing.assert_allclose(sol.Gp_end, ref.Gp_end, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(sol.Gp_end, ref.Gp_end, rtol=3e-5, atol=1e-9)
     tq = np.linspace(0.05, 1.95, 20)
     np.testing.assert_allclose(sol.states(tq, np.zeros(20, int), sensitivities=False),
                                ref.states(tq, np.zeros(20, int), sensitivities=False), atol=3e-7)

@@ -1,5 +1,5 @@
 """Batched integration with implicit switches and sensitivities: RKF4(5)
-and the linearly implicit ROS34PW2 for stiff models and index-1 DAEs.
+and the linearly implicit RODAS5P for stiff models and index-1 DAEs.
 
 Re-creates RKFSWT (seed chapter 4).  Public API::
 
@@ -30,8 +30,9 @@ from qfit.integrate.controls import SampledControl
 from qfit.integrate.dense import Solution
 from qfit.integrate.solve import METHODS, integrate
 from qfit.integrate.status import IntegrationStatus, TrajectoryError
-from qfit.integrate.tableau import RKF45, ROS34PW2, ButcherTableau, RosenbrockTableau
+from qfit.integrate.tableau import RKF45, RODAS5P, ROS34PW2, ButcherTableau, RosenbrockTableau
 
 __all__ = ["integrate", "METHODS", "Solution", "SampledControl", "IntegrationStatus",
-           "TrajectoryError", "StepSizeController", "RKF45", "ButcherTableau", "ROS34PW2",
+           "TrajectoryError", "StepSizeController", "RKF45", "ButcherTableau", "RODAS5P",
+           "ROS34PW2",
            "RosenbrockTableau"]

@@ -13,7 +13,7 @@ at t1.  The step is recomputed with the shortened length t_s - t_k ("compute
 and perform step for new step length"), stored for dense output, then the
 switches fire (jump, mode flip, sensitivity update, seed 4.47-4.48) and k1 is
 evaluated at the post-switch state for the next step.  The recomputed step
-is made by the stepper that made the crossing one (RKF4(5) or ROS34PW2,
+is made by the stepper that made the crossing one (RKF4(5) or RODAS5P,
 :mod:`qfit.integrate.rodas`, with its J at the step start).
 
 More than MAX_BURST consecutive switches of one trajectory, each within
@@ -29,7 +29,6 @@ from qfit.integrate import rodas
 from qfit.integrate.rkf45 import rk_step
 from qfit.integrate.status import IntegrationStatus, fail
 from qfit.integrate.switches import brent_roots, fire_switches
-from qfit.integrate.dense import linear_rows
 from qfit.integrate.tableau import interpolant_weights
 
 BURST_WINDOW = 1e-6
@@ -93,8 +92,8 @@ class _DenseSigma:
     def __init__(self, ctx, start, end, pair_sw, pair_k, store):
         self.model, self.rhs = ctx.model, ctx.rhs
         t0, h = end.t_start, end.length
-        V = np.stack([start.x, h * start.k1, end.x, h * end.k1, end.x35])  # (5, nx, m)
-        V = linear_rows(V, None if store is None else store.algebraic)
+        k_start, k_end, _, _ = end.interpolation_slopes(start)
+        V = np.stack([start.x, h * k_start, end.x, h * k_end, end.x35])  # (5, nx, m)
         self.V, self.p = V[:, :, pair_k], ctx.p[:, start.cols[pair_k]]
         self.sw, self.t0, self.h = pair_sw, t0[pair_k], h[pair_k]
         self.ar = np.arange(pair_k.size)
@@ -189,8 +188,7 @@ def _shorten(rhs, start, end, ts, hs):
         cols, sign = start.cols[r], start.sign[:, r]
         xr, Dr, x35r, D35r, implicit = _redo_steps(rhs, start, r, end.t_start[r], hs[r])
         k1r, KDr = rhs(cols, ts[r], xr, Dr, sign)
-        if implicit is not None:
-            _implicit_mid(start, r, implicit, hs[r], (xr, k1r, Dr, KDr), (x35r, D35r))
+        _redone_slopes(end, r, k1r, KDr, implicit)
         xm[:, r], k1m[:, r], x35m[:, r] = xr, k1r, x35r
         if nd:
             Dm[:, :, r], KDm[:, :, r], D35m[:, :, r] = Dr, KDr, D35r
@@ -209,9 +207,8 @@ def _shorten(rhs, start, end, ts, hs):
 def _redo_steps(rhs, start, r, t, h):
     """(x, D, x35, D35, implicit) of the steps of length h from the columns
     ``r`` of ``start``, each by the stepper that made it: RKF4(5), or
-    ROS34PW2 for the ``implicit`` ones (indices into r, None if none; their
-    x35 and D35 are filled by :func:`_implicit_mid` once f at the end is
-    known).  ROS34PW2 uses the J of the crossing step."""
+    RODAS5P (with the J of the crossing step) for the implicit ones;
+    ``implicit`` is (their indices into r, their RosenbrockStep) or None."""
     nd = start.nd
     imp = start.implicit[r]
     if not imp.any():
@@ -219,35 +216,39 @@ def _redo_steps(rhs, start, r, t, h):
                                         start.k1[:, r], start.D[:, :, r] if nd else None,
                                         start.KD1[:, :, r] if nd else None, start.sign[:, r])
         return xr, Dr, x35r, D35r, None
+    im = np.flatnonzero(imp)
+    part = rodas.step_columns(rhs, start, r[im], h[im], rodas.mass_of(rhs.model), refresh=False)
+    if im.size == r.size:
+        return part.x, part.D, part.x35, part.D35, (im, part)
     nx, n = start.x.shape[0], r.size
     xr, x35r = np.empty((nx, n)), np.empty((nx, n))
     Dr = D35r = None
     if nd:
         Dr, D35r = np.empty((nx, nd, n)), np.empty((nx, nd, n))
-    ex, im = np.flatnonzero(~imp), np.flatnonzero(imp)
-    if ex.size:
-        xe, De, x35e, D35e, _ = _redo_steps(rhs, start, r[ex], t[ex], h[ex])
-        xr[:, ex], x35r[:, ex] = xe, x35e
-        if nd:
-            Dr[:, :, ex], D35r[:, :, ex] = De, D35e
-    xi, Di, _, _, _ = rodas.step_columns(rhs, start, r[im], h[im], rodas.mass_of(rhs.model),
-                                         refresh=False)
-    xr[:, im] = xi
-    if nd:
-        Dr[:, :, im] = Di
-    return xr, Dr, x35r, D35r, im
+    ex = np.flatnonzero(~imp)
+    xe, De, x35e, D35e, _ = _redo_steps(rhs, start, r[ex], t[ex], h[ex])
+    for out, e, i in ((xr, xe, part.x), (x35r, x35e, part.x35), (Dr, De, part.D),
+                      (D35r, D35e, part.D35)):
+        if out is not None:
+            out[..., ex] = e
+            out[..., im] = i
+    return xr, Dr, x35r, D35r, (im, part)
 
 
-def _implicit_mid(start, r, im, h, ends, mids):
-    """eta_3/5 and its directions (``mids``, written into) of the implicit
-    recomputed steps ``im`` from the ``ends`` x, k1, D, KD1 of the steps r."""
-    (x, k1, D, KD), (x35, D35) = ends, mids
-    ri, hi = r[im], h[im]
-    x35[:, im] = rodas.hermite_mid(start.x[:, ri], hi * start.k1[:, ri], x[:, im],
-                                   hi * k1[:, im])
-    if D is not None:
-        D35[:, :, im] = rodas.hermite_mid(start.D[:, :, ri], hi * start.KD1[:, :, ri],
-                                          D[:, :, im], hi * KD[:, :, im])
+def _redone_slopes(end, r, k1r, KDr, implicit):
+    """The interpolants' end slopes of the recomputed steps ``r``: k1 at
+    their new ends, the implicit stepper's own slopes for its steps."""
+    if end.k_end is None:
+        return
+    end.k_end[:, r] = k1r
+    if end.KD_end is not None:
+        end.KD_end[:, :, r] = KDr
+    if implicit is not None:
+        im, part = implicit
+        ri = r[im]
+        end.k_start[:, ri], end.k_end[:, ri] = part.k_start, part.k_end
+        if end.KD_end is not None:
+            end.KD_start[:, :, ri], end.KD_end[:, :, ri] = part.KD_start, part.KD_end
 
 
 def _fire(ctx, events, start, end, fire, slope):

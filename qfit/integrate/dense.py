@@ -3,8 +3,9 @@
 Every accepted step of a trajectory is one *piece* on [t_k, t_k + h]: its
 modes and the interpolation data V = (y_k, h k1^(k), y_k+1, h k1^(k+1),
 eta_3/5), with the same five terms VD for the sensitivity directions.  A
-piece of the implicit method has the same form (:mod:`qfit.integrate.rodas`);
-the algebraic states of a DAE are interpolated linearly (:func:`linear_rows`).  At
+piece of the implicit method has the same form, with the slopes of its own
+continuous extension in place of k1 (:class:`qfit.integrate.rodas.RosenbrockStep`),
+for the differential and the algebraic states alike.  At
 (t, traj) the piece is the last one of traj starting at or before t (the
 post-switch piece at a switch time) and
 
@@ -48,20 +49,6 @@ def _chunk(terms, h, idx, shape):
     return S
 
 
-def linear_rows(V, rows):
-    """The interpolation terms V (5, nx, ...) with the rows ``rows`` (None:
-    none) made those of the straight line between the end values: the
-    slope terms of an algebraic state are values of its equation g, not
-    derivatives (so (4.57) reduces to linear interpolation there)."""
-    if rows is None or not len(rows):
-        return V
-    rise = V[2, rows] - V[0, rows]
-    V[1, rows] = rise
-    V[3, rows] = rise
-    V[4, rows] = V[0, rows] + 0.6 * rise
-    return V
-
-
 class Store:
     """Accepted pieces for dense output.
 
@@ -72,11 +59,8 @@ class Store:
     (5, nx, nd, m) (contiguous copies, no per-step stacking);
     :meth:`arrays` transposes and joins them once, on first use."""
 
-    def __init__(self, nx, nsw, nd, N, sign_dtype=float, algebraic=None):
-        """``algebraic``: indices of the algebraic states (their pieces are
-        linear, :func:`linear_rows`), None for none."""
+    def __init__(self, nx, nsw, nd, N, sign_dtype=float):
         self.nx, self.nsw, self.nd = nx, nsw, nd
-        self.algebraic = algebraic
         # modes are stored as int8 when they are all +-1 (exact; a quarter
         # of the memory of the pieces' time data)
         self.sign_dtype = sign_dtype
@@ -113,12 +97,13 @@ class Store:
         self.t.append(t)
         self.h.append(h)
         self.sign.append(sign)
-        V = _chunk((start.x, start.k1, end.x, end.k1, end.x35), h, idx, (self.nx, n))
-        self.V.append(linear_rows(V, self.algebraic))
+        k_start, k_end, KD_start, KD_end = end.interpolation_slopes(start)
+        V = _chunk((start.x, k_start, end.x, k_end, end.x35), h, idx, (self.nx, n))
+        self.V.append(V)
         if self.nd and start.D is not None:
-            VD = _chunk((start.D, start.KD1, end.D, end.KD1, end.D35), h, idx,
+            VD = _chunk((start.D, KD_start, end.D, KD_end, end.D35), h, idx,
                         (self.nx, self.nd, n))
-            self.VD.append(linear_rows(VD, self.algebraic))
+            self.VD.append(VD)
         self.n += n
 
     def arrays(self):

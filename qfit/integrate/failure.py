@@ -54,13 +54,13 @@ trajectory), rho = |J v| and v <- J v / |J v|, which converges to the
 dominant eigenvalue's |lambda| in a few tests (for implicit columns rho is
 the spectral radius of their own J);
 :data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND make the
-trajectory a candidate for ROS34PW2 (:mod:`qfit.integrate.rodas`).  A
+trajectory a candidate for RODAS5P (:mod:`qfit.integrate.rodas`).  A
 non-stiff problem has h rho(J) far below the bound (its steps are set by
-the tolerance), so it never pays more than the test.  A ROS34PW2 step
+the tolerance), so it never pays more than the test.  A RODAS5P step
 costs about one and a half RKF4(5) steps, and at its order 3 the tolerance
 may hold it near the explicit bound on a mildly stiff problem (LSODA's
 question, Petzold 1983: which method takes the longer steps?).  So a
-candidate makes one trial ROS34PW2 step of :data:`SWITCH_BACK` times its
+candidate makes one trial RODAS5P step of :data:`SWITCH_BACK` times its
 last explicit step (with that J) and turns implicit only if the error
 control accepts it; and a trajectory whose implicit steps stay below
 SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)

@@ -111,6 +111,9 @@ class BatchRHS:
         self.E = E  # (np, nd) parameter part of each direction, or None
         self.nd = 0 if E is None else E.shape[1]
         self.n_calls = 0
+        #: the size below which a state counts as zero, for the difference
+        #: steps of an implicit method's Jacobian (qfit.integrate.rodas)
+        self.state_floor = 1.0
         self._cols = None
         self._sel = None
         self._p_block = None

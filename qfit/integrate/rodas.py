@@ -1,68 +1,60 @@
-"""One batched step of the linearly implicit Rosenbrock-W method ROS34PW2.
+"""One batched step of the linearly implicit Rosenbrock method RODAS5P.
 
-The method (Rang & Angermann, "New Rosenbrock W-methods of order 3 for
-partial differential algebraic equations of index 1", BIT 45 (2005) 761-787;
-tableau in :mod:`qfit.integrate.tableau`) solves M y' = f(t, y) with a
-diagonal mass matrix M (1 for a differential, 0 for an algebraic row; M = I
-without ``mass_diagonal`` on the model) in the transformed form of Hairer &
-Wanner (Solving ODEs II, IV.7 (7.25) and VI.4):
+The method (Steinebach, "Construction of Rosenbrock-Wanner method Rodas5P
+and numerical benchmarks within the Julia Differential Equations package",
+BIT Numer. Math. 63, 27 (2023); tableau in :mod:`qfit.integrate.tableau`)
+is of order 5 with an embedded solution of order 4, 8 stages, L-stable,
+stiffly accurate and of order 5 for index-1 DAEs.  It solves M y' = f(t, y)
+with a diagonal mass matrix M (1 for a differential, 0 for an algebraic
+row; M = I without ``mass_diagonal`` on the model) in the transformed form
+of Hairer & Wanner (Solving ODEs II, IV.7 (7.25) and VI.4):
 
     W = M / (h gamma) - J,
     W u_i = f(t + alpha_i h, y + sum_j a_ij u_j) + sum_{j<i} (c_ij / h) M u_j
-            + gamma_i h f_t,                                     i = 1..4
-    y1 = y + sum_i m_i u_i,     est = sum_i (m_i - m_hat_i) u_i,
+            + gamma_i h f_t,                                     i = 1..8
+    y1 = y + sum_i m_i u_i,     est = u_8,
 
-with J ~ f_y at (t, y) and f_t = df/dt there (forward differences: the
+with J = f_y at (t, y) and f_t = df/dt there (forward differences: the
 right derivative, so a step that starts at a kink of the controls sees the
-new slope).  One W per step and trajectory, (n, nx, nx) stacked for all
-running trajectories, is inverted in one batched call and serves all four
-stages and all sensitivity directions.
+new slope).  J comes from ``model.jacobian()`` or from batched forward
+differences (one model call with nx perturbed columns and one
+time-perturbed column per trajectory, :func:`jacobian_and_time_derivative`;
+the step of state j is FD_STEP (|x_j| + floor_j) with floor = atol/rtol in
+[1e-10, 1], so a small state such as Robertson's y2 ~ 1e-5 is perturbed
+relative to its own size).  RODAS5P is not a W-method: its order needs J
+itself, so J is formed at every new point (and kept for the retry after a
+rejected step, at the same point).  One W per step and trajectory,
+(n, nx, nx) stacked for all running trajectories, is inverted in one
+batched call and serves all stages and all sensitivity directions.
 
-*Why a W-method.*  ROS34PW2 keeps its order 3 for *any* matrix in place of
-f_y (the W-order conditions, checked in the tableau).  That allows
+*Sensitivities* by internal numerical differentiation: the same scheme for
+the augmented system (x, D), x' = f, D' = F_D := f_x D + f_p e, whose
+Jacobian is block lower triangular, [[J, 0], [dF_D/dx, J]].  The blocks on
+the diagonal are W's, so the directions (columns of G_x, G_p) solve with
+the same W^-1, after the nominal stage u_i:
 
- * J from ``model.jacobian()`` or from batched forward differences (one
-   model call with nx perturbed columns and one time-perturbed column per
-   trajectory, :func:`jacobian_and_time_derivative`), kept for JAC_REUSE
-   accepted steps and after a rejected step at its point; it is renewed
-   after a switch and after a rejection with a lagged J
-   (:func:`age_jacobians`);
- * sensitivities by internal numerical differentiation, the same scheme for
-   the augmented system (x, D) with the nominal W for every direction: the
-   directions D (columns of G_x, G_p) solve
+    W uD_i = (f(t_i, Y_i + eps YD_i, p + eps e) - f(t_i, Y_i, p)) / eps
+             + sum_{j<i} (c_ij / h) M uD_j + (dF_D/dx) u_i + gamma_i h dF_D/dt,
+    YD_i = D + sum_j a_ij uD_j.
 
-       W uD_i = (f(t_i, Y_i + eps YD_i, p + eps e) - f(t_i, Y_i, p)) / eps
-                + sum_{j<i} (c_ij / h) M uD_j,      YD_i = D + sum_j a_ij uD_j,
+The last two terms (:class:`_JacobianAlongDirections`) are second
+differences of f: a central difference of F_D along u_i and a forward one
+in t, both at the step's start.  A W-method (ROS34PW2, which this stepper
+also runs, ``coefficients``) keeps its order without them; RODAS5P's
+directions drop to order 2 without them (measured in ``tests/test_rodas.py``
+with fixed steps: order 5 for x, the directions within 1e-6 with them).
+They cost 2 model calls per stage with the nominal and nd direction columns.
 
-   one solve with nd + 1 right-hand sides per trajectory and stage.  This is
-   the W-method applied to x' = f, D' = f_x D + f_p e with the block-diagonal
-   matrix diag(J, .., J) in place of the augmented Jacobian, which also has
-   f_xx D below the diagonal (and with 0 for the directions' time
-   derivative).  For a W-method that leaves the order of G_x and G_p at 3;
-   for a Rosenbrock method whose order needs the exact Jacobian (RODAS4,
-   RODAS5P) the directions would need the derivative of J along D (a second
-   derivative of f per direction and stage), or their order drops
-   (measured in ``tests/test_rodas.py`` with fixed steps and the
-   exact-Jacobian method RODAS3 of Sandu et al. 1997 in this very stepper:
-   its state error falls with slope 3, the error of G_x and G_p with slope
-   1; ROS34PW2's with slope 3 for all three).  ROS34PW2 is also L-stable,
-   stiffly accurate (R(inf) = 0) and satisfies the index-1 DAE condition
-   of order 3.  The price of order 3 is paid on the way: on Robertson's
-   kinetics at rtol 1e-6 .. 1e-8 it takes about 3 to 5 times the steps of
-   scipy's Radau (order 5), and a fast transient at a tight tolerance is
-   resolved in fewer steps by RKF4(5), which is what ``method="auto"``
-   exploits.
-
-*Dense output.*  A Rosenbrock piece is stored in the format of the RKF4(5)
-pieces (y_k, h f_k, y_k+1, h f_k+1, eta_3/5) with eta_3/5 the value at
-tau = 3/5 of the cubic Hermite interpolant of the two end points and slopes
-(:func:`hermite_mid`); the quartic of seed eq. 4.57/4.58 through these data
-*is* that cubic (it reproduces cubics), so Store, switch location (Brent on
-the dense output) and output sensitivities work unchanged, with an
-interpolation error O(h^4), the order of the method's local error.  The
-directions are interpolated the same way with their slopes f_x D + f_p e.
-The "slopes" of an algebraic state are values of its equation g, so its
-pieces are linear (:func:`qfit.integrate.dense.linear_rows`).
+*Dense output.*  RODAS5P's continuous extension of order 4 is a quartic in
+theta, y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta).
+A piece is stored in the format of the RKF4(5) pieces (y_k, h s_k, y_k+1,
+h s_k+1, eta_3/5) with eta_3/5 = y(3/5) and the slopes s of y(theta) at
+the ends (:class:`RosenbrockStep`, :class:`_Dense`); the quartic of seed
+eq. 4.57/4.58 through these data *is* y(theta).  Not f at the ends: at a
+stiff component f magnifies the local error by h |lambda| (on Robertson's
+kinetics the interpolated values were 40-100 times less accurate than the
+step ends with f).  So Store, switch location (Brent on the dense output)
+and output sensitivities work unchanged, for algebraic states too.
 
 Bad input: a W that is singular or not finite stops with a message naming
 the model, trajectory, time and step size (the algebraic part of a DAE with
@@ -83,26 +75,33 @@ from qfit.errors import ModelError
 from qfit.integrate.failure import point_context
 from qfit.integrate.rkf45 import FD_STEP
 from qfit.integrate.status import IntegrationStatus, fail
-from qfit.integrate.tableau import ROS34PW2
+from qfit.integrate.tableau import RODAS5P
 
-#: J (and f_t) serve this many accepted steps (a W-method keeps its order
-#: with a lagged J; module doc).  Measured: 3 saves a tenth of the time on a
-#: linear problem, but on Robertson's kinetics it costs 12-19 % more step
-#: attempts for the same model calls, so J is formed at every new point.
+#: J (and f_t) serve this many accepted steps.  RODAS5P needs the exact
+#: Jacobian, so J is formed at every new point; after a rejected step it is
+#: kept for the retry from the same point.
 JAC_REUSE = 1
 
-#: the stepper's floats: ROS34PW2 in the transformed form (tableau.py)
-COEFFICIENTS = ROS34PW2.transformed()
-GAMMA = COEFFICIENTS[0]
+#: the stepper's floats: RODAS5P in the transformed form (tableau.py)
+COEFFICIENTS = RODAS5P.transformed()
+GAMMA = COEFFICIENTS.gamma
 #: the order of the embedded solution (the controller's exponent is 1/(ORDER_LOW + 1))
-ORDER = ROS34PW2.order
-ORDER_LOW = ROS34PW2.order_low
+ORDER = RODAS5P.order
+ORDER_LOW = RODAS5P.order_low
 
-# cubic Hermite basis at tau = 3/5: values (h00, h10, h01, h11) for
-# (y0, h f0, y1, h f1)
+#: the second differences of the directions' stages (_JacobianAlongDirections):
+#: the state change along a stage (a central difference), relative to the
+#: states' scale 1 + |x|, and the time step (forward), relative to the step.
+#: Measured: at 3e-3 the pendulum DAE's end sensitivities at rtol 1e-9 are
+#: within 1.3e-6 of central differences of whole integrations (1e-4: 6e-5;
+#: a forward difference at its best step 1e-4: 2.5e-5, which is not enough
+#: for algebraic rows, where W does not damp the term's error); the time step
+#: hardly matters (1e-5 .. 1e-1 of the step alike).
+ALONG_STEP = 3e-3
+TIME_ALONG_STEP = 1e-3
+
+#: where the dense output is sampled for the quartic pieces (qfit.integrate.dense)
 _TAU = 0.6
-_HERMITE_MID = (2 * _TAU ** 3 - 3 * _TAU ** 2 + 1, _TAU ** 3 - 2 * _TAU ** 2 + _TAU,
-                -2 * _TAU ** 3 + 3 * _TAU ** 2, _TAU ** 3 - _TAU ** 2)
 
 
 def mass_of(model):
@@ -116,17 +115,6 @@ def mass_of(model):
                          f"(differential) or 0.0 (algebraic) per state "
                          f"({', '.join(model.states)}), got {mass.tolist()}")
     return None if np.all(mass == 1.0) else mass
-
-
-def hermite_mid(x0, hk0, x1, hk1):
-    """The cubic Hermite interpolant at tau = 3/5 from the end values and
-    slopes times h (any shape, elementwise): eta_3/5 of a Rosenbrock piece."""
-    c0, c1, c2, c3 = _HERMITE_MID
-    out = c0 * x0
-    out += c1 * hk0
-    out += c2 * x1
-    out += c3 * hk1
-    return out
 
 
 # -- Jacobian -----------------------------------------------------------------------
@@ -151,7 +139,7 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
         rhs.n_calls += 1
         f_dt = model.eval_rhs(t + dt, x, p, rhs.controls(t + dt), sign)
         return jac, _finite_or_zero((f_dt - f) / dt)
-    dx = FD_STEP * (1.0 + np.abs(x))                   # (nx, n)
+    dx = FD_STEP * (rhs.state_floor + np.abs(x))       # (nx, n)
     dx = (x + dx) - x
     wide = np.empty((nx, nx + 1, n))
     wide[:] = x[:, None, :]
@@ -173,7 +161,7 @@ def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
 def _finite_or_zero(a):
     """a with 0 where it is not finite: a difference that leaves the model's
     domain (the step itself may stay inside it) gives no information, and
-    a W-method keeps its order with any matrix and any f_t."""
+    a finite J nearby serves the step's error control better than none."""
     if math.isfinite(np.add.reduce(a, axis=None)):
         return a
     return np.where(np.isfinite(a), a, 0.0)
@@ -280,7 +268,7 @@ def _solve(inv, R):
 
 # -- the step -----------------------------------------------------------------------------
 class StepStart(NamedTuple):
-    """Where ROS34PW2 steps start: trajectories ``cols``; t (n,); x and
+    """Where Rosenbrock steps start: trajectories ``cols``; t (n,); x and
     k1 = f(t, x) (nx, n); directions D and their slopes KD1 (nx, nd, n) or
     None; modes ``sign`` (nsw, n); J ``jac`` (nx, nx, n) and f_t ``ft``
     (nx, n).  A WorkingSet has the same fields."""
@@ -297,19 +285,19 @@ class StepStart(NamedTuple):
 
 
 def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS):
-    """One ROS34PW2 step of length h (n,) from ``start`` (a StepStart),
-    with the mass diagonal ``mass`` (None: M = I); ``perturbation`` as in
-    :func:`qfit.integrate.rkf45.rk_step`.
+    """One Rosenbrock step (RODAS5P unless ``coefficients``, a
+    RosenbrockCoefficients, say otherwise) of length h (n,) from ``start``
+    (a StepStart), with the mass diagonal ``mass`` (None: M = I);
+    ``perturbation`` as in :func:`qfit.integrate.rkf45.rk_step`.
 
-    Returns (x1, D1, est, None, None) like rk_step (eta_3/5 is made once
-    f at the step end is known, :func:`hermite_mid`); est is NaN where a
-    stage is not finite or W is singular (the step is rejected).
-    ``coefficients``: RosenbrockTableau.transformed() of the method."""
+    Returns a RosenbrockStep; est is NaN where a stage is not finite or W is
+    singular (the step is rejected)."""
     cols, t, x, D = start.cols, start.t, start.x, start.D
-    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    m, m_hat = coefficients.m, coefficients.m_hat
     nx, n = x.shape
     nd = 0 if D is None or not rhs.nd else D.shape[1]
-    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, start.jac, mass, gamma)
+    inv, singular = inverse_iteration_matrix(rhs, cols, t, h, x, start.jac, mass,
+                                             coefficients.gamma)
     if nd and perturbation is None:
         perturbation = rhs.perturbation(cols, x, D)
     X = np.empty((nx, nd + 1, n))          # nominal, then the directions
@@ -317,6 +305,7 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
     if nd:
         X[:, 1:] = D
     U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
+    dense = None if coefficients.dense is None else _Dense(X, U, coefficients)
     out = X
     err = np.zeros((nx, n))
     for i in range(m.size):
@@ -329,14 +318,65 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
         if singular is not None:
             bad |= singular
         err[:, bad] = np.nan
-    return out[:, 0], (out[:, 1:] if nd else None), err, None, None
+    if dense is None:
+        return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err)
+    mid, k_start, k_end = dense.pieces(out, h)
+    return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err, mid[:, 0],
+                          mid[:, 1:] if nd else None, k_start[:, 0], k_end[:, 0],
+                          k_start[:, 1:] if nd else None, k_end[:, 1:] if nd else None)
+
+
+class RosenbrockStep(NamedTuple):
+    """A step's x1, D1, error estimate est (nx, n), and its dense output in
+    the form of the RKF4(5) pieces: x35 and D35 at tau = 3/5, and the
+    slopes of the interpolant at the step's start and end (k_start, k_end,
+    KD_start, KD_end).  They are the slopes of the method's own continuous
+    extension, not f: at a stiff component, f at the step's ends magnifies
+    the local error by h |lambda| (module doc).  None for a method without
+    a continuous extension, and D terms without directions."""
+
+    x: np.ndarray
+    D: np.ndarray | None
+    est: np.ndarray
+    x35: np.ndarray | None = None
+    D35: np.ndarray | None = None
+    k_start: np.ndarray | None = None
+    k_end: np.ndarray | None = None
+    KD_start: np.ndarray | None = None
+    KD_end: np.ndarray | None = None
+
+
+class _Dense:
+    """The continuous extension of a step (RosenbrockCoefficients.dense):
+    y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta) with
+    P = w_1 + theta w_2 + theta^2 w_3, a quartic in theta.  The quartic
+    pieces of the store (seed 4.57) through its value at 3/5 and its
+    derivatives at the ends are this very polynomial:
+    dy/dtheta(0) = y1 - y0 + P(0), dy/dtheta(1) = y1 - y0 - P(1)."""
+
+    def __init__(self, X, U, coefficients):
+        self.start = X.copy()
+        self.mid = X.copy()
+        for i, beta in enumerate(coefficients.dense_weights(_TAU)):
+            self.mid += beta * U[i]
+        self.p0 = np.tensordot(coefficients.dense[0], U, axes=1)
+        self.p1 = np.tensordot(coefficients.dense.sum(axis=0), U, axes=1)
+
+    def pieces(self, end, h):
+        """(value at 3/5, slope at the start, slope at the end), each
+        (nx, nd + 1, n), for the step from the start to ``end`` of length h."""
+        rise = end - self.start
+        return self.mid, (rise + self.p0) / h, (rise - self.p1) / h
 
 
 def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
     the directions from X (nx, nd + 1, n), the states and directions of
-    ``start``, with W^-1 ``inv`` (module doc)."""
-    gamma, a, c, m, m_hat, alpha, gamma_sum = coefficients
+    ``start``, with W^-1 ``inv`` (module doc).  For a method that needs the
+    exact Jacobian, the directions' stages also get the derivative of J
+    along them times the nominal stage, and their f_t (module doc)."""
+    gamma, a, c, m = coefficients.gamma, coefficients.a, coefficients.c, coefficients.m
+    alpha, gamma_sum = coefficients.alpha, coefficients.gamma_sum
     cols, t, sign, ft = start.cols, start.t, start.sign, start.ft
     stages = m.size
     nx, k, n = X.shape
@@ -348,6 +388,8 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     ts = alpha[1:, None] * h
     ts += t
     us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
+    along = _JacobianAlongDirections(rhs, start, h, perturbation) \
+        if nd and not coefficients.w_method else None
     for i in range(stages):
         if i == 0:
             R[:, 0] = start.k1
@@ -372,8 +414,66 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             if c[i, j]:
                 MU = U[j] if mass is None else mass[:, None, None] * U[j]
                 R += (c[i, j] * inv_h) * MU
-        U[i] = _solve(inv, R)
+        if along is None:
+            U[i] = _solve(inv, R)
+            continue
+        U[i, :, :1] = _solve(inv, R[:, :1])
+        R[:, 1:] += along.times(U[i, :, 0])
+        if gamma_sum[i]:
+            along.add_time_derivative(R[:, 1:], gamma_sum[i] * h)
+        U[i, :, 1:] = _solve(inv, R[:, 1:])
     return U
+
+
+class _JacobianAlongDirections:
+    """For a Rosenbrock method that needs the exact Jacobian, the terms of
+    the directions' stages that a W-method may drop (module doc): with
+    F_D(t, x) = f_x D + f_p e (the directions' slopes, by the step's
+    forward differences), the derivative of F_D along a nominal stage u,
+    (F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) at the step's
+    start, and F_D's time derivative (F_D(t + dt, x) - F_D(t, x)) / dt.
+    Both are second differences of f, so their steps are much larger than
+    a first difference's: delta u is ALONG_STEP of the states' scale, dt
+    is TIME_ALONG_STEP of the step (inside the step: it ends at the next
+    kink of the controls).  2 model calls per stage and 1 per step, each
+    with the nominal column and the nd directions."""
+
+    def __init__(self, rhs, start, h, perturbation):
+        self.rhs, self.start, self.h, self.perturbation = rhs, start, h, perturbation
+        self.scale = 1.0 + np.abs(start.x)
+        self._ft = None            # dF_D/dt, once needed (None: not yet; 0: f_t = 0)
+
+    def times(self, u):
+        """(F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) (nx, nd, n)
+        for a nominal stage u (nx, n)."""
+        start = self.start
+        size = np.max(np.abs(u) / self.scale, axis=0)
+        delta = ALONG_STEP / np.maximum(size, ALONG_STEP)
+        _, up = self.rhs(start.cols, start.t, start.x + delta * u, start.D, start.sign,
+                         perturbation=self.perturbation)
+        _, down = self.rhs(start.cols, start.t, start.x - delta * u, start.D, start.sign,
+                           perturbation=self.perturbation)
+        up -= down
+        up /= 2.0 * delta
+        return up
+
+    def add_time_derivative(self, R, factor):
+        """R += factor * dF_D/dt (R (nx, nd, n), factor (n,)); nothing for
+        a model whose rhs does not change with t here (f_t = 0)."""
+        if self._ft is None:
+            start = self.start
+            if not np.any(start.ft):
+                self._ft = 0
+            else:
+                dt = TIME_ALONG_STEP * self.h
+                dt = (start.t + dt) - start.t
+                _, FD = self.rhs(start.cols, start.t + dt, start.x, start.D, start.sign,
+                                 perturbation=self.perturbation)
+                FD -= start.KD1
+                FD /= dt
+                self._ft = _finite_or_zero(FD)
+        if not isinstance(self._ft, int):
+            R += factor * self._ft
 
 
 # -- for the integration loop ---------------------------------------------------------------

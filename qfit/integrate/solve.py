@@ -6,23 +6,23 @@ trajectories still running (masked accept/reject, no Python loop over
 trajectories; the working set, :mod:`qfit.integrate.working`).
 
 ``method`` chooses the stepper: ``rkf45`` (explicit RKF4(5), seed ch. 4),
-``rodas`` (the linearly implicit Rosenbrock-W method ROS34PW2 for stiff
+``rodas`` (the linearly implicit Rosenbrock method RODAS5P of order 5 for stiff
 models and for models with algebraic states, :mod:`qfit.integrate.rodas`)
 or ``auto``: every trajectory starts with RKF4(5) and continues with
-ROS34PW2 once a stiffness test confirms that its steps are held at RKF4(5)'s
+RODAS5P once a stiffness test confirms that its steps are held at RKF4(5)'s
 stability bound (:class:`qfit.integrate.failure.StiffnessSwitch`).  A
 per-column flag says which stepper a column takes; an iteration runs each
 stepper once on its columns.  Both steppers make pieces of the same form,
 so the rest of the loop does not depend on the method.  Per iteration:
 
  1. step: a step of the running trajectories (RKF4(5): 5 rhs calls, stages
-    2..6; ROS34PW2: J, one batched inverse of W, 3 rhs calls), ending at
+    2..6; RODAS5P: J, one batched inverse of W, 7 rhs calls), ending at
     the next kink of the controls or at t1 if it is near.
  2. control: error norm on the nominal solutions, accept/reject, next step
     sizes (:mod:`qfit.integrate.control`, the exponent of each column's
     method); then k1 at the new points (1 rhs call; needed by the next step
-    and by the interpolant, eq. 4.57; for ROS34PW2 pieces eta_3/5 follows
-    from it, :func:`qfit.integrate.rodas.hermite_mid`).
+    and by the interpolant, eq. 4.57; a RODAS5P piece has its own slopes and
+    eta_3/5 from its continuous extension, :class:`qfit.integrate.rodas.RosenbrockStep`).
  3. detect switches: the sign of every sigma_j at the step end and at
     tau = 3/5, where the dense output equals eta_3/5 exactly (which catches
     many double crossings), against its side (seed 4.3.3).
@@ -105,6 +105,7 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
                                    max_steps=max_steps, h_min=h_min, dense=dense,
                                    controller=controller)
     batch = _batch(model, t0, t1, x0, p, control, sensitivities, sens_params)
+    batch.rhs.state_floor = state_floor(model.n_states, rtol, atol)
     limits = _step_limits(batch, control, rtol, atol, max_steps)
     # overflow and NaN in a trial step are the error control's business (the step
     # is rejected, or the trajectory fails as NOT_FINITE)
@@ -113,10 +114,8 @@ def integrate(model, t0, t1, x0, p, control=None, sign0=None, rtol=1e-8, atol=1e
         store = None
         if dense:
             unit = bool(np.all(np.abs(end.sign) == 1.0))  # modes stay +-1 (they only flip)
-            mass = rodas.mass_of(model)
             store = Store(model.n_states, model.n_switches, batch.nd, batch.t0.shape[0],
-                          np.int8 if unit else float,
-                          None if mass is None else np.flatnonzero(mass == 0.0))
+                          np.int8 if unit else float)
         loop = _Loop(batch, ws, end, store, rtol, atol, controller, limits, method)
         loop.run()
     return Solution(batch, end, loop.events.sorted(), store)
@@ -136,6 +135,16 @@ def _checked_method(model, method) -> str:
         raise ModelError(f"model {model.name} has algebraic states ({names}, mass_diagonal "
                          f"0.0): integrate it with the implicit method ('rodas' or 'auto')")
     return "rodas"
+
+
+def state_floor(nx, rtol, atol) -> np.ndarray:
+    """(nx, 1): atol / rtol, within [1e-10, 1]: where the error control
+    stops caring about a state's relative size, so its Jacobian column's
+    difference step is FD_STEP (|x| + floor); the state's own size sets it
+    above (a state of size 1e-5 perturbed by 1.5e-8 would be a 0.1 %
+    change: a Rosenbrock method needs J much closer than that)."""
+    floor = np.asarray(atol, dtype=float) / max(float(rtol), 1e-300)
+    return np.clip(np.broadcast_to(floor, (nx,)), 1e-10, 1.0).reshape(nx, 1)
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:
@@ -316,10 +325,8 @@ class _Loop:
                 self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
                 probe)
         elif ws.implicit.all():
-            step.x, step.D, step.est, _, _ = rodas.step_columns(self.rhs, ws, None, ha, self.mass,
-                                                                ws.perturbation)
-            step.x35 = np.empty_like(step.x)
-            step.D35 = None if step.D is None else np.empty_like(step.D)
+            step.take_implicit(rodas.step_columns(self.rhs, ws, None, ha, self.mass,
+                                                  ws.perturbation))
         elif not ws.implicit.any():
             step.x, step.D, step.est, step.x35, step.D35 = rk_step(
                 self.rhs, ws.cols, ta, ha, ws.x, ws.k1, ws.D, ws.KD1, ws.sign, ws.perturbation,
@@ -329,7 +336,7 @@ class _Loop:
         return step
 
     def mixed_step(self, step, probe):
-        """RKF4(5) on the explicit columns, ROS34PW2 on the implicit ones."""
+        """RKF4(5) on the explicit columns, RODAS5P on the implicit ones."""
         ws, rhs = self.ws, self.rhs
         imp = np.flatnonzero(ws.implicit)
         exp = np.flatnonzero(~ws.implicit)
@@ -345,15 +352,11 @@ class _Loop:
                                          sub.KD1, sub.sign,
                                          None if pert is None else rhs.keep_columns(pert, exp),
                                          probe)
-        xi, Di, ei, _, _ = rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert)
-        for name, e, i in (("x", xe, xi), ("est", ee, ei), ("x35", x35e, None),
-                           ("D", De, Di), ("D35", D35e, None)):
+        for name, e in (("x", xe), ("est", ee), ("x35", x35e), ("D", De), ("D35", D35e)):
             a = getattr(step, name)
-            if a is None:
-                continue
-            a[..., exp] = e
-            if i is not None:
-                a[..., imp] = i
+            if a is not None:
+                a[..., exp] = e
+        step.take_implicit(rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert), imp, ws)
 
     def test_stiffness(self, step):
         """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
@@ -378,7 +381,7 @@ class _Loop:
             ws.implicit[to_explicit] = False
 
     def trial_steps(self, step, idx):
-        """The candidates ``idx`` turn implicit if a ROS34PW2 step of
+        """The candidates ``idx`` turn implicit if a RODAS5P step of
         SWITCH_BACK times their last step passes the error control from
         their new point (failure module doc)."""
         ws = self.ws
@@ -386,9 +389,9 @@ class _Loop:
                                 None, None, ws.sign[:, idx], None, None)
         jac, ft = rodas.jacobian_and_time_derivative(self.rhs, start.cols, start.t, start.x,
                                                      start.k1, start.sign, ws.scale[idx])
-        x1, _, est, _, _ = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft),
-                                            SWITCH_BACK * step.length[idx], self.mass)
-        longer = scaled_error_norm(est, start.x, x1, self.rtol, self.atol) <= 1.0
+        trial = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft),
+                                 SWITCH_BACK * step.length[idx], self.mass)
+        longer = scaled_error_norm(trial.est, start.x, trial.x, self.rtol, self.atol) <= 1.0
         self.switch.hold_back(start.cols[~longer], self.iteration)
         self.turn_implicit(idx[longer])
 
@@ -489,33 +492,8 @@ class _Loop:
         step.k1 = k1
         if rej is not None:
             step.hold_slopes(ws, rej)
-        if self.method != "rkf45" and ws.implicit.any():
-            self.implicit_mid(step)
-
-    def implicit_mid(self, step):
-        """eta_3/5 of the implicit steps: the cubic Hermite value (rodas doc)."""
-        ws = self.ws
-        imp = None if ws.implicit.all() else np.flatnonzero(ws.implicit)
-        h = step.length if imp is None else step.length[imp]
-
-        def mid(a0, s0, a1, s1):
-            if imp is None:
-                return rodas.hermite_mid(a0, h * s0, a1, h * s1)
-            return rodas.hermite_mid(a0[..., imp], h * s0[..., imp], a1[..., imp],
-                                     h * s1[..., imp])
-        x35 = mid(ws.x, ws.k1, step.x, step.k1)
-        if imp is None:
-            step.x35 = x35
-        else:
-            step.x35[:, imp] = x35
-        if ws.nd:
-            D35 = mid(ws.D, ws.KD1, step.D, step.KD1)
-            if imp is None:
-                step.D35 = D35
-            else:
-                step.D35[:, :, imp] = D35
-        if step.rejected is not None:
-            step.x35[:, step.rejected] = ws.x[:, step.rejected]
+        if step.k_end is not None and not ws.implicit.all():
+            step.explicit_end_slopes(ws.implicit)
 
     def detect(self, step):
         """Mask of the accepted steps in which a switch crossed (None: no

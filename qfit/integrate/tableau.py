@@ -57,6 +57,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -250,6 +251,9 @@ def interpolant_weight_derivatives(tau: np.ndarray) -> np.ndarray:
 
 #: order conditions of an irrational tableau given to 17 digits hold to this
 ROUNDING = 1e-14
+#: and those of a continuous extension to this: RODAS5P's rows H have
+#: coefficients up to 80 given to 16 digits (its order-1 residual is 1.8e-14)
+DENSE_ROUNDING = 1e-13
 
 
 def _decimals(rows):
@@ -259,12 +263,38 @@ def _decimals(rows):
     return tuple(_decimals(r) for r in rows)
 
 
+class RosenbrockCoefficients(NamedTuple):
+    """The floats a Rosenbrock stepper runs (RosenbrockTableau.transformed()):
+    gamma, a (s, s), c (s, s), m, m_hat (s,), alpha and gamma_sum (s,) (the
+    stage times and the factors of h f_t), ``dense`` (r, s) or None: the
+    continuous extension y(theta) = (1 - theta) y0 + theta (y1 + (1 - theta)
+    (w_1 + theta (w_2 + theta w_3 ...))) with w_r = sum_i dense_ri u_i; and
+    ``w_method``."""
+
+    gamma: float
+    a: np.ndarray
+    c: np.ndarray
+    m: np.ndarray
+    m_hat: np.ndarray
+    alpha: np.ndarray
+    gamma_sum: np.ndarray
+    dense: np.ndarray | None
+    w_method: bool
+
+    def dense_weights(self, theta: float) -> np.ndarray:
+        """beta (s,) with y(theta) = y0 + sum_i beta_i u_i."""
+        poly = sum(theta ** r * row for r, row in enumerate(self.dense))
+        return theta * self.m + theta * (1.0 - theta) * poly
+
+
 @dataclass(frozen=True)
 class RosenbrockTableau:
     """A Rosenbrock(-W) method: strictly lower triangular ``A`` (the stage
     points), lower triangular ``Gamma`` with the constant diagonal gamma,
     weights ``b`` (order ``order``) and ``b_hat`` (order ``order_low``);
-    ``w_method``: its order holds for any matrix T in place of f_y."""
+    ``w_method``: its order holds for any matrix T in place of f_y; ``dense``:
+    the rows H of the continuous extension in the transformed form
+    (RosenbrockCoefficients), of order ``dense_order`` (empty: none)."""
 
     name: str
     A: tuple
@@ -274,6 +304,8 @@ class RosenbrockTableau:
     order: int
     order_low: int
     w_method: bool
+    dense: tuple = ()
+    dense_order: int = 0
 
     @property
     def stages(self) -> int:
@@ -283,17 +315,18 @@ class RosenbrockTableau:
     def gamma(self) -> Fraction:
         return self.Gamma[0][0]
 
-    def transformed(self):
+    def transformed(self) -> RosenbrockCoefficients:
         """Floats of the form with u_i = sum_j Gamma_ij k_j (Hairer & Wanner
-        IV.7, (7.25)): (gamma, a, c, m, m_hat, alpha, gamma_i) with
-        a = A Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1,
-        m_hat = b_hat Gamma^-1, alpha_i and gamma_i the row sums of A and
-        Gamma.  The stages are then
+        IV.7, (7.25)): a = A Gamma^-1, c = diag(1/gamma) - Gamma^-1,
+        m = b Gamma^-1, m_hat = b_hat Gamma^-1, alpha_i and gamma_i the row
+        sums of A and Gamma.  The stages are then
 
             (M/(h gamma) - T) u_i = f(t + alpha_i h, y + sum_j a_ij u_j)
                                     + sum_{j<i} c_ij/h M u_j + gamma_i h f_t
 
-        and y1 = y + sum m_i u_i, the error estimate sum (m_i - m_hat_i) u_i."""
+        and y1 = y + sum m_i u_i, the error estimate sum (m_i - m_hat_i) u_i.
+        Row sums within ROUNDING of 0 or 1 are made exact (a stage at the
+        end of the step sees the controls there)."""
         s = self.stages
         inv = _lower_inverse(self.Gamma)
         a = [[sum(self.A[i][k] * inv[k][j] for k in range(s)) for j in range(s)]
@@ -302,17 +335,27 @@ class RosenbrockTableau:
         m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
         m_hat = [sum(self.b_hat[k] * inv[k][j] for k in range(s)) for j in range(s)]
         floats = np.vectorize(float, otypes=[float])
-        return (float(self.gamma), floats(np.array(a, dtype=object)),
-                floats(np.array(c, dtype=object)), floats(np.array(m, dtype=object)),
-                floats(np.array(m_hat, dtype=object)),
-                np.array([float(sum(row)) for row in self.A]),
-                np.array([float(sum(row)) for row in self.Gamma]))
+        return RosenbrockCoefficients(
+            float(self.gamma), floats(np.array(a, dtype=object)),
+            floats(np.array(c, dtype=object)), floats(np.array(m, dtype=object)),
+            floats(np.array(m_hat, dtype=object)),
+            np.array([_snapped(sum(row)) for row in self.A]),
+            np.array([_snapped(sum(row)) for row in self.Gamma]),
+            floats(np.array(self.dense, dtype=object)) if self.dense else None,
+            self.w_method)
+
+    def _residuals(self, weights, order, theta=1):
+        if self.w_method:
+            return w_order_residuals(self.A, self.Gamma, weights, order)
+        return rosenbrock_residuals(self.A, self.Gamma, weights, order, theta)
 
     def check(self) -> None:
         """Raise ValueError unless the shapes are right, and b and b_hat
         satisfy the (W-)order conditions of their orders, b not those of
         the next order, to ROUNDING; for a method called stiffly accurate
-        (b = last row of A + Gamma) also the index-1 condition of order 3."""
+        (b = last row of A + Gamma) also the index-1 condition of order 3;
+        the continuous extension the conditions of its order at theta =
+        3/5, where the dense output is sampled (Store)."""
         s = self.stages
         for label, M, strict in (("A", self.A, True), ("Gamma", self.Gamma, False)):
             if len(M) != s or any(len(row) != s for row in M):
@@ -324,7 +367,7 @@ class RosenbrockTableau:
             raise ValueError(f"{self.name}: the diagonal of Gamma is not constant")
         for label, weights, order in (("b", self.b, self.order),
                                       ("b_hat", self.b_hat, self.order_low)):
-            residuals = w_order_residuals(self.A, self.Gamma, weights, order + 1, self.w_method)
+            residuals = self._residuals(weights, order + 1)
             failed = [t for t, r in residuals if abs(r) > ROUNDING and w_tree_size(t) <= order]
             if failed:
                 raise ValueError(f"{self.name}: {label} fails the order {order} conditions "
@@ -337,6 +380,61 @@ class RosenbrockTableau:
             r = dae_residual(self.A, self.Gamma, self.b)
             if self.order >= 3 and abs(r) > ROUNDING:
                 raise ValueError(f"{self.name}: fails the index-1 order 3 condition by {r}")
+        if self.dense:
+            theta = Fraction(3, 5)
+            weights = self.dense_weights(theta)
+            failed = [t for t, r in self._residuals(weights, self.dense_order, theta)
+                      if abs(r) > DENSE_ROUNDING]
+            if failed:
+                raise ValueError(f"{self.name}: the dense output fails the order "
+                                 f"{self.dense_order} conditions for trees {failed}")
+
+    def dense_weights(self, theta) -> list:
+        """b(theta) (exact, in the form of b) of the continuous extension:
+        the u-weights of RosenbrockCoefficients.dense_weights times Gamma."""
+        s = self.stages
+        inv = _lower_inverse(self.Gamma)
+        m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        beta = [theta * m[i] + theta * (1 - theta)
+                * sum(theta ** r * row[i] for r, row in enumerate(self.dense))
+                for i in range(s)]
+        return [sum(beta[k] * self.Gamma[k][j] for k in range(s)) for j in range(s)]
+
+    @classmethod
+    def from_transformed(cls, name, gamma, a, C, m, m_hat, order, order_low, dense=(),
+                         dense_order=0):
+        """The tableau of a method published in the transformed form (decimal
+        strings: gamma, the rows of a and C below the diagonal, m, m_hat,
+        dense rows H): Gamma^-1 = diag(1/gamma) - C, A = a Gamma, b = m Gamma,
+        b_hat = m_hat Gamma, all exact in the fractions of the decimals."""
+        s = len(m)
+        g = Fraction(gamma)
+
+        def lower(rows):
+            return [[Fraction(rows[i - 1][j]) if 0 < i and j < i else Fraction(0)
+                     for j in range(s)] for i in range(s)]
+        a_full, c_full = lower(a), lower(C)
+        gamma_inverse = [[(1 / g if i == j else 0) - c_full[i][j] for j in range(s)]
+                         for i in range(s)]
+        Gamma = _lower_inverse(gamma_inverse)
+
+        def times_gamma(row):
+            return tuple(sum(row[k] * Gamma[k][j] for k in range(s)) for j in range(s))
+        return cls(name=name, A=tuple(times_gamma(row) for row in a_full),
+                   Gamma=tuple(tuple(row) for row in Gamma),
+                   b=times_gamma([Fraction(x) for x in m]),
+                   b_hat=times_gamma([Fraction(x) for x in m_hat]),
+                   order=order, order_low=order_low, w_method=False,
+                   dense=tuple(tuple(Fraction(x) for x in row) for row in dense),
+                   dense_order=dense_order)
+
+
+def _snapped(x) -> float:
+    """float(x), exactly 0 or 1 if within ROUNDING of it."""
+    for exact in (0, 1):
+        if abs(x - exact) <= ROUNDING:
+            return float(exact)
+    return float(x)
 
 
 def _lower_inverse(L):
@@ -447,17 +545,18 @@ def _fat_colourings(tree):
             yield ("T", combo[0])
 
 
-def rosenbrock_residuals(A, Gamma, weights, order: int):
+def rosenbrock_residuals(A, Gamma, weights, order: int, theta=1):
     """[(tree, residual)] of the classical Rosenbrock conditions (T = f_y,
     Hairer & Wanner IV.7): per tree of meagre vertices, the sum of Phi over
-    its fat colourings minus 1/gamma(tree)."""
+    its fat colourings minus theta^|tree| / gamma(tree) (theta < 1: the
+    weights of a continuous extension at theta)."""
     memo = {}
     out = []
     for n in range(1, order + 1):
         for tree in w_trees(n, False):
             phi = sum(sum(w * g for w, g in zip(weights, _w_stage_weights(A, Gamma, c, memo)))
                       for c in _fat_colourings(tree))
-            out.append((tree, phi - Fraction(1, _w_density(tree))))
+            out.append((tree, phi - Fraction(theta) ** n / _w_density(tree)))
     return out
 
 
@@ -492,5 +591,54 @@ ROS34PW2 = RosenbrockTableau(
 )
 
 
+#: RODAS5P (Steinebach, "Construction of Rosenbrock-Wanner method Rodas5P
+#: and numerical benchmarks within the Julia Differential Equations
+#: package", BIT Numer. Math. 63, 27 (2023)): a stiffly accurate Rosenbrock
+#: method of order 5(4) with 8 stages, L-stable, of order 5 for index-1
+#: DAEs, with a continuous extension of order 4.  It needs the exact
+#: Jacobian (not a W-method).  Its published transformed coefficients (the
+#: digits of the paper, as in OrdinaryDiffEq.jl's Rodas5PTableau): stages 7
+#: and 8 start from the previous stage's point plus its increment, and the
+#: error estimate is the last increment u_8.
+_R5_A6 = ("-7.502846399306121", "2.561846144803919", "-11.627539656261098",
+          "-0.18268767659942256", "0.030198172008377946")
+RODAS5P = RosenbrockTableau.from_transformed(
+    name="RODAS5P",
+    gamma="0.21193756319429014",
+    a=(("3.0",),
+       ("2.849394379747939", "0.45842242204463923"),
+       ("-6.954028509809101", "2.489845061869568", "-10.358996098473584"),
+       ("2.8029986275628964", "0.5072464736228206", "-0.3988312541770524",
+        "-0.04721187230404641"),
+       _R5_A6,
+       _R5_A6 + ("1",),
+       _R5_A6 + ("1", "1")),
+    C=(("-14.155112264123755",),
+       ("-17.97296035885952", "-2.859693295451294"),
+       ("147.12150275711716", "-1.41221402718213", "71.68940251302358"),
+       ("165.43517024871676", "-0.4592823456491126", "42.90938336958603",
+        "-5.961986721573306"),
+       ("24.854864614690072", "-3.0009227002832186", "47.4931110020768",
+        "5.5814197821558125", "-0.6610691825249471"),
+       ("30.91273214028599", "-3.1208243349937974", "77.79954646070892",
+        "34.28646028294783", "-19.097331116725623", "-28.087943162872662"),
+       ("37.80277123390563", "-3.2571969029072276", "112.26918849496327",
+        "66.9347231244047", "-40.06618937091002", "-54.66780262877968",
+        "-9.48861652309627")),
+    m=_R5_A6 + ("1", "1", "1"),
+    m_hat=_R5_A6 + ("1", "1", "0"),
+    dense=(("25.948786856663858", "-2.5579724845846235", "10.433815404888879",
+            "-2.3679251022685204", "0.524948541321073", "1.1241088310450404",
+            "0.4272876194431874", "-0.17202221070155493"),
+           ("-9.91568850695171", "-0.9689944594115154", "3.0438037242978453",
+            "-24.495224566215796", "20.176138334709044", "15.98066361424651",
+            "-6.789040303419874", "-6.710236069923372"),
+           ("11.419903575922262", "2.8879645146136994", "72.92137995996029",
+            "80.12511834622643", "-52.072871366152654", "-59.78993625266729",
+            "-0.15582684282751913", "4.883087185713722")),
+    order=5, order_low=4, dense_order=4)
+
+
 RKF45.check()  # the stepper runs this very tableau (rkf45 takes its floats)
 ROS34PW2.check()  # and rodas this one (its floats from ROS34PW2.transformed())
+RODAS5P.check()  # rodas runs RODAS5P.transformed()

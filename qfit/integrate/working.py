@@ -188,13 +188,53 @@ class Step:
 
     __slots__ = ("t_start", "length", "target", "land", "finish", "x", "D", "est", "x35",
                  "D35", "accepted", "rejected", "h", "t", "u", "k1", "KD1", "perturbation",
-                 "t_mid", "sigma", "sigma_mid", "off_mid", "cross")
+                 "t_mid", "sigma", "sigma_mid", "off_mid", "cross",
+                 "k_start", "k_end", "KD_start", "KD_end")
     TAKEN = ("t_start", "length", "x", "k1", "x35", "D", "KD1", "D35", "h", "t_mid",
-             "sigma", "sigma_mid", "off_mid", "cross")
+             "sigma", "sigma_mid", "off_mid", "cross", "k_start", "k_end", "KD_start",
+             "KD_end")
 
     def __init__(self, t_start, length, target, land, finish):
         self.t_start, self.length, self.target = t_start, length, target
         self.land, self.finish = land, finish
+        # the slopes of the pieces' interpolants at their ends where they
+        # are not the k1 there: set by the implicit stepper (rodas.RosenbrockStep)
+        self.k_start = self.k_end = self.KD_start = self.KD_end = None
+
+    def take_implicit(self, part, idx=None, ws=None):
+        """The implicit stepper's RosenbrockStep ``part`` for the columns
+        ``idx`` (None: all, else the explicit columns are set already and
+        their slopes are ws's k1 at the start, k1 at the end once known:
+        :meth:`explicit_end_slopes`)."""
+        if idx is None:
+            self.x, self.D, self.est, self.x35, self.D35 = part[:5]
+            self.k_start, self.k_end = part.k_start, part.k_end
+            self.KD_start, self.KD_end = part.KD_start, part.KD_end
+            return
+        self.k_start, self.k_end = ws.k1.copy(), np.empty_like(ws.k1)
+        if ws.nd:
+            self.KD_start, self.KD_end = ws.KD1.copy(), np.empty_like(ws.KD1)
+        for name in ("x", "est", "x35", "D", "D35", "k_start", "k_end", "KD_start", "KD_end"):
+            a = getattr(self, name)
+            if a is not None:
+                a[..., idx] = getattr(part, name)
+
+    def explicit_end_slopes(self, implicit):
+        """k_end (and KD_end) of the explicit columns (~``implicit``): k1 at
+        the end of their steps."""
+        explicit = ~implicit
+        self.k_end[:, explicit] = self.k1[:, explicit]
+        if self.KD_end is not None:
+            self.KD_end[:, :, explicit] = self.KD1[:, :, explicit]
+
+    def interpolation_slopes(self, start):
+        """(k at the start, k at the end, KD at the start, KD at the end) of
+        the pieces' interpolants (nx, n), (nx, nd, n): the k1 of the start
+        ``start`` and of the end, unless the implicit stepper set them."""
+        return (start.k1 if self.k_start is None else self.k_start,
+                self.k1 if self.k_end is None else self.k_end,
+                start.KD1 if self.KD_start is None else self.KD_start,
+                self.KD1 if self.KD_end is None else self.KD_end)
 
     def take(self, idx):
         """A step of the columns ``idx`` (copies of the fields in TAKEN)."""
