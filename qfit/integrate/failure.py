@@ -53,13 +53,14 @@ explicit columns' accepted steps (one model call of one column per
 trajectory), rho = |J v| and v <- J v / |J v|, which converges to the
 dominant eigenvalue's |lambda| in a few tests (for implicit columns rho is
 the spectral radius of their own J);
-:data:`AUTO_CONFIRM` tests in a row with h rho(J) > STIFF_BOUND make the
-trajectory a candidate for RODAS5P (:mod:`qfit.integrate.rodas`).  A
+:data:`AUTO_CONFIRM` tests in a row with h rho(J) > AUTO_CANDIDATE times
+STIFF_BOUND make the trajectory a candidate for RODAS5P
+(:mod:`qfit.integrate.rodas`).  A
 non-stiff problem has h rho(J) far below the bound (its steps are set by
 the tolerance), so it never pays more than the test.  A RODAS5P step
-costs about one and a half RKF4(5) steps, and at its order 3 the tolerance
-may hold it near the explicit bound on a mildly stiff problem (LSODA's
-question, Petzold 1983: which method takes the longer steps?).  So a
+costs about two RKF4(5) steps (three with sensitivities), and the
+tolerance may hold it near the explicit bound on a mildly stiff problem
+(LSODA's question, Petzold 1983: which method takes the longer steps?).  So a
 candidate makes one trial RODAS5P step of :data:`SWITCH_BACK` times its
 last explicit step (with that J) and turns implicit only if the error
 control accepts it; and a trajectory whose implicit steps stay below
@@ -100,6 +101,11 @@ AUTO_CONFIRM = 4
 #: again for AUTO_BACKOFF iterations, twice as long after every return
 SWITCH_BACK = 2.0
 AUTO_BACKOFF = 12
+#: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
+#: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
+#: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
+#: steps with h rho ~ 2.5 .. 3, 6617 evaluations against 2491 with 0.8)
+AUTO_CANDIDATE = 0.8
 
 
 def default_h_min(t0, t1, span):
@@ -418,7 +424,8 @@ class StiffnessSwitch:
         implicit and of those to turn explicit again."""
         ratio = length * rate
         with np.errstate(invalid="ignore"):        # NaN rates ask for nothing
-            want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND, ratio > STIFF_BOUND)
+            want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND,
+                            ratio > AUTO_CANDIDATE * STIFF_BOUND)
         want &= tested & (implicit | (self.blocked_until[cols] <= iteration))
         counts = np.where(want, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
         confirmed = counts >= AUTO_CONFIRM

@@ -38,18 +38,20 @@ the same W^-1, after the nominal stage u_i:
     YD_i = D + sum_j a_ij uD_j.
 
 The last two terms (:class:`_JacobianAlongDirections`) are second
-differences of f: a central difference of F_D along u_i and a forward one
-in t, both at the step's start.  A W-method (ROS34PW2, which this stepper
-also runs, ``coefficients``) keeps its order without them; RODAS5P's
-directions drop to order 2 without them (measured in ``tests/test_rodas.py``
-with fixed steps: order 5 for x, the directions within 1e-6 with them).
-They cost 2 model calls per stage with the nominal and nd direction columns.
+differences of f: a difference of F_D along u_i (forward for an ODE,
+central with algebraic states) and a forward one in t, both at the step's
+start.  A W-method (ROS34PW2, which this stepper also runs,
+``coefficients``) keeps its order without them; RODAS5P's directions drop
+to order 2 without them (measured in ``tests/test_rodas.py`` with fixed
+steps: order 5 for x, the directions within 1e-6 with them).  They cost 1
+model call per stage (2 with algebraic states) with the nominal and nd
+direction columns.
 
 *Dense output.*  RODAS5P's continuous extension of order 4 is a quartic in
 theta, y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta).
 A piece is stored in the format of the RKF4(5) pieces (y_k, h s_k, y_k+1,
 h s_k+1, eta_3/5) with eta_3/5 = y(3/5) and the slopes s of y(theta) at
-the ends (:class:`RosenbrockStep`, :class:`_Dense`); the quartic of seed
+the ends (:class:`RosenbrockStep`, :func:`_output_rows`); the quartic of seed
 eq. 4.57/4.58 through these data *is* y(theta).  Not f at the ends: at a
 stiff component f magnifies the local error by h |lambda| (on Robertson's
 kinetics the interpolated values were 40-100 times less accurate than the
@@ -90,14 +92,18 @@ ORDER = RODAS5P.order
 ORDER_LOW = RODAS5P.order_low
 
 #: the second differences of the directions' stages (_JacobianAlongDirections):
-#: the state change along a stage (a central difference), relative to the
-#: states' scale 1 + |x|, and the time step (forward), relative to the step.
-#: Measured: at 3e-3 the pendulum DAE's end sensitivities at rtol 1e-9 are
-#: within 1.3e-6 of central differences of whole integrations (1e-4: 6e-5;
-#: a forward difference at its best step 1e-4: 2.5e-5, which is not enough
-#: for algebraic rows, where W does not damp the term's error); the time step
-#: hardly matters (1e-5 .. 1e-1 of the step alike).
-ALONG_STEP = 3e-3
+#: the state change along a stage, relative to the states' scale 1 + |x|, of
+#: a forward difference (an ODE) and of a central one (a DAE), and the time
+#: step (forward), relative to the step.  Measured: with fixed steps on
+#: tests/test_rodas.py's TwoScalar the forward difference's error floor is
+#: lowest at 1e-5 (1e-8 .. 1e-7 in G; 1e-4 truncates, 1e-6 is noise).  For
+#: algebraic rows, where W does not damp the term's error, that is not
+#: enough: the pendulum DAE's end sensitivities at rtol 1e-9 were 7e-4 off
+#: central differences of whole integrations (2.5e-5 at the best forward
+#: step 1e-4), and 1.3e-6 off with the central difference at 3e-3.  The
+#: time step hardly matters (1e-5 .. 1e-1 of the step alike).
+ALONG_STEP = 1e-5
+ALONG_STEP_CENTRAL = 3e-3
 TIME_ALONG_STEP = 1e-3
 
 #: where the dense output is sampled for the quartic pieces (qfit.integrate.dense)
@@ -305,25 +311,44 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
     if nd:
         X[:, 1:] = D
     U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
-    dense = None if coefficients.dense is None else _Dense(X, U, coefficients)
-    out = X
-    err = np.zeros((nx, n))
-    for i in range(m.size):
-        out += m[i] * U[i]
-        if m[i] != m_hat[i]:
-            err += (m[i] - m_hat[i]) * U[i, :, 0]
+    # every output is a combination of the stages: one product for all
+    rows = _output_rows(coefficients)
+    combined = (rows @ U.reshape(m.size, -1)).reshape((rows.shape[0],) + X.shape)
+    out = combined[0]
+    out += X
+    err = combined[1, :, 0]
     if singular is not None or not (math.isfinite(np.add.reduce(out, axis=None))
                                     and math.isfinite(np.add.reduce(err, axis=None))):
         bad = ~np.isfinite(err).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
         if singular is not None:
             bad |= singular
         err[:, bad] = np.nan
-    if dense is None:
+    if coefficients.dense is None:
         return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err)
-    mid, k_start, k_end = dense.pieces(out, h)
+    mid = combined[2]
+    mid += X
+    slopes = combined[3:]
+    slopes /= h
+    k_start, k_end = slopes
     return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err, mid[:, 0],
                           mid[:, 1:] if nd else None, k_start[:, 0], k_end[:, 0],
                           k_start[:, 1:] if nd else None, k_end[:, 1:] if nd else None)
+
+
+def _output_rows(coefficients) -> np.ndarray:
+    """The weights on the stages u_i of: y1 - y0 (m), the error estimate
+    (m - m_hat), and for a method with a continuous extension
+    y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta),
+    P = w_1 + theta w_2 + theta^2 w_3 (a quartic in theta), its value at
+    3/5 less y0 and h times its slopes at the ends, dy/dtheta(0) = y1 - y0
+    + P(0) and dy/dtheta(1) = y1 - y0 - P(1).  The quartic pieces of the
+    store (seed 4.57) through the value at 3/5 and these slopes are that
+    very polynomial."""
+    m, m_hat, dense = coefficients.m, coefficients.m_hat, coefficients.dense
+    if dense is None:
+        return np.stack([m, m - m_hat])
+    return np.stack([m, m - m_hat, coefficients.dense_weights(_TAU), m + dense[0],
+                     m - dense.sum(axis=0)])
 
 
 class RosenbrockStep(NamedTuple):
@@ -346,29 +371,6 @@ class RosenbrockStep(NamedTuple):
     KD_end: np.ndarray | None = None
 
 
-class _Dense:
-    """The continuous extension of a step (RosenbrockCoefficients.dense):
-    y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta) with
-    P = w_1 + theta w_2 + theta^2 w_3, a quartic in theta.  The quartic
-    pieces of the store (seed 4.57) through its value at 3/5 and its
-    derivatives at the ends are this very polynomial:
-    dy/dtheta(0) = y1 - y0 + P(0), dy/dtheta(1) = y1 - y0 - P(1)."""
-
-    def __init__(self, X, U, coefficients):
-        self.start = X.copy()
-        self.mid = X.copy()
-        for i, beta in enumerate(coefficients.dense_weights(_TAU)):
-            self.mid += beta * U[i]
-        self.p0 = np.tensordot(coefficients.dense[0], U, axes=1)
-        self.p1 = np.tensordot(coefficients.dense.sum(axis=0), U, axes=1)
-
-    def pieces(self, end, h):
-        """(value at 3/5, slope at the start, slope at the end), each
-        (nx, nd + 1, n), for the step from the start to ``end`` of length h."""
-        rise = end - self.start
-        return self.mid, (rise + self.p0) / h, (rise - self.p1) / h
-
-
 def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
     the directions from X (nx, nd + 1, n), the states and directions of
@@ -382,13 +384,14 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     nx, k, n = X.shape
     nd = k - 1
     U = np.empty((stages, nx, k, n))
+    flat = U.reshape(stages, -1)            # a view: the stages as rows
     R = np.empty((nx, k, n))
     inv_h = 1.0 / h
     model, p = rhs.model, rhs.select(cols)[0]
     ts = alpha[1:, None] * h
     ts += t
     us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
-    along = _JacobianAlongDirections(rhs, start, h, perturbation) \
+    along = _JacobianAlongDirections(rhs, start, h, perturbation, mass is not None) \
         if nd and not coefficients.w_method else None
     for i in range(stages):
         if i == 0:
@@ -396,10 +399,8 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             if nd:
                 R[:, 1:] = start.KD1
         else:
-            Y = X.copy()
-            for j in range(i):
-                if a[i, j]:
-                    Y += a[i, j] * U[j]
+            Y = (a[i, :i] @ flat[:i]).reshape(X.shape)
+            Y += X
             if nd:
                 f, FD = rhs(cols, ts[i - 1], Y[:, 0], Y[:, 1:], sign, u=us[:, i - 1],
                             perturbation=perturbation)
@@ -410,10 +411,12 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             R[:, 0] = f
         if gamma_sum[i]:
             R[:, 0] += (gamma_sum[i] * h) * ft
-        for j in range(i):
-            if c[i, j]:
-                MU = U[j] if mass is None else mass[:, None, None] * U[j]
-                R += (c[i, j] * inv_h) * MU
+        if i:
+            CU = (c[i, :i] @ flat[:i]).reshape(X.shape)
+            CU *= inv_h
+            if mass is not None:
+                CU *= mass[:, None, None]
+            R += CU
         if along is None:
             U[i] = _solve(inv, R)
             continue
@@ -429,32 +432,39 @@ class _JacobianAlongDirections:
     """For a Rosenbrock method that needs the exact Jacobian, the terms of
     the directions' stages that a W-method may drop (module doc): with
     F_D(t, x) = f_x D + f_p e (the directions' slopes, by the step's
-    forward differences), the derivative of F_D along a nominal stage u,
-    (F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) at the step's
-    start, and F_D's time derivative (F_D(t + dt, x) - F_D(t, x)) / dt.
+    forward differences), the derivative of F_D along a nominal stage u at
+    the step's start, (F_D(t, x + delta u) - F_D(t, x)) / delta for an ODE,
+    (F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) with algebraic
+    states, and F_D's time derivative (F_D(t + dt, x) - F_D(t, x)) / dt.
     Both are second differences of f, so their steps are much larger than
-    a first difference's: delta u is ALONG_STEP of the states' scale, dt
-    is TIME_ALONG_STEP of the step (inside the step: it ends at the next
-    kink of the controls).  2 model calls per stage and 1 per step, each
-    with the nominal column and the nd directions."""
+    a first difference's: delta u is ALONG_STEP (ALONG_STEP_CENTRAL) of the
+    states' scale, dt is TIME_ALONG_STEP of the step (inside the step: it
+    ends at the next kink of the controls).  1 model call per stage (2 with
+    algebraic states) and 1 per step, each with the nominal column and the
+    nd directions."""
 
-    def __init__(self, rhs, start, h, perturbation):
+    def __init__(self, rhs, start, h, perturbation, central):
         self.rhs, self.start, self.h, self.perturbation = rhs, start, h, perturbation
+        self.central = central
         self.scale = 1.0 + np.abs(start.x)
         self._ft = None            # dF_D/dt, once needed (None: not yet; 0: f_t = 0)
 
     def times(self, u):
-        """(F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) (nx, nd, n)
-        for a nominal stage u (nx, n)."""
+        """dF_D/dx u (nx, nd, n) for a nominal stage u (nx, n)."""
         start = self.start
+        step = ALONG_STEP_CENTRAL if self.central else ALONG_STEP
         size = np.max(np.abs(u) / self.scale, axis=0)
-        delta = ALONG_STEP / np.maximum(size, ALONG_STEP)
+        delta = step / np.maximum(size, step)
         _, up = self.rhs(start.cols, start.t, start.x + delta * u, start.D, start.sign,
                          perturbation=self.perturbation)
-        _, down = self.rhs(start.cols, start.t, start.x - delta * u, start.D, start.sign,
-                           perturbation=self.perturbation)
+        if self.central:
+            _, down = self.rhs(start.cols, start.t, start.x - delta * u, start.D,
+                               start.sign, perturbation=self.perturbation)
+            delta = 2.0 * delta
+        else:
+            down = start.KD1
         up -= down
-        up /= 2.0 * delta
+        up /= delta
         return up
 
     def add_time_derivative(self, R, factor):
