@@ -1,5 +1,5 @@
 """integrate(method="auto"): every trajectory starts with RKF4(5) and
-continues with ROS34PW2 once the stiffness test (Hairer & Wanner IV.2)
+continues with RODAS5P once the stiffness test (Hairer & Wanner IV.2)
 confirms it, per trajectory within one batch."""
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from scipy.integrate import solve_ivp
 
 from fitkit import dead_zone_event_times, model_class
 from qfit.errors import IntegrationError, ModelError
-from qfit.integrate import IntegrationStatus, SampledControl, integrate, rodas
+from qfit.integrate import IntegrationStatus, SampledControl, integrate, rodas, solve
 from qfit.integrate.rkf45 import BatchRHS
 from qfit.integrate.tableau import (RODAS5P, ROS34PW2, RosenbrockTableau, dae_residual,
                                     interpolant_weights, rosenbrock_residuals,
@@ -362,6 +362,28 @@ def test_robertson_against_radau():
         for j in range(3):
             np.testing.assert_allclose(sol.x_end[:, j], refs[j], rtol=2e-6)
         assert sol.steps_by_method["rodas"] < 3 * 1500
+
+
+def test_a_small_state_is_differenced_relative_to_its_own_size():
+    """Robertson at y2 = 3.6e-5: the difference Jacobian's columns within
+    1e-6 of the analytic one when the step is FD_STEP (|x| + atol/rtol);
+    with the floor 1 (a step of 1.5e-8, 4e-4 of y2) the y2 column is 2e-4
+    off, too far for a method that needs J itself."""
+    model = stiff_model("RobertsonWithJacobian")()
+    x, p = col(0.98, 3.6e-5, 0.02), col(0.04, 3e7, 1e4)
+    exact = np.array(model.jacobian(0.0, x[:, 0], p[:, 0], None))
+    errors = {}
+    for floor in (solve.state_floor(3, 1e-6, 1e-10), 1.0):
+        rhs = BatchRHS(stiff_model("Robertson")(), None, p, None)
+        rhs.state_floor = floor
+        cols, sign, t = np.arange(1), np.zeros((0, 1)), np.zeros(1)
+        f, _ = rhs(cols, t, x, None, sign)
+        jac, _ = rodas.jacobian_and_time_derivative(rhs, cols, t, x, f, sign, np.ones(1))
+        errors[float(np.max(floor))] = np.abs(jac[:, 1, 0] - exact[:, 1]).max() / np.abs(
+            exact[:, 1]).max()
+    assert errors[1e-4] < 1e-6 < 2e-5 < errors[1.0]
+    np.testing.assert_allclose(solve.state_floor(2, 1e-6, np.array([1e-8, 1e-3])).ravel(),
+                               [1e-2, 1.0])
 
 
 def test_mass_matrix_index_1_dae():

@@ -144,7 +144,11 @@ def state_floor(nx, rtol, atol) -> np.ndarray:
     above (a state of size 1e-5 perturbed by 1.5e-8 would be a 0.1 %
     change: a Rosenbrock method needs J much closer than that)."""
     floor = np.asarray(atol, dtype=float) / max(float(rtol), 1e-300)
-    return np.clip(np.broadcast_to(floor, (nx,)), 1e-10, 1.0).reshape(nx, 1)
+    if floor.ndim == 1:
+        floor = floor[:, None]          # one atol per state
+    # per state, the smallest over the trajectories (an atol of shape (nx, N))
+    floor = np.broadcast_to(floor, (nx, floor.shape[-1] if floor.ndim == 2 else 1))
+    return np.clip(floor.min(axis=1), 1e-10, 1.0).reshape(nx, 1)
 
 
 def _step_limits(batch, control, rtol, atol, max_steps) -> np.ndarray:

@@ -32,23 +32,34 @@ stated order.  The stepper's float coefficients are ``RKF45.as_float()``,
 made from that same object (float(Fraction) is the correctly rounded
 double).
 
-The linearly implicit method is the Rosenbrock-W method ROS34PW2 of Rang &
-Angermann (BIT 45, 2005, Tab. 4.4): s = 4 stages
+The linearly implicit method is the Rosenbrock method RODAS5P of
+Steinebach (BIT Numer. Math. 63, 27, 2023): s = 8 stages
 
-    (I - h gamma T) k_i = h f(t + alpha_i h, y + sum_j A_ij k_j)
-                          + h T sum_{j<i} Gamma_ij k_j + gamma_i h^2 f_t,
+    (I - h gamma J) k_i = h f(t + alpha_i h, y + sum_j A_ij k_j)
+                          + h J sum_{j<i} Gamma_ij k_j + gamma_i h^2 f_t,
 
-y1 = y + sum_i b_i k_i (order 3), the embedded b_hat (order 2), for an
-*arbitrary* matrix T (a W-method).  Its coefficients are irrational (gamma
-= 0.43586652150845900 is a root of 6 g^3 - 18 g^2 + 9 g - 1), so
-:data:`ROS34PW2` holds the 17-digit decimals of the paper as exact
-fractions and :meth:`RosenbrockTableau.check` verifies the order
-conditions to ROUNDING: those of a W-method (Hairer & Wanner, Solving ODEs
-II, Sec. IV.7: trees whose vertices are f ("meagre") or T ("fat", exactly
-one son), Phi = 1/gamma(tree) for trees without fat vertices and 0 for the
-others), the index-1 DAE condition of order 3 (ibid. Sec. VI.4,
-sum b_i w_ij alpha_j^2 = 1, w = (A + Gamma)^-1), and stiff accuracy
-(b_i = A_si + Gamma_si, b_s = gamma: y1 is the last stage, R(inf) = 0).
+y1 = y + sum_i b_i k_i (order 5), the embedded b_hat (order 4), with J the
+Jacobian f_y itself, and a continuous extension of order 4.  It is
+published in the transformed form (gamma, a, C, the weights m and m_hat on
+u_i = sum_j Gamma_ij k_j, and the rows H of the continuous extension)
+with 16 to 17 digits; :meth:`RosenbrockTableau.from_transformed` takes
+those decimals as exact fractions and recovers A, Gamma, b and b_hat
+exactly from them.  :meth:`RosenbrockTableau.check` verifies the classical
+Rosenbrock order conditions to ROUNDING (Hairer & Wanner, Solving ODEs II,
+Sec. IV.7: per rooted tree, Phi summed over its colourings with J,
+:func:`rosenbrock_residuals`), each weight vector of exactly its stated
+order, the index-1 DAE condition of order 3 (ibid. Sec. VI.4, sum b_i
+w_ij alpha_j^2 = 1, w = (A + Gamma)^-1), and the continuous extension's
+conditions of order 4 at theta = 3/5, where the store samples it (to
+DENSE_ROUNDING).  RODAS5P is stiffly accurate: b_i = A_si + Gamma_si, y1
+is the last stage and R(inf) = 0.
+
+:data:`ROS34PW2` (Rang & Angermann, BIT 45, 2005, Tab. 4.4) is a
+Rosenbrock-W method of order 3(2): its order holds for an *arbitrary*
+matrix T in place of J, checked with the W-trees (vertices f ("meagre")
+or T ("fat", exactly one son), Phi = 1/gamma(tree) for trees without fat
+vertices and 0 for the others).  qfit's implicit integrator ran it before
+RODAS5P; the tests use it as the W-method beside RODAS5P.
 The stepper uses the transformed form of :meth:`RosenbrockTableau.transformed`.
 """
 
