@@ -385,21 +385,23 @@ def test_six_state_chain_runs_with_switches():
     assert sol.Gx_end.shape == (6, 6, 1) and sol.Gp_end.shape == (6, 4, 1)
 
 
+@pytest.mark.parametrize("method", ["rkf45", "rodas"])
 @pytest.mark.parametrize("sens", [False, True])
-def test_parked_crossings_give_the_results_of_single_trajectories(sens):
+def test_parked_crossings_give_the_results_of_single_trajectories(sens, method):
     """Park-and-batch switch handling (crossing steps wait and are located in
-    larger batches) leaves every trajectory bitwise as integrated alone."""
+    larger batches) leaves every trajectory bitwise as integrated alone,
+    with either stepper."""
     model = SwitchedChain()
     n = 60
     rng = np.random.default_rng(3)
     x0 = rng.normal(scale=0.5, size=(6, n))
     p = np.tile(np.array([[100.0], [200.0], [0.5], [0.1]]), (1, n))
     t1 = rng.uniform(0.3, 1.0, n)
-    sol = integrate(model, np.zeros(n), t1, x0, p, sensitivities=sens)
+    sol = integrate(model, np.zeros(n), t1, x0, p, sensitivities=sens, method=method)
     assert len(sol.events) > 2 * n
     for j in (0, 7, 33, n - 1):
         one = integrate(model, np.zeros(1), t1[j:j + 1], x0[:, j:j + 1], p[:, j:j + 1],
-                        sensitivities=sens)
+                        sensitivities=sens, method=method)
         np.testing.assert_array_equal(sol.x_end[:, j], one.x_end[:, 0])
         assert [e[1:] for e in sol.events if e[0] == j] == [e[1:] for e in one.events]
         assert sol.steps_per_trajectory[j] == one.steps_per_trajectory[0]

@@ -280,6 +280,28 @@ def test_stiff_sensitivities_match_finite_differences(name, t1, x0, p):
     assert np.linalg.norm((sol.Gp_end[:, :, 0] - gp) * scale) <= 1e-4 * np.linalg.norm(gp * scale)
 
 
+@pytest.mark.slow
+def test_stiff_sensitivities_with_switches_against_a_tight_reference():
+    """A stiff spring (lambda 1e3, 1e4) behind a play with switches, forced
+    in t: G_x and G_p within 1e-6 of RKF4(5) at rtol 1e-12.  The second
+    differences of the directions' extra terms amplify rounding; with the
+    step's own direction steps and a forward difference they were 1e-4 ..
+    2e-3 off here."""
+    model = stiff_model("StiffPlay")()
+    p = np.array([[40.0, 40.0], [0.05, 0.05], [0.3, 0.3], [1e3, 1e4], [2.0, 2.0]])
+    x0 = np.array([[0.8, 1.2], [0.0, 0.0], [0.0, 0.0]])
+    t1 = np.full(2, 3.0)
+    ref = integrate(model, np.zeros(2), t1, x0, p, rtol=1e-12, atol=1e-13, sensitivities=True,
+                    max_steps=10 ** 6)
+    assert len(ref.events) >= 8
+    for rtol in (1e-7, 1e-9):
+        sol = integrate(model, np.zeros(2), t1, x0, p, rtol=rtol, atol=rtol * 1e-2,
+                        sensitivities=True, method="rodas")
+        for k in range(2):
+            for G, R in ((sol.Gx_end, ref.Gx_end), (sol.Gp_end, ref.Gp_end)):
+                assert np.abs(G[..., k] - R[..., k]).max() < 1e-6 * np.abs(R[..., k]).max()
+
+
 @pytest.mark.parametrize("model,t1,x0,p", [
     (DeadZoneOscillator(), 2.5, col(0.0, 1.0), col(4.0, 0.1, 0.2)),   # switches, no jump
     (BouncingBall(), 2.0, col(1.0, 0.3), col(9.81, 0.8)),              # state jumps

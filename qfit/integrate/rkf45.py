@@ -156,11 +156,14 @@ class BatchRHS:
             self._repeat = np.tile(np.arange(n), self.nd + 1)
         return self._repeat
 
-    def perturbation(self, cols, x, D):
+    def perturbation(self, cols, x, D, factor=1.0):
         """(eps (nd, n), parameter columns (np, (nd+1) n)) for directions D
-        at x: the part of a model call's columns that one step shares."""
+        at x: the part of a model call's columns that one step shares;
+        ``factor`` times the usual difference steps."""
         p, p_term = self.select(cols)
         eps = direction_eps(x, D, p_term)
+        if factor != 1.0:
+            eps = eps * factor
         n = x.shape[1]
         if self._p_block is None:
             # the parameters of the selected columns, repeated: built once

@@ -38,14 +38,13 @@ the same W^-1, after the nominal stage u_i:
     YD_i = D + sum_j a_ij uD_j.
 
 The last two terms (:class:`_JacobianAlongDirections`) are second
-differences of f: a difference of F_D along u_i (forward for an ODE,
-central with algebraic states) and a forward one in t, both at the step's
+differences of f: a central difference of F_D along u_i (with larger
+direction steps of their own) and a forward one in t, both at the step's
 start.  A W-method (ROS34PW2, which this stepper also runs,
 ``coefficients``) keeps its order without them; RODAS5P's directions drop
 to order 2 without them (measured in ``tests/test_rodas.py`` with fixed
-steps: order 5 for x, the directions within 1e-6 with them).  They cost 1
-model call per stage (2 with algebraic states) with the nominal and nd
-direction columns.
+steps: order 5 for x, the directions within 1e-6 with them).  They cost 2
+model calls per stage with the nominal and nd direction columns.
 
 *Dense output.*  RODAS5P's continuous extension of order 4 is a quartic in
 theta, y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta).
@@ -92,18 +91,19 @@ ORDER = RODAS5P.order
 ORDER_LOW = RODAS5P.order_low
 
 #: the second differences of the directions' stages (_JacobianAlongDirections):
-#: the state change along a stage, relative to the states' scale 1 + |x|, of
-#: a forward difference (an ODE) and of a central one (a DAE), and the time
-#: step (forward), relative to the step.  Measured: with fixed steps on
-#: tests/test_rodas.py's TwoScalar the forward difference's error floor is
-#: lowest at 1e-5 (1e-8 .. 1e-7 in G; 1e-4 truncates, 1e-6 is noise).  For
-#: algebraic rows, where W does not damp the term's error, that is not
-#: enough: the pendulum DAE's end sensitivities at rtol 1e-9 were 7e-4 off
-#: central differences of whole integrations (2.5e-5 at the best forward
-#: step 1e-4), and 1.3e-6 off with the central difference at 3e-3.  The
-#: time step hardly matters (1e-5 .. 1e-1 of the step alike).
-ALONG_STEP = 1e-5
-ALONG_STEP_CENTRAL = 3e-3
+#: a central difference along the stage, its step relative to the states'
+#: scale 1 + |x|; the directions inside it with ALONG_EPS times the usual
+#: difference steps; the time step (forward), relative to the step.  The
+#: nested differences amplify rounding by 1 / (eps delta), and the model's
+#: own cancellations (a stiff rhs sums terms far larger than f) raise it
+#: further.  Measured against rkf45 at rtol 1e-12, sensitivities at rtol
+#: 1e-7 .. 1e-10 on a stiff piecewise linear oscillator with switches
+#: (lambda to 1e4) and on Robertson's kinetics: with the step's own eps and a
+#: forward difference at 1e-5, errors of 1e-4 .. 2e-3 relative (a linear
+#: model, where the term is 0, included); with these values 1e-9 .. 1.5e-7;
+#: on the pendulum DAE 1.3e-6 off central differences of whole integrations.
+ALONG_STEP = 3e-3
+ALONG_EPS = 1000.0
 TIME_ALONG_STEP = 1e-3
 
 #: where the dense output is sampled for the quartic pieces (qfit.integrate.dense)
@@ -125,43 +125,56 @@ def mass_of(model):
 
 # -- Jacobian -----------------------------------------------------------------------
 def time_step(t, scale):
-    """The forward-difference step in t (n,), exactly representable as a
+    """The difference step in t (n,), exactly representable as a
     difference of times."""
     dt = FD_STEP * np.maximum(np.abs(t), scale)
     return (t + dt) - t
 
 
+def _time_derivative(f, f1, f2, dt):
+    """f_t from f at t, t + dt, t + 2 dt: the one-sided difference of
+    second order (one-sided: a step that starts at a kink of the controls
+    sees the slope after it).  A forward difference's error dt f_tt is not
+    small enough for a method that needs f_t itself: on a stiff linear
+    model forced by sin t (lambda = 1e5, t to 200, rtol 1e-10) RODAS5P took
+    380000 steps with it, 7800 with this one."""
+    return _finite_or_zero((4.0 * f1 - 3.0 * f - f2) / (2.0 * dt))
+
+
 def jacobian_and_time_derivative(rhs, cols, t, x, f, sign, scale):
     """(J (nx, nx, n), f_t (nx, n)) at (t, x), f = f(t, x) known: from
-    ``model.jacobian`` if it has one (and a forward difference in t), else
-    by forward differences in one model call of (nx + 1) n columns."""
+    ``model.jacobian`` if it has one (and two columns in t), else by
+    forward differences in one model call of (nx + 2) n columns (f_t:
+    :func:`_time_derivative`)."""
     model = rhs.model
     nx, n = x.shape
     p = rhs.select(cols)[0]
     dt = time_step(t, scale)
+    later = np.concatenate([t + dt, t + 2.0 * dt])
     u = rhs.controls(t)
     if has_jacobian(model):
         jac = _user_jacobian(rhs, cols, t, x, p, u, sign)
         rhs.n_calls += 1
-        f_dt = model.eval_rhs(t + dt, x, p, rhs.controls(t + dt), sign)
-        return jac, _finite_or_zero((f_dt - f) / dt)
+        F = model.eval_rhs(later, np.tile(x, 2), np.tile(p, 2), rhs.controls(later),
+                           None if sign is None else np.tile(sign, 2))
+        return jac, _time_derivative(f, F[:, :n], F[:, n:], dt)
     dx = FD_STEP * (rhs.state_floor + np.abs(x))       # (nx, n)
     dx = (x + dx) - x
-    wide = np.empty((nx, nx + 1, n))
+    wide = np.empty((nx, nx + 2, n))
     wide[:] = x[:, None, :]
     diag = np.arange(nx)
     wide[diag, diag, :] += dx
-    tw = np.tile(t, nx + 1)
-    tw[nx * n:] += dt
-    uw = np.concatenate([np.tile(u, (1, nx)), rhs.controls(t + dt)], axis=1)
-    sw = None if sign is None else np.tile(sign, (1, nx + 1))
+    tw = np.concatenate([np.tile(t, nx), later])
+    uw = np.concatenate([np.tile(u, (1, nx)), rhs.controls(later)], axis=1)
+    sw = None if sign is None else np.tile(sign, (1, nx + 2))
     rhs.n_calls += 1
-    F = model.eval_rhs(tw, wide.reshape(nx, -1), np.tile(p, (1, nx + 1)), uw, sw)
-    F = F.reshape(nx, nx + 1, n)
+    F = model.eval_rhs(tw, wide.reshape(nx, -1), np.tile(p, (1, nx + 2)), uw, sw)
+    F = F.reshape(nx, nx + 2, n)
+    ft = _time_derivative(f, F[:, nx, :], F[:, nx + 1, :], dt)
+    F = F[:, :nx, :]
     F -= f[:, None, :]
-    ft = F[:, nx, :] / dt
     # J[i, j, k] = d f_i / d x_j of column k
-    return _finite_or_zero(F[:, :nx, :] / dx[None, :, :]), _finite_or_zero(ft)
+    return _finite_or_zero(F / dx[None, :, :]), ft
 
 
 def _finite_or_zero(a):
@@ -311,12 +324,11 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
     if nd:
         X[:, 1:] = D
     U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
-    # every output is a combination of the stages: one product for all
     rows = _output_rows(coefficients)
-    combined = (rows @ U.reshape(m.size, -1)).reshape((rows.shape[0],) + X.shape)
-    out = combined[0]
+    scratch = np.empty_like(X)
+    out = _combination(rows[0], U, scratch)
     out += X
-    err = combined[1, :, 0]
+    err = _combination(rows[1], U[:, :, 0], scratch[:, 0])
     if singular is not None or not (math.isfinite(np.add.reduce(out, axis=None))
                                     and math.isfinite(np.add.reduce(err, axis=None))):
         bad = ~np.isfinite(err).all(axis=0) | ~np.isfinite(out).all(axis=(0, 1))
@@ -325,14 +337,32 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
         err[:, bad] = np.nan
     if coefficients.dense is None:
         return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err)
-    mid = combined[2]
+    mid = _combination(rows[2], U, scratch)
     mid += X
-    slopes = combined[3:]
-    slopes /= h
-    k_start, k_end = slopes
+    k_start = _combination(rows[3], U, scratch)
+    k_start /= h
+    k_end = _combination(rows[4], U, scratch)
+    k_end /= h
     return RosenbrockStep(out[:, 0], out[:, 1:] if nd else None, err, mid[:, 0],
                           mid[:, 1:] if nd else None, k_start[:, 0], k_end[:, 0],
                           k_start[:, 1:] if nd else None, k_end[:, 1:] if nd else None)
+
+
+def _combination(weights, U, scratch):
+    """sum_i weights_i U[i], accumulated stage by stage in a fixed order, so
+    that each column's result does not depend on the other columns (a
+    matrix product's rounding does: working.py's promise); zero weights
+    are skipped.  ``scratch``: an array of U[0]'s shape to work in."""
+    total = None
+    for w, u in zip(weights, U):
+        if w == 0.0:
+            continue
+        if total is None:
+            total = w * u
+        else:
+            np.multiply(u, w, out=scratch)
+            total += scratch
+    return np.zeros_like(scratch) if total is None else total
 
 
 def _output_rows(coefficients) -> np.ndarray:
@@ -384,14 +414,14 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     nx, k, n = X.shape
     nd = k - 1
     U = np.empty((stages, nx, k, n))
-    flat = U.reshape(stages, -1)            # a view: the stages as rows
+    scratch = np.empty((nx, k, n))
     R = np.empty((nx, k, n))
     inv_h = 1.0 / h
     model, p = rhs.model, rhs.select(cols)[0]
     ts = alpha[1:, None] * h
     ts += t
     us = rhs.controls(ts.reshape(-1)).reshape(-1, stages - 1, n)
-    along = _JacobianAlongDirections(rhs, start, h, perturbation, mass is not None) \
+    along = _JacobianAlongDirections(rhs, start, h, perturbation) \
         if nd and not coefficients.w_method else None
     for i in range(stages):
         if i == 0:
@@ -399,7 +429,7 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             if nd:
                 R[:, 1:] = start.KD1
         else:
-            Y = (a[i, :i] @ flat[:i]).reshape(X.shape)
+            Y = _combination(a[i, :i], U, scratch)
             Y += X
             if nd:
                 f, FD = rhs(cols, ts[i - 1], Y[:, 0], Y[:, 1:], sign, u=us[:, i - 1],
@@ -412,7 +442,7 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
         if gamma_sum[i]:
             R[:, 0] += (gamma_sum[i] * h) * ft
         if i:
-            CU = (c[i, :i] @ flat[:i]).reshape(X.shape)
+            CU = _combination(c[i, :i], U, scratch)
             CU *= inv_h
             if mass is not None:
                 CU *= mass[:, None, None]
@@ -431,40 +461,37 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
 class _JacobianAlongDirections:
     """For a Rosenbrock method that needs the exact Jacobian, the terms of
     the directions' stages that a W-method may drop (module doc): with
-    F_D(t, x) = f_x D + f_p e (the directions' slopes, by the step's
-    forward differences), the derivative of F_D along a nominal stage u at
-    the step's start, (F_D(t, x + delta u) - F_D(t, x)) / delta for an ODE,
-    (F_D(t, x + delta u) - F_D(t, x - delta u)) / (2 delta) with algebraic
-    states, and F_D's time derivative (F_D(t + dt, x) - F_D(t, x)) / dt.
-    Both are second differences of f, so their steps are much larger than
-    a first difference's: delta u is ALONG_STEP (ALONG_STEP_CENTRAL) of the
-    states' scale, dt is TIME_ALONG_STEP of the step (inside the step: it
-    ends at the next kink of the controls).  1 model call per stage (2 with
-    algebraic states) and 1 per step, each with the nominal column and the
-    nd directions."""
+    F_D(t, x) = f_x D + f_p e (the directions' slopes), the derivative of
+    F_D along a nominal stage u at the step's start,
 
-    def __init__(self, rhs, start, h, perturbation, central):
+        (F'_D(t, x + delta u) - F'_D(t, x - delta u)) / (2 delta),
+
+    F'_D the forward differences with ALONG_EPS times the step's direction
+    steps (their own columns, so the stages' differences stay as they are),
+    and F_D's time derivative (F_D(t + dt, x) - F_D(t, x)) / dt with the
+    step's.  Both are second differences of f, so their steps are much
+    larger than a first difference's: delta u is ALONG_STEP of the states'
+    scale, dt is TIME_ALONG_STEP of the step (inside the step: it ends at
+    the next kink of the controls).  2 model calls per stage and 1 per
+    step, each with the nominal column and the nd directions."""
+
+    def __init__(self, rhs, start, h, perturbation):
         self.rhs, self.start, self.h, self.perturbation = rhs, start, h, perturbation
-        self.central = central
+        self.wide = rhs.perturbation(start.cols, start.x, start.D, factor=ALONG_EPS)
         self.scale = 1.0 + np.abs(start.x)
         self._ft = None            # dF_D/dt, once needed (None: not yet; 0: f_t = 0)
 
     def times(self, u):
         """dF_D/dx u (nx, nd, n) for a nominal stage u (nx, n)."""
         start = self.start
-        step = ALONG_STEP_CENTRAL if self.central else ALONG_STEP
         size = np.max(np.abs(u) / self.scale, axis=0)
-        delta = step / np.maximum(size, step)
+        delta = ALONG_STEP / np.maximum(size, ALONG_STEP)
         _, up = self.rhs(start.cols, start.t, start.x + delta * u, start.D, start.sign,
-                         perturbation=self.perturbation)
-        if self.central:
-            _, down = self.rhs(start.cols, start.t, start.x - delta * u, start.D,
-                               start.sign, perturbation=self.perturbation)
-            delta = 2.0 * delta
-        else:
-            down = start.KD1
+                         perturbation=self.wide)
+        _, down = self.rhs(start.cols, start.t, start.x - delta * u, start.D, start.sign,
+                           perturbation=self.wide)
         up -= down
-        up /= delta
+        up /= 2.0 * delta
         return up
 
     def add_time_derivative(self, R, factor):

@@ -144,10 +144,11 @@ def state_floor(nx, rtol, atol) -> np.ndarray:
     above (a state of size 1e-5 perturbed by 1.5e-8 would be a 0.1 %
     change: a Rosenbrock method needs J much closer than that)."""
     floor = np.asarray(atol, dtype=float) / max(float(rtol), 1e-300)
-    if floor.ndim == 1:
+    if floor.ndim == 1 and floor.size == nx:
         floor = floor[:, None]          # one atol per state
+    elif floor.ndim != 2 or floor.shape[0] != nx:
+        floor = np.full((nx, 1), floor.min() if floor.size else 1.0)
     # per state, the smallest over the trajectories (an atol of shape (nx, N))
-    floor = np.broadcast_to(floor, (nx, floor.shape[-1] if floor.ndim == 2 else 1))
     return np.clip(floor.min(axis=1), 1e-10, 1.0).reshape(nx, 1)
 
 
@@ -295,8 +296,6 @@ class _Loop:
             self.complete(step)
             if self.switch is None:
                 self.stiffness.test(ws, step, self.rhs)
-            elif self.switch.due(self.iteration):
-                self.test_stiffness(step)
             crossing = self.detect(step)
             if self.method != "rkf45":
                 rodas.age_jacobians(ws, step, crossing)
@@ -304,13 +303,18 @@ class _Loop:
                 leave = self.advance(step)
             else:
                 leave = self.locate_and_fire(step, crossing)
+            # after the crossings: a crossing step is redone by the method
+            # that made it (ws.implicit), and only then may a column change
+            if self.switch is not None and self.switch.due(self.iteration):
+                self.test_stiffness(step)
             ws.adopt(step)
             if leave.any():
                 ws.retire(leave, self.end)
 
     def step(self) -> Step:
-        """An RKF4(5) step of every column towards t1; steps end at kinks of
-        the controls (sample times) and land on the target if it is near."""
+        """A step of every column towards t1 (RKF4(5) or RODAS5P, as the
+        column's method); steps end at kinks of the controls (sample times)
+        and land on the target if it is near."""
         ws, bp = self.ws, self.breakpoints
         ta = ws.t
         if bp.size:

@@ -651,5 +651,5 @@ RODAS5P = RosenbrockTableau.from_transformed(
 
 
 RKF45.check()  # the stepper runs this very tableau (rkf45 takes its floats)
-ROS34PW2.check()  # and rodas this one (its floats from ROS34PW2.transformed())
+ROS34PW2.check()  # the W-method the tests run beside RODAS5P
 RODAS5P.check()  # rodas runs RODAS5P.transformed()

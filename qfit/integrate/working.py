@@ -173,7 +173,7 @@ class WorkingSet:
 
 
 class Step:
-    """One attempted RKF4(5) step of every column of a working set.
+    """One attempted step (RKF4(5) or RODAS5P) of every column of a working set.
 
     Set by the loop as it goes: t_start, length (n,), the point aimed at
     ``target``, ``land`` (the step ends at target) and ``finish`` (it ends

@@ -111,3 +111,25 @@ class NaNJacobian(StiffLinear):
         lam, mu = p
         z = np.zeros_like(lam)
         return [[-lam, z, z], [z + np.nan, z - 1, z], [mu, z, -mu]]
+
+
+class StiffPlay(Model):
+    """A dead-zone oscillator (two switches) driven through a stiff spring
+    state: x'' = -c v - k dz(x) + a (w - x), w' = -lam (w - sin 3t - x)."""
+
+    states = ("x", "v", "w")
+    params = ("k", "c", "d", "lam", "a")
+    outputs = ("position",)
+    switches = ("upper_contact", "lower_contact")
+
+    def rhs(self, t, x, p, u, sign):
+        pos, vel, w = x
+        k, c, d, lam, a = p
+        dz = np.where(sign[0] > 0, pos - d, 0.0) + np.where(sign[1] < 0, pos + d, 0.0)
+        return [vel, -c * vel - k * dz + a * (w - pos), -lam * (w - np.sin(3 * t) - pos)]
+
+    def output(self, t, x, p, u, sign):
+        return [x[0]]
+
+    def switch(self, t, x, p, u):
+        return [x[0] - p[2], x[0] + p[2]]
