@@ -323,11 +323,16 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
     X[:, 0] = x
     if nd:
         X[:, 1:] = D
-    U = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
+    U, last = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
     rows = _output_rows(coefficients)
     scratch = np.empty_like(X)
-    out = _combination(rows[0], U, scratch)
-    out += X
+    if np.array_equal(m[:-1], coefficients.a[-1, :-1]):
+        # y1 is the last stage's point plus its increment (stiffly accurate)
+        out = np.multiply(U[-1], m[-1])
+        out += last
+    else:
+        out = _combination(rows[0], U, scratch)
+        out += X
     err = _combination(rows[1], U[:, :, 0], scratch[:, 0])
     if singular is not None or not (math.isfinite(np.add.reduce(out, axis=None))
                                     and math.isfinite(np.add.reduce(err, axis=None))):
@@ -404,7 +409,7 @@ class RosenbrockStep(NamedTuple):
 def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
     the directions from X (nx, nd + 1, n), the states and directions of
-    ``start``, with W^-1 ``inv`` (module doc).  For a method that needs the
+    ``start``, with W^-1 ``inv`` (module doc), and the last stage's point.  For a method that needs the
     exact Jacobian, the directions' stages also get the derivative of J
     along them times the nominal stage, and their f_t (module doc)."""
     gamma, a, c, m = coefficients.gamma, coefficients.a, coefficients.c, coefficients.m
@@ -429,8 +434,14 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             if nd:
                 R[:, 1:] = start.KD1
         else:
-            Y = _combination(a[i, :i], U, scratch)
-            Y += X
+            if i > 1 and np.array_equal(a[i, :i - 1], a[i - 1, :i - 1]):
+                # this stage starts from the last one's point (RODAS5P's 7 and 8)
+                Y = np.multiply(U[i - 1], a[i, i - 1])
+                Y += last
+            else:
+                Y = _combination(a[i, :i], U, scratch)
+                Y += X
+            last = Y
             if nd:
                 f, FD = rhs(cols, ts[i - 1], Y[:, 0], Y[:, 1:], sign, u=us[:, i - 1],
                             perturbation=perturbation)
@@ -455,7 +466,7 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
         if gamma_sum[i]:
             along.add_time_derivative(R[:, 1:], gamma_sum[i] * h)
         U[i, :, 1:] = _solve(inv, R[:, 1:])
-    return U
+    return U, last
 
 
 class _JacobianAlongDirections:
