@@ -1,6 +1,7 @@
 """Tests of the linearly implicit integrator (qfit.integrate.rodas, RODAS5P):
-its checked tableau (and ROS34PW2's, a W-method the stepper also runs), convergence orders of states and sensitivities from
-log-log slopes, dense output, switches, sensitivities against finite
+its checked tableau (and ROS34PW2's, a W-method the stepper also runs),
+convergence orders of states and sensitivities from log-log slopes, dense
+output, switches, sensitivities against a tight reference and finite
 differences of whole integrations, Robertson against scipy's Radau, the
 mass-matrix (index-1 DAE) form, and the messages on bad input."""
 

@@ -409,9 +409,10 @@ class RosenbrockStep(NamedTuple):
 def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
     """The stage increments U (s, nx, nd + 1, n) of the nominal columns and
     the directions from X (nx, nd + 1, n), the states and directions of
-    ``start``, with W^-1 ``inv`` (module doc), and the last stage's point.  For a method that needs the
-    exact Jacobian, the directions' stages also get the derivative of J
-    along them times the nominal stage, and their f_t (module doc)."""
+    ``start``, with W^-1 ``inv`` (module doc), and the last stage's point.
+    For a method that needs the exact Jacobian, the directions' stages also
+    get the derivative of J along them times the nominal stage, and their
+    f_t (module doc)."""
     gamma, a, c, m = coefficients.gamma, coefficients.a, coefficients.c, coefficients.m
     alpha, gamma_sum = coefficients.alpha, coefficients.gamma_sum
     cols, t, sign, ft = start.cols, start.t, start.sign, start.ft
