@@ -148,3 +148,43 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     power = StiffnessSwitch(1, 3)
     rates = [power.power_step(rhs, np.array([0]), t, x, f, sign)[0] for _ in range(12)]
     assert abs(rates[-1] / 2e3 - 1) < 0.02
+
+
+def test_crossing_steps_are_redone_by_the_method_that_made_them(monkeypatch):
+    """A stiff contact behind a play: trajectories change method back and
+    forth, and a step with a crossing is recomputed to the switch time by
+    the stepper that made it (its stored slopes are that stepper's), also
+    when the stiffness test of the same iteration changes the column."""
+    from qfit.integrate import crossing, solve
+
+    made = {}
+    step_of = solve._Loop.step
+
+    def step(self):
+        made.update(zip(self.ws.cols.tolist(), self.ws.implicit.tolist()))
+        return step_of(self)
+
+    redo_of = crossing._redo_steps
+    redone = {True: 0, False: 0}
+    wrong = []
+
+    def redo(rhs, start, r, t, h):
+        for k in r:
+            implicit = bool(start.implicit[k])
+            redone[implicit] += 1
+            if made[int(start.cols[k])] != implicit:
+                wrong.append(int(start.cols[k]))
+        return redo_of(rhs, start, r, t, h)
+
+    monkeypatch.setattr(solve._Loop, "step", step)
+    monkeypatch.setattr(crossing, "_redo_steps", redo)
+    n = 60
+    rng = np.random.default_rng(0)
+    p = np.vstack([np.full(n, 40.0), np.full(n, 0.05), np.full(n, 0.3),
+                   10 ** rng.uniform(2.5, 4, n), np.full(n, 2.0)])
+    x0 = np.vstack([rng.uniform(0.5, 1.5, n), np.zeros(n), np.zeros(n)])
+    sol = integrate(stiff_model("ContactStiff")(), np.zeros(n), np.full(n, 20.0), x0, p,
+                    method="auto", rtol=1e-7, atol=1e-9)
+    assert redone[True] > 0 and redone[False] > 0
+    assert sol.steps_by_method["rodas"] > 0
+    assert wrong == []

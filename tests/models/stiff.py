@@ -133,3 +133,28 @@ class StiffPlay(Model):
 
     def switch(self, t, x, p, u):
         return [x[0] - p[2], x[0] + p[2]]
+
+
+class ContactStiff(Model):
+    """A dead-zone oscillator whose contact is stiff: w relaxes to x at rate
+    lam in contact, at rate 1 in the dead zone, and pulls x weakly.  Stiff
+    only in contact, so ``auto`` changes method back and forth."""
+
+    states = ("x", "v", "w")
+    params = ("k", "c", "d", "lam", "a")
+    outputs = ("position",)
+    switches = ("upper_contact", "lower_contact")
+
+    def rhs(self, t, x, p, u, sign):
+        pos, vel, w = x
+        k, c, d, lam, a = p
+        contact = (sign[0] > 0) | (sign[1] < 0)
+        dz = np.where(sign[0] > 0, pos - d, 0.0) + np.where(sign[1] < 0, pos + d, 0.0)
+        rate = np.where(contact, lam, 1.0)
+        return [vel, -c * vel - k * dz + a * (w - pos), -rate * (w - pos)]
+
+    def output(self, t, x, p, u, sign):
+        return [x[0]]
+
+    def switch(self, t, x, p, u):
+        return [x[0] - p[2], x[0] + p[2]]
