@@ -104,7 +104,7 @@ AUTO_BACKOFF = 12
 #: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
 #: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
 #: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
-#: steps with h rho ~ 2.5 .. 3, 6617 evaluations against 2491 with 0.8)
+#: steps with h rho ~ 2.5 .. 3, 6617 evaluations against 2664 with 0.8)
 AUTO_CANDIDATE = 0.8
 
 
