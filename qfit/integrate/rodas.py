@@ -50,8 +50,8 @@ model calls per stage with the nominal and nd direction columns.
 theta, y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta).
 A piece is stored in the format of the RKF4(5) pieces (y_k, h s_k, y_k+1,
 h s_k+1, eta_3/5) with eta_3/5 = y(3/5) and the slopes s of y(theta) at
-the ends (:class:`RosenbrockStep`, :func:`_output_rows`); the quartic of seed
-eq. 4.57/4.58 through these data *is* y(theta).  Not f at the ends: at a
+the ends (:class:`RosenbrockStep`, from RosenbrockCoefficients.outputs);
+the quartic of seed eq. 4.57/4.58 through these data *is* y(theta).  Not f at the ends: at a
 stiff component f magnifies the local error by h |lambda| (on Robertson's
 kinetics the interpolated values were 40-100 times less accurate than the
 step ends with f).  So Store, switch location (Brent on the dense output)
@@ -105,10 +105,6 @@ ORDER_LOW = RODAS5P.order_low
 ALONG_STEP = 3e-3
 ALONG_EPS = 1000.0
 TIME_ALONG_STEP = 1e-3
-
-#: where the dense output is sampled for the quartic pieces (qfit.integrate.dense)
-_TAU = 0.6
-
 
 def mass_of(model):
     """The diagonal of the model's mass matrix (nx,), None for M = I."""
@@ -324,10 +320,9 @@ def rodas_step(rhs, start, h, mass, perturbation=None, coefficients=COEFFICIENTS
     if nd:
         X[:, 1:] = D
     U, last = _stages(rhs, start, h, X, inv, mass, perturbation, coefficients)
-    rows = _output_rows(coefficients)
+    rows = coefficients.outputs
     scratch = np.empty_like(X)
-    if np.array_equal(m[:-1], coefficients.a[-1, :-1]):
-        # y1 is the last stage's point plus its increment (stiffly accurate)
+    if coefficients.y1_from_last:
         out = np.multiply(U[-1], m[-1])
         out += last
     else:
@@ -368,22 +363,6 @@ def _combination(weights, U, scratch):
             np.multiply(u, w, out=scratch)
             total += scratch
     return np.zeros_like(scratch) if total is None else total
-
-
-def _output_rows(coefficients) -> np.ndarray:
-    """The weights on the stages u_i of: y1 - y0 (m), the error estimate
-    (m - m_hat), and for a method with a continuous extension
-    y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta),
-    P = w_1 + theta w_2 + theta^2 w_3 (a quartic in theta), its value at
-    3/5 less y0 and h times its slopes at the ends, dy/dtheta(0) = y1 - y0
-    + P(0) and dy/dtheta(1) = y1 - y0 - P(1).  The quartic pieces of the
-    store (seed 4.57) through the value at 3/5 and these slopes are that
-    very polynomial."""
-    m, m_hat, dense = coefficients.m, coefficients.m_hat, coefficients.dense
-    if dense is None:
-        return np.stack([m, m - m_hat])
-    return np.stack([m, m - m_hat, coefficients.dense_weights(_TAU), m + dense[0],
-                     m - dense.sum(axis=0)])
 
 
 class RosenbrockStep(NamedTuple):
@@ -435,8 +414,7 @@ def _stages(rhs, start, h, X, inv, mass, perturbation, coefficients):
             if nd:
                 R[:, 1:] = start.KD1
         else:
-            if i > 1 and np.array_equal(a[i, :i - 1], a[i - 1, :i - 1]):
-                # this stage starts from the last one's point (RODAS5P's 7 and 8)
+            if coefficients.chained[i]:
                 Y = np.multiply(U[i - 1], a[i, i - 1])
                 Y += last
             else:

@@ -274,13 +274,28 @@ def _decimals(rows):
     return tuple(_decimals(r) for r in rows)
 
 
+#: where the store samples a step's dense output (seed eq. 4.55: eta_3/5)
+MID = Fraction(3, 5)
+
+
 class RosenbrockCoefficients(NamedTuple):
     """The floats a Rosenbrock stepper runs (RosenbrockTableau.transformed()):
     gamma, a (s, s), c (s, s), m, m_hat (s,), alpha and gamma_sum (s,) (the
     stage times and the factors of h f_t), ``dense`` (r, s) or None: the
     continuous extension y(theta) = (1 - theta) y0 + theta (y1 + (1 - theta)
-    (w_1 + theta (w_2 + theta w_3 ...))) with w_r = sum_i dense_ri u_i; and
-    ``w_method``."""
+    (w_1 + theta (w_2 + theta w_3 ...))) with w_r = sum_i dense_ri u_i;
+    ``w_method``; and what the stepper derives from them once:
+
+    * ``outputs`` (2 or 5, s): the weights on the stages u_i of y1 - y0 (m)
+      and of the error estimate (m - m_hat), and with a continuous extension
+      of y(3/5) - y0 and of h times its slopes at the ends,
+      dy/dtheta(0) = y1 - y0 + P(0) and dy/dtheta(1) = y1 - y0 - P(1)
+      (P = w_1 + theta w_2 + ..., a quartic y(theta) for three rows w);
+    * ``chained`` (s,): stage i starts from stage i-1's point plus a
+      multiple of u_{i-1} (its row of a is the last one's, RODAS5P's
+      stages 7 and 8);
+    * ``y1_from_last``: y1 is the last stage's point plus a multiple of
+      its increment (a stiffly accurate method)."""
 
     gamma: float
     a: np.ndarray
@@ -291,11 +306,9 @@ class RosenbrockCoefficients(NamedTuple):
     gamma_sum: np.ndarray
     dense: np.ndarray | None
     w_method: bool
-
-    def dense_weights(self, theta: float) -> np.ndarray:
-        """beta (s,) with y(theta) = y0 + sum_i beta_i u_i."""
-        poly = sum(theta ** r * row for r, row in enumerate(self.dense))
-        return theta * self.m + theta * (1.0 - theta) * poly
+    outputs: np.ndarray
+    chained: tuple
+    y1_from_last: bool
 
 
 @dataclass(frozen=True)
@@ -345,6 +358,11 @@ class RosenbrockTableau:
         c = [[(1 / self.gamma if i == j else 0) - inv[i][j] for j in range(s)] for i in range(s)]
         m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
         m_hat = [sum(self.b_hat[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        outputs = [m, [x - y for x, y in zip(m, m_hat)]]
+        if self.dense:
+            outputs += [self._dense_u_weights(MID),
+                        [m[i] + self.dense[0][i] for i in range(s)],
+                        [m[i] - sum(row[i] for row in self.dense) for i in range(s)]]
         floats = np.vectorize(float, otypes=[float])
         return RosenbrockCoefficients(
             float(self.gamma), floats(np.array(a, dtype=object)),
@@ -353,7 +371,9 @@ class RosenbrockTableau:
             np.array([_snapped(sum(row)) for row in self.A]),
             np.array([_snapped(sum(row)) for row in self.Gamma]),
             floats(np.array(self.dense, dtype=object)) if self.dense else None,
-            self.w_method)
+            self.w_method, floats(np.array(outputs, dtype=object)),
+            tuple(i > 1 and a[i][:i - 1] == a[i - 1][:i - 1] for i in range(s)),
+            m[:-1] == a[-1][:-1])
 
     def _residuals(self, weights, order, theta=1):
         if self.w_method:
@@ -392,23 +412,27 @@ class RosenbrockTableau:
             if self.order >= 3 and abs(r) > ROUNDING:
                 raise ValueError(f"{self.name}: fails the index-1 order 3 condition by {r}")
         if self.dense:
-            theta = Fraction(3, 5)
-            weights = self.dense_weights(theta)
-            failed = [t for t, r in self._residuals(weights, self.dense_order, theta)
+            weights = self.dense_weights(MID)
+            failed = [t for t, r in self._residuals(weights, self.dense_order, MID)
                       if abs(r) > DENSE_ROUNDING]
             if failed:
                 raise ValueError(f"{self.name}: the dense output fails the order "
                                  f"{self.dense_order} conditions for trees {failed}")
 
-    def dense_weights(self, theta) -> list:
-        """b(theta) (exact, in the form of b) of the continuous extension:
-        the u-weights of RosenbrockCoefficients.dense_weights times Gamma."""
+    def _dense_u_weights(self, theta) -> list:
+        """beta(theta) (exact) with y(theta) = y0 + sum_i beta_i u_i."""
         s = self.stages
         inv = _lower_inverse(self.Gamma)
         m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
-        beta = [theta * m[i] + theta * (1 - theta)
+        return [theta * m[i] + theta * (1 - theta)
                 * sum(theta ** r * row[i] for r, row in enumerate(self.dense))
                 for i in range(s)]
+
+    def dense_weights(self, theta) -> list:
+        """b(theta) (exact, in the form of b) of the continuous extension:
+        its u-weights beta(theta) times Gamma."""
+        beta = self._dense_u_weights(theta)
+        s = self.stages
         return [sum(beta[k] * self.Gamma[k][j] for k in range(s)) for j in range(s)]
 
     @classmethod
