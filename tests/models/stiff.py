@@ -122,10 +122,15 @@ class StiffPlay(Model):
     outputs = ("position",)
     switches = ("upper_contact", "lower_contact")
 
+    @staticmethod
+    def dead_zone(pos, d, sign):
+        """The spring's deflection beyond the play, by the modes."""
+        return np.where(sign[0] > 0, pos - d, 0.0) + np.where(sign[1] < 0, pos + d, 0.0)
+
     def rhs(self, t, x, p, u, sign):
         pos, vel, w = x
         k, c, d, lam, a = p
-        dz = np.where(sign[0] > 0, pos - d, 0.0) + np.where(sign[1] < 0, pos + d, 0.0)
+        dz = self.dead_zone(pos, d, sign)
         return [vel, -c * vel - k * dz + a * (w - pos), -lam * (w - np.sin(3 * t) - pos)]
 
     def output(self, t, x, p, u, sign):
@@ -135,26 +140,15 @@ class StiffPlay(Model):
         return [x[0] - p[2], x[0] + p[2]]
 
 
-class ContactStiff(Model):
-    """A dead-zone oscillator whose contact is stiff: w relaxes to x at rate
-    lam in contact, at rate 1 in the dead zone, and pulls x weakly.  Stiff
-    only in contact, so ``auto`` changes method back and forth."""
-
-    states = ("x", "v", "w")
-    params = ("k", "c", "d", "lam", "a")
-    outputs = ("position",)
-    switches = ("upper_contact", "lower_contact")
+class ContactStiff(StiffPlay):
+    """StiffPlay whose spring is stiff only in contact: w relaxes to x at
+    rate lam in contact, at rate 1 in the dead zone (no forcing), so
+    ``auto`` changes method back and forth."""
 
     def rhs(self, t, x, p, u, sign):
         pos, vel, w = x
         k, c, d, lam, a = p
         contact = (sign[0] > 0) | (sign[1] < 0)
-        dz = np.where(sign[0] > 0, pos - d, 0.0) + np.where(sign[1] < 0, pos + d, 0.0)
         rate = np.where(contact, lam, 1.0)
-        return [vel, -c * vel - k * dz + a * (w - pos), -rate * (w - pos)]
-
-    def output(self, t, x, p, u, sign):
-        return [x[0]]
-
-    def switch(self, t, x, p, u):
-        return [x[0] - p[2], x[0] + p[2]]
+        return [vel, -c * vel - k * self.dead_zone(pos, d, sign) + a * (w - pos),
+                -rate * (w - pos)]
