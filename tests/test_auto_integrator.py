@@ -113,7 +113,8 @@ def test_dense_output_across_the_change_of_method():
 
 def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     """StiffnessSwitch alone: 2 columns, trajectories 0 and 1."""
-    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, STIFF_BOUND, SWITCH_BACK,
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_USEFUL,
+                                        AUTO_USEFUL_TESTS, STIFF_BOUND, SWITCH_BACK,
                                         StiffnessSwitch)
     switch = StiffnessSwitch(2, 3)
     cols, length, tested = np.arange(2), np.ones(2), np.ones(2, bool)
@@ -138,6 +139,20 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
         up, _ = switch.update(cols, length, stiff, tested, explicit, it + 1 + i)
         assert up.size == 0
     assert switch.blocked_until[0] == it + AUTO_BACKOFF
+    # a second return after near steps only: held back twice as long
+    it += 100
+    for i in range(AUTO_CONFIRM):
+        switch.update(cols, length, near, tested, implicit, it + i)
+    assert switch.blocked_until[0] == it + AUTO_CONFIRM - 1 + 2 * AUTO_BACKOFF
+    # an implicit phase that paid (steps RKF4(5) could not take) starts over
+    it += 100
+    paid = np.array([2 * AUTO_USEFUL * STIFF_BOUND, np.nan])
+    for i in range(AUTO_USEFUL_TESTS):
+        switch.update(cols, length, paid, tested, implicit, it + i)
+    it += AUTO_USEFUL_TESTS
+    for i in range(AUTO_CONFIRM):
+        switch.update(cols, length, near, tested, implicit, it + i)
+    assert switch.blocked_until[0] == it + AUTO_CONFIRM - 1 + AUTO_BACKOFF
     # the power iteration finds the dominant |lambda| of a linear rhs
     model = stiff_model("StiffLinear")()
     from qfit.integrate.rkf45 import BatchRHS
@@ -148,6 +163,25 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     power = StiffnessSwitch(1, 3)
     rates = [power.power_step(rhs, np.array([0]), t, x, f, sign)[0] for _ in range(12)]
     assert abs(rates[-1] / 2e3 - 1) < 0.02
+
+
+def test_a_trajectory_stiff_in_phases_turns_implicit_in_every_phase():
+    """ContactStiff with lam = 1e5: stiff in contact, not in the dead zone,
+    a dozen phases in 6 s.  With the hold-back doubled after every return,
+    RKF4(5) was held at its stability bound for longer in each contact:
+    6320 explicit steps against 530 of rodas alone (and MAX_STEPS over 20 s
+    of 60 such trajectories)."""
+    model = stiff_model("ContactStiff")()
+    p = np.array([[40.0], [0.05], [0.3], [1e5], [2.0]])
+    x0 = np.array([[1.0], [0.0], [0.0]])
+    sol = integrate(model, np.zeros(1), np.full(1, 6.0), x0, p, method="auto",
+                    rtol=1e-7, atol=1e-9)
+    ref = integrate(model, np.zeros(1), np.full(1, 6.0), x0, p, method="rodas",
+                    rtol=1e-7, atol=1e-9)
+    steps = sol.steps_by_method
+    assert steps["rodas"] > 0
+    assert steps["rkf45"] + steps["rodas"] < 2 * ref.steps_by_method["rodas"]
+    np.testing.assert_allclose(sol.x_end, ref.x_end, rtol=1e-5, atol=1e-6)
 
 
 def test_crossing_steps_are_redone_by_the_method_that_made_them(monkeypatch):

@@ -66,7 +66,15 @@ last explicit step (with that J) and turns implicit only if the error
 control accepts it; and a trajectory whose implicit steps stay below
 SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)
 returns to RKF4(5).  Either is not tested again for :data:`AUTO_BACKOFF`
-iterations, twice as long each time.
+iterations, twice as long each time: a trajectory that keeps failing its
+trial or keeps returning from short implicit steps (a mildly stiff
+problem) is tested ever more rarely.  A return after an implicit phase
+that paid, with steps above :data:`AUTO_USEFUL` times the bound at
+:data:`AUTO_USEFUL_TESTS` tests, is a change of the problem, not
+thrashing: it starts the doubling over.  Without that, a trajectory that
+is stiff only in some phases (a contact, a stiff spring engaged at times)
+was held on RKF4(5) at its stability bound for longer every time it
+entered one, until it ran out of steps.
 """
 
 from __future__ import annotations
@@ -101,6 +109,11 @@ AUTO_CONFIRM = 4
 #: again for AUTO_BACKOFF iterations, twice as long after every return
 SWITCH_BACK = 2.0
 AUTO_BACKOFF = 12
+#: an implicit phase with AUTO_USEFUL_TESTS tests of h rho above AUTO_USEFUL
+#: times the bound (steps RKF4(5) could not take) paid: the return after
+#: it starts AUTO_BACKOFF's doubling over
+AUTO_USEFUL = 10.0
+AUTO_USEFUL_TESTS = 2
 #: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
 #: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
 #: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
@@ -393,6 +406,8 @@ class StiffnessSwitch:
         self.count = np.zeros(n_trajectories, dtype=np.int64)
         self.blocked_until = np.zeros(n_trajectories, dtype=np.int64)
         self.returns = np.zeros(n_trajectories, dtype=np.int64)
+        # tests of the current implicit phase with steps RKF4(5) could not take
+        self.long_tests = np.zeros(n_trajectories, dtype=np.int64)
         # the power iteration's vectors, unit length (no symmetry of the states favoured)
         v = 1.0 + np.arange(n_states) / max(n_states, 1)
         v /= np.sqrt(np.add.reduce(v * v)) if n_states else 1.0
@@ -426,13 +441,18 @@ class StiffnessSwitch:
         with np.errstate(invalid="ignore"):        # NaN rates ask for nothing
             want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND,
                             ratio > AUTO_CANDIDATE * STIFF_BOUND)
+            paid = tested & implicit & (ratio > AUTO_USEFUL * STIFF_BOUND)
+        self.long_tests[cols[paid]] += 1
         want &= tested & (implicit | (self.blocked_until[cols] <= iteration))
         counts = np.where(want, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
         confirmed = counts >= AUTO_CONFIRM
         counts[confirmed] = 0
         self.count[cols] = counts
         back = np.flatnonzero(confirmed & implicit)
-        self.hold_back(cols[back], iteration)
+        returning = cols[back]
+        self.returns[returning[self.long_tests[returning] >= AUTO_USEFUL_TESTS]] = 0
+        self.long_tests[returning] = 0
+        self.hold_back(returning, iteration)
         return np.flatnonzero(confirmed & ~implicit), back
 
     def hold_back(self, traj, iteration):
