@@ -165,6 +165,46 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     assert abs(rates[-1] / 2e3 - 1) < 0.02
 
 
+def test_the_hold_back_is_kept_per_trajectory_in_a_shrunk_working_set():
+    """StiffnessSwitch with working-set columns that are not the trajectory
+    ids (trajectories 0, 1, 3 retired, the rest permuted): the tests that
+    paid count for their trajectory, only tested columns count, a return
+    after a phase that paid waits AUTO_BACKOFF, one without it doubles, and
+    a phase one paid test short does not start over."""
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_USEFUL,
+                                        AUTO_USEFUL_TESTS, STIFF_BOUND, SWITCH_BACK,
+                                        StiffnessSwitch)
+    switch = StiffnessSwitch(6, 2)
+    cols = np.array([5, 2, 4])
+    length, tested, implicit = np.ones(3), np.ones(3, bool), np.ones(3, bool)
+    switch.returns[:] = 3
+    paid = np.array([2 * AUTO_USEFUL * STIFF_BOUND, np.nan, 2 * AUTO_USEFUL * STIFF_BOUND])
+    near = np.full(3, 0.5 * SWITCH_BACK * STIFF_BOUND)
+
+    def phase(it, paid_tests):
+        """paid_tests tests that paid, then near ones until all return;
+        the waits of the trajectories from the last test."""
+        for i in range(paid_tests):
+            switch.update(cols, length, paid, tested, implicit, it + i)
+        it += paid_tests
+        for i in range(AUTO_CONFIRM):
+            _, back = switch.update(cols, length, near, tested, implicit, it + i)
+        assert sorted(back.tolist()) == [0, 1, 2]
+        assert (switch.long_tests == 0).all()
+        return switch.blocked_until - (it + AUTO_CONFIRM - 1)
+
+    wait = phase(100, AUTO_USEFUL_TESTS)
+    assert wait[[5, 4]].tolist() == [AUTO_BACKOFF] * 2
+    assert wait[2] == 8 * AUTO_BACKOFF                  # no test paid: doubled
+    assert phase(300, 0)[5] == 2 * AUTO_BACKOFF
+    assert phase(500, AUTO_USEFUL_TESTS - 1)[5] == 4 * AUTO_BACKOFF
+    # a column that was not tested does not count, however long its step
+    other = StiffnessSwitch(3, 2)
+    other.update(np.arange(3), np.ones(3), np.full(3, 1e9), np.array([True, False, True]),
+                 np.ones(3, bool), 4)
+    assert other.long_tests.tolist() == [1, 0, 1]
+
+
 def test_a_trajectory_stiff_in_phases_turns_implicit_in_every_phase():
     """ContactStiff with lam = 1e5: stiff in contact, not in the dead zone,
     a dozen phases in 6 s.  With the hold-back doubled after every return,

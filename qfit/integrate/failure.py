@@ -67,14 +67,16 @@ control accepts it; and a trajectory whose implicit steps stay below
 SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)
 returns to RKF4(5).  Either is not tested again for :data:`AUTO_BACKOFF`
 iterations, twice as long each time: a trajectory that keeps failing its
-trial or keeps returning from short implicit steps (a mildly stiff
-problem) is tested ever more rarely.  A return after an implicit phase
-that paid, with steps above :data:`AUTO_USEFUL` times the bound at
-:data:`AUTO_USEFUL_TESTS` tests, is a change of the problem, not
-thrashing: it starts the doubling over.  Without that, a trajectory that
-is stiff only in some phases (a contact, a stiff spring engaged at times)
-was held on RKF4(5) at its stability bound for longer every time it
-entered one, until it ran out of steps.
+trial or keeps returning from implicit steps less than :data:`AUTO_USEFUL`
+times the bound (a mildly stiff problem) is tested ever more rarely.  A
+return after an implicit phase that paid, with steps above AUTO_USEFUL
+times the bound at :data:`AUTO_USEFUL_TESTS` tests or more (not
+necessarily in a row), is a change of the problem, not thrashing: it
+starts the doubling over.  Without that, a trajectory that is stiff only
+in some phases (a contact, a stiff spring engaged at times) is held on
+RKF4(5) at its stability bound for longer every time it enters one: of 60
+dead-zone oscillators stiff in contact (lambda up to 1e5, 20 s), one ran
+out of steps.
 """
 
 from __future__ import annotations
