@@ -113,31 +113,34 @@ def test_dense_output_across_the_change_of_method():
 
 def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     """StiffnessSwitch alone: 2 columns, trajectories 0 and 1."""
-    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_USEFUL,
-                                        AUTO_USEFUL_TESTS, STIFF_BOUND, SWITCH_BACK,
-                                        StiffnessSwitch)
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_PLATEAU,
+                                        AUTO_PLATEAU_TRIAL, AUTO_USEFUL, AUTO_USEFUL_TESTS,
+                                        STIFF_BOUND, SWITCH_BACK, StiffnessSwitch)
     switch = StiffnessSwitch(2, 3)
     cols, length, tested = np.arange(2), np.ones(2), np.ones(2, bool)
     explicit = np.zeros(2, bool)
     stiff = np.array([1.5 * STIFF_BOUND, np.nan])      # NaN: never stiff
+    calm = np.full(2, 0.5 * AUTO_PLATEAU)
     for i in range(AUTO_CONFIRM - 1):
-        up, back = switch.update(cols, length, stiff, tested, explicit, i)
-        assert up.size == 0 and back.size == 0
+        d = switch.update(cols, length, stiff, tested, explicit, i)
+        assert d.to_implicit.size == 0 and d.to_explicit.size == 0
     # a calm test in between restarts the count
-    switch.update(cols, length, np.array([0.5, 0.5]), tested, explicit, 9)
+    switch.update(cols, length, calm, tested, explicit, 9)
     for i in range(AUTO_CONFIRM):
-        up, back = switch.update(cols, length, stiff, tested, explicit, 10 + i)
-    assert up.tolist() == [0] and back.size == 0
+        d = switch.update(cols, length, stiff, tested, explicit, 10 + i)
+    assert d.to_implicit.tolist() == [0] and d.to_explicit.size == 0
+    assert d.plateau.tolist() == [False] and d.trial_factor.tolist() == [SWITCH_BACK]
+    assert d.ratio.tolist() == [STIFF_BOUND]
     # implicit with steps near the explicit bound: back to RKF4(5), then held back
     implicit = np.array([True, False])
     near = np.array([0.5 * SWITCH_BACK * STIFF_BOUND, np.nan])
     for i in range(AUTO_CONFIRM):
-        up, back = switch.update(cols, length, near, tested, implicit, 20 + i)
-    assert back.tolist() == [0]
+        d = switch.update(cols, length, near, tested, implicit, 20 + i)
+    assert d.to_explicit.tolist() == [0]
     it = 20 + AUTO_CONFIRM - 1
     for i in range(AUTO_CONFIRM):
-        up, _ = switch.update(cols, length, stiff, tested, explicit, it + 1 + i)
-        assert up.size == 0
+        d = switch.update(cols, length, stiff, tested, explicit, it + 1 + i)
+        assert d.to_implicit.size == 0
     assert switch.blocked_until[0] == it + AUTO_BACKOFF
     # a second return after near steps only: held back twice as long
     it += 100
@@ -153,6 +156,31 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     for i in range(AUTO_CONFIRM):
         switch.update(cols, length, near, tested, implicit, it + i)
     assert switch.blocked_until[0] == it + AUTO_CONFIRM - 1 + AUTO_BACKOFF
+    # steps on a plateau below the bound: a candidate with a long trial
+    it += 100
+    flat = np.array([0.3 * STIFF_BOUND, 0.3 * STIFF_BOUND])
+    for i in range(AUTO_CONFIRM):
+        d = switch.update(cols, length, flat, tested, explicit, it + i)
+    assert d.to_implicit.tolist() == [0, 1] and d.plateau.tolist() == [True, True]
+    assert d.trial_factor.tolist() == [AUTO_PLATEAU_TRIAL] * 2
+    # a failed plateau trial holds back plateau candidates only, twice as long each time
+    it += AUTO_CONFIRM
+    switch.trial_failed(np.array([0, 1]), np.array([True, True]), it)
+    assert switch.plateau_blocked_until.tolist() == [it + AUTO_BACKOFF] * 2
+    switch.trial_failed(np.array([1]), np.array([True]), it)
+    assert switch.plateau_blocked_until[1] == it + 2 * AUTO_BACKOFF
+    bound = switch.blocked_until.copy()
+    for i in range(AUTO_CONFIRM):
+        d = switch.update(cols, length, np.array([1.5 * STIFF_BOUND] * 2), tested, explicit,
+                          it + 1 + i)
+    assert d.to_implicit.tolist() == [0, 1] and not d.plateau.any()
+    assert (switch.blocked_until == bound).all()
+    # implicit steps are measured against the explicit h rho they came from
+    switch.turned_implicit(np.array([0, 1]), np.array([0.2, STIFF_BOUND]))
+    both = np.ones(2, bool)
+    for i in range(AUTO_CONFIRM):
+        d = switch.update(cols, length, np.array([0.5, 0.5]), tested, both, it + 10 + i)
+    assert d.to_explicit.tolist() == [1]          # 0.5 > 2 x 0.2, < 2 x the bound
     # the power iteration finds the dominant |lambda| of a linear rhs
     model = stiff_model("StiffLinear")()
     from qfit.integrate.rkf45 import BatchRHS
@@ -188,7 +216,7 @@ def test_the_hold_back_is_kept_per_trajectory_in_a_shrunk_working_set():
             switch.update(cols, length, paid, tested, implicit, it + i)
         it += paid_tests
         for i in range(AUTO_CONFIRM):
-            _, back = switch.update(cols, length, near, tested, implicit, it + i)
+            back = switch.update(cols, length, near, tested, implicit, it + i).to_explicit
         assert sorted(back.tolist()) == [0, 1, 2]
         assert (switch.long_tests == 0).all()
         return switch.blocked_until - (it + AUTO_CONFIRM - 1)
@@ -222,6 +250,22 @@ def test_a_trajectory_stiff_in_phases_turns_implicit_in_every_phase():
     assert steps["rodas"] > 0
     assert steps["rkf45"] + steps["rodas"] < 2 * ref.steps_by_method["rodas"]
     np.testing.assert_allclose(sol.x_end, ref.x_end, rtol=1e-5, atol=1e-6)
+
+
+def test_a_stiff_problem_at_a_tight_tolerance_turns_implicit_below_the_bound():
+    """StiffLinear (lam = mu = 1e3) at rtol 1e-8: RKF4(5)'s steps are held
+    by the error of the stiff components at h rho ~ 1, a third of the
+    stability bound, which the test at the bound never saw (37214 explicit
+    steps, none implicit, against 834 of rodas alone).  On that plateau a
+    trial step 8 times as long decides."""
+    model = stiff_model("StiffLinear")()
+    x0, p = np.array([[1.0], [0.0], [0.5]]), np.array([[1e3], [1e3]])
+    run = {method: integrate(model, np.zeros(1), np.full(1, 40.0), x0, p, rtol=1e-8,
+                             atol=1e-10, method=method) for method in ("auto", "rodas")}
+    steps = run["auto"].steps_by_method
+    assert steps["rodas"] > 0
+    assert steps["rkf45"] + steps["rodas"] < 1.3 * run["rodas"].steps_by_method["rodas"]
+    np.testing.assert_allclose(run["auto"].x_end, run["rodas"].x_end, rtol=1e-6, atol=1e-8)
 
 
 def test_crossing_steps_are_redone_by_the_method_that_made_them(monkeypatch):

@@ -82,6 +82,7 @@ out of steps.
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import numpy as np
 
@@ -116,6 +117,31 @@ AUTO_BACKOFF = 12
 #: it starts AUTO_BACKOFF's doubling over
 AUTO_USEFUL = 10.0
 AUTO_USEFUL_TESTS = 2
+#: explicit steps with h rho above AUTO_PLATEAU (below the bound: held by
+#: the error of the stiff components, module doc) make a candidate whose
+#: trial step is AUTO_PLATEAU_TRIAL times longer than its last step
+AUTO_PLATEAU = 0.1
+AUTO_PLATEAU_TRIAL = 8.0
+#: a step is held by the error control if the next one may be at most
+#: AUTO_HELD times as long (after a restart the steps grow faster)
+AUTO_HELD = 1.5
+
+
+class SwitchDecisions(NamedTuple):
+    """StiffnessSwitch.update's answer: the working-set columns that are
+    candidates for the implicit method, which of them are on a plateau
+    (their trial is AUTO_PLATEAU_TRIAL times their last step, else
+    SWITCH_BACK times), their last h rho (at most the bound), and the
+    columns that turn explicit again."""
+
+    to_implicit: np.ndarray
+    plateau: np.ndarray
+    ratio: np.ndarray
+    to_explicit: np.ndarray
+
+    @property
+    def trial_factor(self) -> np.ndarray:
+        return np.where(self.plateau, AUTO_PLATEAU_TRIAL, SWITCH_BACK)
 #: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
 #: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
 #: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
@@ -405,11 +431,21 @@ class StiffnessSwitch:
     it may next turn implicit."""
 
     def __init__(self, n_trajectories: int, n_states: int):
-        self.count = np.zeros(n_trajectories, dtype=np.int64)
-        self.blocked_until = np.zeros(n_trajectories, dtype=np.int64)
-        self.returns = np.zeros(n_trajectories, dtype=np.int64)
+        n = n_trajectories
+        self.count = np.zeros(n, dtype=np.int64)
+        self.blocked_until = np.zeros(n, dtype=np.int64)
+        self.returns = np.zeros(n, dtype=np.int64)
+        # the same for candidates on a plateau (module doc): their own
+        # count and hold-back, so that failed long trials in a transient do
+        # not delay a trajectory that reaches the stability bound
+        self.plateau_count = np.zeros(n, dtype=np.int64)
+        self.plateau_blocked_until = np.zeros(n, dtype=np.int64)
+        self.plateau_fails = np.zeros(n, dtype=np.int64)
+        # h rho of RKF4(5)'s steps when the trajectory turned implicit (at
+        # most the bound): what its implicit steps are measured against
+        self.entry = np.full(n, STIFF_BOUND)
         # tests of the current implicit phase with steps RKF4(5) could not take
-        self.long_tests = np.zeros(n_trajectories, dtype=np.int64)
+        self.long_tests = np.zeros(n, dtype=np.int64)
         # the power iteration's vectors, unit length (no symmetry of the states favoured)
         v = 1.0 + np.arange(n_states) / max(n_states, 1)
         v /= np.sqrt(np.add.reduce(v * v)) if n_states else 1.0
@@ -434,28 +470,64 @@ class StiffnessSwitch:
     def due(iteration: int) -> bool:
         return iteration % AUTO_TEST_EVERY == 0
 
-    def update(self, cols, length, rate, tested, implicit, iteration):
+    def update(self, cols, length, rate, tested, implicit, iteration,
+               held=None) -> "SwitchDecisions":
         """Count the tests of the working-set columns ``tested`` (mask) with
         step lengths ``length``, spectral radii ``rate`` (n,) and the method
-        mask ``implicit``.  Returns the indices of the columns to turn
-        implicit and of those to turn explicit again."""
+        mask ``implicit``: which columns are candidates for the implicit
+        method, and which turn explicit again.  ``held`` (mask, None: all):
+        the steps the error control holds, the only ones that count for a
+        plateau."""
         ratio = length * rate
+        entry = self.entry[cols]
+        explicit = tested & ~implicit
         with np.errstate(invalid="ignore"):        # NaN rates ask for nothing
-            want = np.where(implicit, ratio < SWITCH_BACK * STIFF_BOUND,
-                            ratio > AUTO_CANDIDATE * STIFF_BOUND)
-            paid = tested & implicit & (ratio > AUTO_USEFUL * STIFF_BOUND)
+            back_wanted = tested & implicit & (ratio < SWITCH_BACK * entry)
+            paid = tested & implicit & (ratio > AUTO_USEFUL * entry)
+            at_bound = explicit & (ratio > AUTO_CANDIDATE * STIFF_BOUND)
+            on_plateau = explicit & (ratio > AUTO_PLATEAU)
+        if held is not None:
+            on_plateau &= held
         self.long_tests[cols[paid]] += 1
-        want &= tested & (implicit | (self.blocked_until[cols] <= iteration))
-        counts = np.where(want, self.count[cols] + 1, np.where(tested, 0, self.count[cols]))
-        confirmed = counts >= AUTO_CONFIRM
-        counts[confirmed] = 0
-        self.count[cols] = counts
+        at_bound &= self.blocked_until[cols] <= iteration
+        on_plateau &= (self.plateau_blocked_until[cols] <= iteration) \
+            & (self.blocked_until[cols] <= iteration)
+        confirmed = self._in_a_row(self.count, cols, tested, at_bound | back_wanted)
+        plateau = self._in_a_row(self.plateau_count, cols, tested, on_plateau) & ~confirmed
         back = np.flatnonzero(confirmed & implicit)
         returning = cols[back]
         self.returns[returning[self.long_tests[returning] >= AUTO_USEFUL_TESTS]] = 0
         self.long_tests[returning] = 0
         self.hold_back(returning, iteration)
-        return np.flatnonzero(confirmed & ~implicit), back
+        self.entry[returning] = STIFF_BOUND
+        up = np.flatnonzero((confirmed & ~implicit) | plateau)
+        return SwitchDecisions(up, plateau[up], np.minimum(ratio[up], STIFF_BOUND), back)
+
+    @staticmethod
+    def _in_a_row(count, cols, tested, want):
+        """Count the tests in a row of the columns with ``want`` (a tested
+        column without it starts over); True where AUTO_CONFIRM are reached
+        (their count starts over)."""
+        counts = np.where(want, count[cols] + 1, np.where(tested, 0, count[cols]))
+        confirmed = counts >= AUTO_CONFIRM
+        counts[confirmed] = 0
+        count[cols] = counts
+        return confirmed
+
+    def turned_implicit(self, traj, ratio):
+        """The trajectories ``traj`` passed their trial; ``ratio``: their
+        last explicit h rho (at most the bound)."""
+        self.entry[traj] = ratio
+        self.plateau_fails[traj] = 0
+
+    def trial_failed(self, traj, plateau, iteration):
+        """Trials of ``traj`` that failed: a candidate at the bound is held
+        back as after a return, one on a plateau (mask ``plateau``) by its
+        own hold-back, twice as long each time."""
+        self.hold_back(traj[~plateau], iteration)
+        flat = traj[plateau]
+        self.plateau_blocked_until[flat] = iteration + AUTO_BACKOFF * 2 ** self.plateau_fails[flat]
+        self.plateau_fails[flat] += 1
 
     def hold_back(self, traj, iteration):
         """No test for turning implicit of the trajectories ``traj`` for

@@ -62,7 +62,7 @@ from qfit.integrate.control import (KINK_STEPS, StepSizeController, initial_step
                                     scaled_error_norm, step_limit)
 from qfit.integrate.crossing import Events, locate_and_fire
 from qfit.integrate.dense import Solution, Store
-from qfit.integrate.failure import (SWITCH_BACK, CollapseWatch, FailedColumn, StiffnessSwitch,
+from qfit.integrate.failure import (AUTO_HELD, CollapseWatch, FailedColumn, StiffnessSwitch,
                                     StiffnessWatch, default_h_min, point_context,
                                     stop_at_point, stop_not_finite)
 from qfit.integrate.model_warnings import watch_model_warnings
@@ -306,7 +306,7 @@ class _Loop:
             # after the crossings: a crossing step is redone by the method
             # that made it (ws.implicit), and only then may a column change
             if self.switch is not None and self.switch.due(self.iteration):
-                self.test_stiffness(step)
+                self.test_stiffness(step, crossing)
             ws.adopt(step)
             if leave.any():
                 ws.retire(leave, self.end)
@@ -366,11 +366,17 @@ class _Loop:
                 a[..., exp] = e
         step.take_implicit(rodas.step_columns(rhs, ws, imp, ha[imp], self.mass, pert), imp, ws)
 
-    def test_stiffness(self, step):
+    def test_stiffness(self, step, crossing):
         """The test of ``auto`` (failure.StiffnessSwitch) on the accepted
         steps: rho(J) of a difference J at the ends of the explicit ones,
-        of their own J for the implicit ones; columns change their method."""
+        of their own J for the implicit ones; columns change their method.
+        Only steps the error control holds (not cut short at a kink, a
+        switch or t1, not growing after a restart) can show a plateau
+        (``crossing``: the mask of the steps with a switch, or None)."""
         ws = self.ws
+        held = ~step.land & (step.h <= AUTO_HELD * step.length)
+        if crossing is not None:
+            held &= ~crossing
         tested = step.accepted.copy() if step.rejected is not None else np.ones(ws.n, bool)
         rate = np.full(ws.n, np.nan)
         exp = np.flatnonzero(tested & ~ws.implicit)
@@ -380,28 +386,45 @@ class _Loop:
         imp = np.flatnonzero(tested & ws.implicit)
         if imp.size:
             rate[imp] = rodas.radii_of(ws.jac[:, :, imp])
-        to_implicit, to_explicit = self.switch.update(ws.cols, step.length, rate, tested,
-                                                      ws.implicit, self.iteration)
-        if to_implicit.size:
-            self.trial_steps(step, to_implicit)
+        decisions = self.switch.update(ws.cols, step.length, rate, tested, ws.implicit,
+                                       self.iteration, held)
+        if decisions.to_implicit.size:
+            self.trial_steps(step, decisions)
+        to_explicit = decisions.to_explicit
         if to_explicit.size:
             ws.rodas_done[to_explicit] += ws.accepted[to_explicit] - ws.implicit_from[to_explicit]
             ws.implicit[to_explicit] = False
 
-    def trial_steps(self, step, idx):
-        """The candidates ``idx`` turn implicit if a RODAS5P step of
-        SWITCH_BACK times their last step passes the error control from
-        their new point (failure module doc)."""
+    def trial_steps(self, step, decisions):
+        """The candidates turn implicit if a RODAS5P step of SWITCH_BACK (at
+        the bound) or AUTO_PLATEAU_TRIAL (on a plateau) times their last
+        step passes the error control from their new point (failure module
+        doc).  A plateau trial that would pass a kink of the controls or t1
+        is not made: steps that end there cannot be that long."""
         ws = self.ws
-        start = rodas.StepStart(ws.cols[idx], step.t[idx], step.x[:, idx], step.k1[:, idx],
-                                None, None, ws.sign[:, idx], None, None)
-        jac, ft = rodas.jacobian_and_time_derivative(self.rhs, start.cols, start.t, start.x,
-                                                     start.k1, start.sign, ws.scale[idx])
-        trial = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft),
-                                 SWITCH_BACK * step.length[idx], self.mass)
-        longer = scaled_error_norm(trial.est, start.x, trial.x, self.rtol, self.atol) <= 1.0
-        self.switch.hold_back(start.cols[~longer], self.iteration)
-        self.turn_implicit(idx[longer])
+        idx = decisions.to_implicit
+        length = decisions.trial_factor * step.length[idx]
+        reach = step.t[idx] + length
+        room = reach <= ws.t1[idx]
+        if self.breakpoints.size:
+            kink = self._next_kink[np.searchsorted(self.breakpoints, step.t[idx], side="right")]
+            room &= reach <= kink
+        tried = np.flatnonzero(room | ~decisions.plateau)
+        passed = np.zeros(idx.size, dtype=bool)
+        if tried.size:
+            cols = idx[tried]
+            start = rodas.StepStart(ws.cols[cols], step.t[cols], step.x[:, cols],
+                                    step.k1[:, cols], None, None, ws.sign[:, cols], None, None)
+            jac, ft = rodas.jacobian_and_time_derivative(
+                self.rhs, start.cols, start.t, start.x, start.k1, start.sign, ws.scale[cols])
+            trial = rodas.rodas_step(self.rhs, start._replace(jac=jac, ft=ft), length[tried],
+                                     self.mass)
+            passed[tried] = scaled_error_norm(trial.est, start.x, trial.x, self.rtol,
+                                              self.atol) <= 1.0
+        traj = ws.cols[idx]
+        self.switch.trial_failed(traj[~passed], decisions.plateau[~passed], self.iteration)
+        self.switch.turned_implicit(traj[passed], decisions.ratio[passed])
+        self.turn_implicit(idx[passed])
 
     def turn_implicit(self, idx):
         """The columns ``idx`` continue with the implicit method."""
