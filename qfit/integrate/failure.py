@@ -63,16 +63,35 @@ tolerance may hold it near the explicit bound on a mildly stiff problem
 (LSODA's question, Petzold 1983: which method takes the longer steps?).  So a
 candidate makes one trial RODAS5P step of :data:`SWITCH_BACK` times its
 last explicit step (with that J) and turns implicit only if the error
-control accepts it; and a trajectory whose implicit steps stay below
-SWITCH_BACK times the bound for AUTO_CONFIRM tests (rho from its own J)
-returns to RKF4(5).  Either is not tested again for :data:`AUTO_BACKOFF`
-iterations, twice as long each time: a trajectory that keeps failing its
-trial or keeps returning from implicit steps less than :data:`AUTO_USEFUL`
-times the bound (a mildly stiff problem) is tested ever more rarely.  A
-return after an implicit phase that paid, with steps above AUTO_USEFUL
-times the bound at :data:`AUTO_USEFUL_TESTS` tests or more (not
-necessarily in a row), is a change of the problem, not thrashing: it
-starts the doubling over.  Without that, a trajectory that is stiff only
+control accepts it.
+
+At tight tolerances the explicit steps of a stiff problem never reach the
+bound: the error estimate of the stiff components holds them at h rho ~
+0.1 .. 2 (a plateau; on a stiff linear model with lambda = 1e3 at rtol
+1e-8, h rho = 1.07 for 37000 steps, where RODAS5P takes 834).  So
+AUTO_CONFIRM tests in a row of steps the error control holds (not cut at
+a kink, a switch or t1, the next step at most :data:`AUTO_HELD` times as
+long) with h rho > :data:`AUTO_PLATEAU` make a candidate as well, with a
+trial step of :data:`AUTO_PLATEAU_TRIAL` times its last: only a method
+whose steps are that much longer pays (a RODAS5P step with sensitivities
+costs up to five RKF4(5) steps), and on a non-stiff problem, whose steps
+the accuracy of every component sets, the long trial fails.  It is not
+made where a kink of the controls or t1 comes first, since every step ends
+there.  Plateau candidates have their own count and hold-back, so failed
+long trials (in a transient, say) do not delay the switch at the bound.
+
+The h rho of the explicit steps a trajectory turned implicit from (at most
+the bound) is its measure afterwards: a trajectory whose implicit steps
+stay below SWITCH_BACK times it for AUTO_CONFIRM tests (rho from its own
+J) returns to RKF4(5).  A failed trial at the bound and a return are not
+followed by a test for :data:`AUTO_BACKOFF` iterations, twice as long each
+time (a failed plateau trial doubles its own hold-back): a trajectory
+that keeps failing its trial or keeps returning from implicit steps less
+than :data:`AUTO_USEFUL` times its measure (a mildly stiff problem) is
+tested ever more rarely.  A return after an implicit phase that paid,
+with steps above AUTO_USEFUL times its measure at
+:data:`AUTO_USEFUL_TESTS` tests or more (not necessarily in a row), is a
+change of the problem, not thrashing: it starts the doubling over.  Without that, a trajectory that is stiff only
 in some phases (a contact, a stiff spring engaged at times) is held on
 RKF4(5) at its stability bound for longer every time it enters one: of 60
 dead-zone oscillators stiff in contact (lambda up to 1e5, 20 s), one ran
@@ -107,13 +126,14 @@ BACKOFF = 1000
 #: AUTO_CONFIRM stiff tests in a row switch a trajectory to the implicit method
 AUTO_TEST_EVERY = 4
 AUTO_CONFIRM = 4
-#: an implicit trajectory whose steps stay below SWITCH_BACK times RKF4(5)'s
-#: stability bound goes back to RKF4(5); it is not tested for stiffness
-#: again for AUTO_BACKOFF iterations, twice as long after every return
+#: an implicit trajectory whose steps stay below SWITCH_BACK times the h rho
+#: of the explicit steps it came from (at most RKF4(5)'s stability bound)
+#: goes back to RKF4(5); it is not tested for stiffness again for
+#: AUTO_BACKOFF iterations, twice as long after every return
 SWITCH_BACK = 2.0
 AUTO_BACKOFF = 12
 #: an implicit phase with AUTO_USEFUL_TESTS tests of h rho above AUTO_USEFUL
-#: times the bound (steps RKF4(5) could not take) paid: the return after
+#: times that measure (steps RKF4(5) could not take) paid: the return after
 #: it starts AUTO_BACKOFF's doubling over
 AUTO_USEFUL = 10.0
 AUTO_USEFUL_TESTS = 2

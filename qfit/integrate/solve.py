@@ -10,7 +10,9 @@ trajectories; the working set, :mod:`qfit.integrate.working`).
 models and for models with algebraic states, :mod:`qfit.integrate.rodas`)
 or ``auto``: every trajectory starts with RKF4(5) and continues with
 RODAS5P once a stiffness test confirms that its steps are held at RKF4(5)'s
-stability bound (:class:`qfit.integrate.failure.StiffnessSwitch`).  A
+stability bound, or by the error of its stiff components below it, and a
+trial step says that RODAS5P's are longer
+(:class:`qfit.integrate.failure.StiffnessSwitch`).  A
 per-column flag says which stepper a column takes; an iteration runs each
 stepper once on its columns.  Both steppers make pieces of the same form,
 so the rest of the loop does not depend on the method.  Per iteration:
