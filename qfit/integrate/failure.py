@@ -85,7 +85,8 @@ the bound) is its measure afterwards: a trajectory whose implicit steps
 stay below SWITCH_BACK times it for AUTO_CONFIRM tests (rho from its own
 J) returns to RKF4(5).  A failed trial at the bound and a return are not
 followed by a test for :data:`AUTO_BACKOFF` iterations, twice as long each
-time (a failed plateau trial doubles its own hold-back): a trajectory
+time (a plateau trial that fails, or is not made because a kink or t1
+comes first, doubles its own hold-back): a trajectory
 that keeps failing its trial or keeps returning from implicit steps less
 than :data:`AUTO_USEFUL` times its measure (a mildly stiff problem) is
 tested ever more rarely.  A return after an implicit phase that paid,
