@@ -113,9 +113,10 @@ def test_dense_output_across_the_change_of_method():
 
 def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     """StiffnessSwitch alone: 2 columns, trajectories 0 and 1."""
-    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_PLATEAU,
-                                        AUTO_PLATEAU_TRIAL, AUTO_USEFUL, AUTO_USEFUL_TESTS,
-                                        STIFF_BOUND, SWITCH_BACK, StiffnessSwitch)
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_CONFIRM_BACK,
+                                        AUTO_PLATEAU, AUTO_PLATEAU_TRIAL, AUTO_USEFUL,
+                                        AUTO_USEFUL_TESTS, STIFF_BOUND, SWITCH_BACK,
+                                        StiffnessSwitch)
     switch = StiffnessSwitch(2, 3)
     cols, length, tested = np.arange(2), np.ones(2), np.ones(2, bool)
     explicit = np.zeros(2, bool)
@@ -131,31 +132,34 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     assert d.to_implicit.tolist() == [0] and d.to_explicit.size == 0
     assert d.plateau.tolist() == [False] and d.trial_factor.tolist() == [SWITCH_BACK]
     assert d.ratio.tolist() == [STIFF_BOUND]
-    # implicit with steps near the explicit bound: back to RKF4(5), then held back
+    # implicit with steps near the explicit bound: back to RKF4(5) after
+    # AUTO_CONFIRM_BACK tests in a row (more than it takes to turn implicit),
+    # then held back
+    assert AUTO_CONFIRM_BACK > AUTO_CONFIRM
     implicit = np.array([True, False])
     near = np.array([0.5 * SWITCH_BACK * STIFF_BOUND, np.nan])
-    for i in range(AUTO_CONFIRM):
+    for i in range(AUTO_CONFIRM_BACK):
         d = switch.update(cols, length, near, tested, implicit, 20 + i)
-    assert d.to_explicit.tolist() == [0]
-    it = 20 + AUTO_CONFIRM - 1
+        assert d.to_explicit.tolist() == ([0] if i == AUTO_CONFIRM_BACK - 1 else [])
+    it = 20 + AUTO_CONFIRM_BACK - 1
     for i in range(AUTO_CONFIRM):
         d = switch.update(cols, length, stiff, tested, explicit, it + 1 + i)
         assert d.to_implicit.size == 0
     assert switch.blocked_until[0] == it + AUTO_BACKOFF
     # a second return after near steps only: held back twice as long
     it += 100
-    for i in range(AUTO_CONFIRM):
+    for i in range(AUTO_CONFIRM_BACK):
         switch.update(cols, length, near, tested, implicit, it + i)
-    assert switch.blocked_until[0] == it + AUTO_CONFIRM - 1 + 2 * AUTO_BACKOFF
+    assert switch.blocked_until[0] == it + AUTO_CONFIRM_BACK - 1 + 2 * AUTO_BACKOFF
     # an implicit phase that paid (steps RKF4(5) could not take) starts over
     it += 100
     paid = np.array([2 * AUTO_USEFUL * STIFF_BOUND, np.nan])
     for i in range(AUTO_USEFUL_TESTS):
         switch.update(cols, length, paid, tested, implicit, it + i)
     it += AUTO_USEFUL_TESTS
-    for i in range(AUTO_CONFIRM):
+    for i in range(AUTO_CONFIRM_BACK):
         switch.update(cols, length, near, tested, implicit, it + i)
-    assert switch.blocked_until[0] == it + AUTO_CONFIRM - 1 + AUTO_BACKOFF
+    assert switch.blocked_until[0] == it + AUTO_CONFIRM_BACK - 1 + AUTO_BACKOFF
     # steps on a plateau below the bound: a candidate with a long trial
     it += 100
     flat = np.array([0.3 * STIFF_BOUND, 0.3 * STIFF_BOUND])
@@ -178,7 +182,7 @@ def test_the_switch_counts_tests_in_a_row_and_holds_back_after_a_return():
     # implicit steps are measured against the explicit h rho they came from
     switch.turned_implicit(np.array([0, 1]), np.array([0.2, STIFF_BOUND]))
     both = np.ones(2, bool)
-    for i in range(AUTO_CONFIRM):
+    for i in range(AUTO_CONFIRM_BACK):
         d = switch.update(cols, length, np.array([0.5, 0.5]), tested, both, it + 10 + i)
     assert d.to_explicit.tolist() == [1]          # 0.5 > 2 x 0.2, < 2 x the bound
     # the power iteration finds the dominant |lambda| of a linear rhs
@@ -199,7 +203,7 @@ def test_the_hold_back_is_kept_per_trajectory_in_a_shrunk_working_set():
     paid count for their trajectory, only tested columns count, a return
     after a phase that paid waits AUTO_BACKOFF, one without it doubles, and
     a phase one paid test short does not start over."""
-    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM, AUTO_USEFUL,
+    from qfit.integrate.failure import (AUTO_BACKOFF, AUTO_CONFIRM_BACK, AUTO_USEFUL,
                                         AUTO_USEFUL_TESTS, STIFF_BOUND, SWITCH_BACK,
                                         StiffnessSwitch)
     switch = StiffnessSwitch(6, 2)
@@ -215,11 +219,11 @@ def test_the_hold_back_is_kept_per_trajectory_in_a_shrunk_working_set():
         for i in range(paid_tests):
             switch.update(cols, length, paid, tested, implicit, it + i)
         it += paid_tests
-        for i in range(AUTO_CONFIRM):
+        for i in range(AUTO_CONFIRM_BACK):
             back = switch.update(cols, length, near, tested, implicit, it + i).to_explicit
         assert sorted(back.tolist()) == [0, 1, 2]
         assert (switch.long_tests == 0).all()
-        return switch.blocked_until - (it + AUTO_CONFIRM - 1)
+        return switch.blocked_until - (it + AUTO_CONFIRM_BACK - 1)
 
     wait = phase(100, AUTO_USEFUL_TESTS)
     assert wait[[5, 4]].tolist() == [AUTO_BACKOFF] * 2
@@ -266,6 +270,25 @@ def test_a_stiff_problem_at_a_tight_tolerance_turns_implicit_below_the_bound():
     assert steps["rodas"] > 0
     assert steps["rkf45"] + steps["rodas"] < 1.3 * run["rodas"].steps_by_method["rodas"]
     np.testing.assert_allclose(run["auto"].x_end, run["rodas"].x_end, rtol=1e-6, atol=1e-8)
+
+
+def test_a_stiff_model_with_densely_sampled_controls_stays_implicit_through_the_transients():
+    """c' = -k (c - u), k = 1e4, u sampled every 0.1 s (random values), rtol
+    1e-8: every sample time starts a boundary layer that RODAS5P crosses
+    with short steps.  Sent back to RKF4(5) after AUTO_CONFIRM such tests,
+    the trajectory took 4895 explicit and 1617 implicit steps over 10 s,
+    where rodas alone takes 1820; with AUTO_CONFIRM_BACK it stays implicit."""
+    from qfit.integrate.controls import SampledControl
+    from test_rodas import DrivenStiff
+
+    values = np.random.default_rng(0).uniform(-1.0, 1.0, 101)
+    control = SampledControl([(values, 0.1)])
+    args = (DrivenStiff(), np.zeros(1), np.full(1, 10.0), np.zeros((1, 1)), np.array([[1e4]]))
+    run = {method: integrate(*args, control=control, rtol=1e-8, atol=1e-10, method=method)
+           for method in ("auto", "rodas")}
+    steps = run["auto"].steps_by_method
+    assert steps["rkf45"] + steps["rodas"] < 1.3 * run["rodas"].steps_by_method["rodas"]
+    np.testing.assert_allclose(run["auto"].x_end, run["rodas"].x_end, atol=1e-7)
 
 
 def test_crossing_steps_are_redone_by_the_method_that_made_them(monkeypatch):

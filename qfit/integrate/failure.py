@@ -82,8 +82,13 @@ long trials (in a transient, say) do not delay the switch at the bound.
 
 The h rho of the explicit steps a trajectory turned implicit from (at most
 the bound) is its measure afterwards: a trajectory whose implicit steps
-stay below SWITCH_BACK times it for AUTO_CONFIRM tests (rho from its own
-J) returns to RKF4(5).  A failed trial at the bound and a return are not
+stay below SWITCH_BACK times it for :data:`AUTO_CONFIRM_BACK` tests in a
+row (rho from its own J) returns to RKF4(5).  That is twice AUTO_CONFIRM:
+the transient after every sample time of a densely sampled control
+takes RODAS5P a dozen short steps, and a trajectory sent back there waits
+at RKF4(5)'s bound after it (c' = -k (c - u), k = 1e4, u sampled every
+0.1 s, rtol 1e-8: 17173 RKF4(5) and 2834 RODAS5P steps with AUTO_CONFIRM,
+79 and 3598 now, rodas alone 3640).  A failed trial at the bound and a return are not
 followed by a test for :data:`AUTO_BACKOFF` iterations, twice as long each
 time (a plateau trial that fails, or is not made because a kink or t1
 comes first, doubles its own hold-back): a trajectory
@@ -127,6 +132,11 @@ BACKOFF = 1000
 #: AUTO_CONFIRM stiff tests in a row switch a trajectory to the implicit method
 AUTO_TEST_EVERY = 4
 AUTO_CONFIRM = 4
+#: and AUTO_CONFIRM_BACK tests in a row of short implicit steps send one
+#: back: more than AUTO_CONFIRM, so that the short steps RODAS5P takes
+#: through a transient (after each sample time of a densely sampled
+#: control, say) do not send back a trajectory that is stiff after it
+AUTO_CONFIRM_BACK = 8
 #: an implicit trajectory whose steps stay below SWITCH_BACK times the h rho
 #: of the explicit steps it came from (at most RKF4(5)'s stability bound)
 #: goes back to RKF4(5); it is not tested for stiffness again for
@@ -513,7 +523,8 @@ class StiffnessSwitch:
         at_bound &= self.blocked_until[cols] <= iteration
         on_plateau &= (self.plateau_blocked_until[cols] <= iteration) \
             & (self.blocked_until[cols] <= iteration)
-        confirmed = self._in_a_row(self.count, cols, tested, at_bound | back_wanted)
+        confirmed = self._in_a_row(self.count, cols, tested, at_bound | back_wanted,
+                                   np.where(implicit, AUTO_CONFIRM_BACK, AUTO_CONFIRM))
         plateau = self._in_a_row(self.plateau_count, cols, tested, on_plateau) & ~confirmed
         back = np.flatnonzero(confirmed & implicit)
         returning = cols[back]
@@ -525,12 +536,12 @@ class StiffnessSwitch:
         return SwitchDecisions(up, plateau[up], np.minimum(ratio[up], STIFF_BOUND), back)
 
     @staticmethod
-    def _in_a_row(count, cols, tested, want):
+    def _in_a_row(count, cols, tested, want, needed=AUTO_CONFIRM):
         """Count the tests in a row of the columns with ``want`` (a tested
-        column without it starts over); True where AUTO_CONFIRM are reached
-        (their count starts over)."""
+        column without it starts over); True where ``needed`` (n,) or a
+        scalar are reached (their count starts over)."""
         counts = np.where(want, count[cols] + 1, np.where(tested, 0, count[cols]))
-        confirmed = counts >= AUTO_CONFIRM
+        confirmed = counts >= needed
         counts[confirmed] = 0
         count[cols] = counts
         return confirmed
