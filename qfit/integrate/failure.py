@@ -81,27 +81,27 @@ there.  Plateau candidates have their own count and hold-back, so failed
 long trials (in a transient, say) do not delay the switch at the bound.
 
 The h rho of the explicit steps a trajectory turned implicit from (at most
-the bound) is its measure afterwards: a trajectory whose implicit steps
-stay below SWITCH_BACK times it for :data:`AUTO_CONFIRM_BACK` tests in a
-row (rho from its own J) returns to RKF4(5).  That is twice AUTO_CONFIRM:
-the transient after every sample time of a densely sampled control
-takes RODAS5P a dozen short steps, and a trajectory sent back there waits
-at RKF4(5)'s bound after it (c' = -k (c - u), k = 1e4, u sampled every
-0.1 s, rtol 1e-8: 17173 RKF4(5) and 2834 RODAS5P steps with AUTO_CONFIRM,
-79 and 3598 now, rodas alone 3640).  A failed trial at the bound and a return are not
-followed by a test for :data:`AUTO_BACKOFF` iterations, twice as long each
-time (a plateau trial that fails, or is not made because a kink or t1
-comes first, doubles its own hold-back): a trajectory
-that keeps failing its trial or keeps returning from implicit steps less
-than :data:`AUTO_USEFUL` times its measure (a mildly stiff problem) is
-tested ever more rarely.  A return after an implicit phase that paid,
-with steps above AUTO_USEFUL times its measure at
-:data:`AUTO_USEFUL_TESTS` tests or more (not necessarily in a row), is a
-change of the problem, not thrashing: it starts the doubling over.  Without that, a trajectory that is stiff only
+the bound) is its measure afterwards: a trajectory whose implicit steps stay
+below SWITCH_BACK times it for :data:`AUTO_CONFIRM_BACK` tests in a row (rho
+from its own J) returns to RKF4(5).  That is twice AUTO_CONFIRM: the
+transient after every sample time of a densely sampled control takes RODAS5P
+a dozen short steps, and a trajectory sent back there waits at RKF4(5)'s
+bound after it (c' = -k (c - u), k = 1e4, u sampled every 0.1 s, rtol 1e-8:
+17173 RKF4(5) and 2834 RODAS5P steps with AUTO_CONFIRM, 79 and 3598 with
+AUTO_CONFIRM_BACK, rodas alone 3640).  A failed trial at the bound and a
+return are not followed by a test for :data:`AUTO_BACKOFF` iterations, twice
+as long each time (a plateau trial that fails, or is not made because a kink
+or t1 comes first, doubles its own hold-back): a trajectory that keeps
+failing its trial or keeps returning from implicit steps less than
+:data:`AUTO_USEFUL` times its measure (a mildly stiff problem) is tested
+ever more rarely.  A return after an implicit phase that paid, with steps
+above AUTO_USEFUL times its measure at :data:`AUTO_USEFUL_TESTS` tests or
+more (not necessarily in a row), is a change of the problem, not thrashing:
+it starts the doubling over.  Without that, a trajectory that is stiff only
 in some phases (a contact, a stiff spring engaged at times) is held on
 RKF4(5) at its stability bound for longer every time it enters one: of 60
-dead-zone oscillators stiff in contact (lambda up to 1e5, 20 s), one ran
-out of steps.
+dead-zone oscillators stiff in contact (lambda up to 1e5, 20 s), one ran out
+of steps.
 """
 
 from __future__ import annotations
@@ -156,6 +156,11 @@ AUTO_PLATEAU_TRIAL = 8.0
 #: a step is held by the error control if the next one may be at most
 #: AUTO_HELD times as long (after a restart the steps grow faster)
 AUTO_HELD = 1.5
+#: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
+#: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
+#: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
+#: steps with h rho ~ 2.5 .. 3, 6617 evaluations against 2664 with 0.8)
+AUTO_CANDIDATE = 0.8
 
 
 class SwitchDecisions(NamedTuple):
@@ -173,11 +178,6 @@ class SwitchDecisions(NamedTuple):
     @property
     def trial_factor(self) -> np.ndarray:
         return np.where(self.plateau, AUTO_PLATEAU_TRIAL, SWITCH_BACK)
-#: explicit steps with h rho above AUTO_CANDIDATE times the bound make a
-#: candidate (the trial step decides): at a tight tolerance RKF4(5)'s steps
-#: hover just below the bound (on Robertson's kinetics at rtol 1e-9 for 800
-#: steps with h rho ~ 2.5 .. 3, 6617 evaluations against 2664 with 0.8)
-AUTO_CANDIDATE = 0.8
 
 
 def default_h_min(t0, t1, span):
