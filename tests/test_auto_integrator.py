@@ -291,6 +291,56 @@ def test_a_stiff_model_with_densely_sampled_controls_stays_implicit_through_the_
     np.testing.assert_allclose(run["auto"].x_end, run["rodas"].x_end, atol=1e-7)
 
 
+def test_trials_skip_kinks_on_a_plateau_and_name_their_trajectories(monkeypatch):
+    """Seven driven lags (k from 5 to 1e4) with a control sampled every
+    0.1 s and ends from 0.5 s to 5 s, so that the working set shrinks: every
+    trial step made is one the rules allow (a plateau trial only where 8
+    last steps fit before the next sample time and t1; some do not), and
+    the trajectories that pass a trial are those with implicit steps."""
+    from qfit.integrate import failure, rodas, solve
+    from qfit.integrate.controls import SampledControl
+    from test_rodas import DrivenStiff
+
+    seen = {"made": 0, "allowed": 0, "no_room": 0, "turned": set(), "in_trial": False}
+    trial_steps, rodas_step = solve._Loop.trial_steps, rodas.rodas_step
+    turned_implicit = failure.StiffnessSwitch.turned_implicit
+
+    def trial(loop, step, decisions):
+        idx = decisions.to_implicit
+        reach = step.t[idx] + decisions.trial_factor * step.length[idx]
+        kink = loop._next_kink[np.searchsorted(loop.breakpoints, step.t[idx], side="right")]
+        room = (reach <= kink) & (reach <= loop.ws.t1[idx])
+        seen["allowed"] += int((room | ~decisions.plateau).sum())
+        seen["no_room"] += int((decisions.plateau & ~room).sum())
+        seen["in_trial"] = True
+        try:
+            trial_steps(loop, step, decisions)
+        finally:
+            seen["in_trial"] = False
+
+    def counted_step(rhs, start, h, mass, *args, **kwargs):
+        if seen["in_trial"]:
+            seen["made"] += np.size(h)
+        return rodas_step(rhs, start, h, mass, *args, **kwargs)
+
+    def turned(switch, traj, ratio):
+        seen["turned"] |= set(int(j) for j in traj)
+        return turned_implicit(switch, traj, ratio)
+
+    monkeypatch.setattr(solve._Loop, "trial_steps", trial)
+    monkeypatch.setattr(rodas, "rodas_step", counted_step)
+    monkeypatch.setattr(failure.StiffnessSwitch, "turned_implicit", turned)
+    values = np.random.default_rng(0).uniform(-1.0, 1.0, 51)
+    k = np.array([[1e4, 5.0, 1e3, 1e4, 300.0, 100.0, 30.0]])
+    t1 = np.array([5.0, 1.0, 3.0, 0.5, 4.0, 5.0, 5.0])
+    sol = integrate(DrivenStiff(), np.zeros(7), t1, np.zeros((1, 7)), k,
+                    control=SampledControl([(values, 0.1)]), rtol=1e-8, atol=1e-10,
+                    method="auto")
+    assert seen["no_room"] > 0 and seen["made"] == seen["allowed"] > 0
+    implicit = {j for j, m in enumerate(sol.method_per_trajectory) if m == "rodas"}
+    assert seen["turned"] == implicit and len(implicit) >= 2
+
+
 def test_crossing_steps_are_redone_by_the_method_that_made_them(monkeypatch):
     """A stiff contact behind a play: trajectories change method back and
     forth, and a step with a crossing is recomputed to the switch time by
