@@ -353,14 +353,12 @@ class RosenbrockTableau:
         end of the step sees the controls there)."""
         s = self.stages
         inv = _lower_inverse(self.Gamma)
-        a = [[sum(self.A[i][k] * inv[k][j] for k in range(s)) for j in range(s)]
-             for i in range(s)]
+        a = [self._on_stages(row, inv) for row in self.A]
         c = [[(1 / self.gamma if i == j else 0) - inv[i][j] for j in range(s)] for i in range(s)]
-        m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
-        m_hat = [sum(self.b_hat[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        m, m_hat = self._on_stages(self.b, inv), self._on_stages(self.b_hat, inv)
         outputs = [m, [x - y for x, y in zip(m, m_hat)]]
         if self.dense:
-            outputs += [self._dense_u_weights(MID),
+            outputs += [self._dense_u_weights(MID, m),
                         [m[i] + self.dense[0][i] for i in range(s)],
                         [m[i] - sum(row[i] for row in self.dense) for i in range(s)]]
         floats = np.vectorize(float, otypes=[float])
@@ -419,19 +417,24 @@ class RosenbrockTableau:
                 raise ValueError(f"{self.name}: the dense output fails the order "
                                  f"{self.dense_order} conditions for trees {failed}")
 
-    def _dense_u_weights(self, theta) -> list:
-        """beta(theta) (exact) with y(theta) = y0 + sum_i beta_i u_i."""
+    def _on_stages(self, weights, inv) -> list:
+        """Weights on the k_i (a row of A, b, b_hat) as weights on the
+        u_i = sum_j Gamma_ij k_j: the row times Gamma^-1 (``inv``)."""
         s = self.stages
-        inv = _lower_inverse(self.Gamma)
-        m = [sum(self.b[k] * inv[k][j] for k in range(s)) for j in range(s)]
+        return [sum(weights[k] * inv[k][j] for k in range(s)) for j in range(s)]
+
+    def _dense_u_weights(self, theta, m) -> list:
+        """beta(theta) (exact) with y(theta) = y0 + sum_i beta_i u_i; m: b
+        on the u_i."""
         return [theta * m[i] + theta * (1 - theta)
                 * sum(theta ** r * row[i] for r, row in enumerate(self.dense))
-                for i in range(s)]
+                for i in range(self.stages)]
 
     def dense_weights(self, theta) -> list:
         """b(theta) (exact, in the form of b) of the continuous extension:
         its u-weights beta(theta) times Gamma."""
-        beta = self._dense_u_weights(theta)
+        m = self._on_stages(self.b, _lower_inverse(self.Gamma))
+        beta = self._dense_u_weights(theta, m)
         s = self.stages
         return [sum(beta[k] * self.Gamma[k][j] for k in range(s)) for j in range(s)]
 
