@@ -308,8 +308,7 @@ def test_trials_skip_kinks_on_a_plateau_and_name_their_trajectories(monkeypatch)
     def trial(loop, step, decisions):
         idx = decisions.to_implicit
         reach = step.t[idx] + decisions.trial_factor * step.length[idx]
-        kink = loop._next_kink[np.searchsorted(loop.breakpoints, step.t[idx], side="right")]
-        room = (reach <= kink) & (reach <= loop.ws.t1[idx])
+        room = (reach <= loop.next_kink(step.t[idx])) & (reach <= loop.ws.t1[idx])
         seen["allowed"] += int((room | ~decisions.plateau).sum())
         seen["no_room"] += int((decisions.plateau & ~room).sum())
         seen["in_trial"] = True

@@ -319,11 +319,7 @@ class _Loop:
         and land on the target if it is near."""
         ws, bp = self.ws, self.breakpoints
         ta = ws.t
-        if bp.size:
-            kink = self._next_kink[np.searchsorted(bp, ta, side="right")]
-            target = np.minimum(kink, ws.t1)
-        else:
-            target = ws.t1
+        target = np.minimum(self.next_kink(ta), ws.t1) if bp.size else ws.t1
         remaining = target - ta
         land = ws.h * (1.0 + 1e-6) >= remaining
         ha = np.where(land, remaining, ws.h)
@@ -344,6 +340,11 @@ class _Loop:
         else:
             self.mixed_step(step, probe)
         return step
+
+    def next_kink(self, t):
+        """The first kink of the controls after each time t (n,); +inf
+        past the last."""
+        return self._next_kink[np.searchsorted(self.breakpoints, t, side="right")]
 
     def mixed_step(self, step, probe):
         """RKF4(5) on the explicit columns, RODAS5P on the implicit ones."""
@@ -409,8 +410,7 @@ class _Loop:
         reach = step.t[idx] + length
         room = reach <= ws.t1[idx]
         if self.breakpoints.size:
-            kink = self._next_kink[np.searchsorted(self.breakpoints, step.t[idx], side="right")]
-            room &= reach <= kink
+            room &= reach <= self.next_kink(step.t[idx])
         tried = np.flatnonzero(room | ~decisions.plateau)
         passed = np.zeros(idx.size, dtype=bool)
         if tried.size:
