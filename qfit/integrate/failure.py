@@ -58,7 +58,8 @@ STIFF_BOUND make the trajectory a candidate for RODAS5P
 (:mod:`qfit.integrate.rodas`).  A
 non-stiff problem has h rho(J) far below the bound (its steps are set by
 the tolerance), so it never pays more than the test.  A RODAS5P step
-costs about two RKF4(5) steps (three with sensitivities), and the
+costs about two RKF4(5) steps without sensitivities and up to five with
+them (the 26 directions of the Powertrain fit), and the
 tolerance may hold it near the explicit bound on a mildly stiff problem
 (LSODA's question, Petzold 1983: which method takes the longer steps?).  So a
 candidate makes one trial RODAS5P step of :data:`SWITCH_BACK` times its
@@ -474,6 +475,7 @@ class StiffnessSwitch:
         self.plateau_fails = np.zeros(n, dtype=np.int64)
         # h rho of RKF4(5)'s steps when the trajectory turned implicit (at
         # most the bound): what its implicit steps are measured against
+        # (set by turned_implicit before any implicit step; read only then)
         self.entry = np.full(n, STIFF_BOUND)
         # tests of the current implicit phase with steps RKF4(5) could not take
         self.long_tests = np.zeros(n, dtype=np.int64)
@@ -531,7 +533,6 @@ class StiffnessSwitch:
         self.returns[returning[self.long_tests[returning] >= AUTO_USEFUL_TESTS]] = 0
         self.long_tests[returning] = 0
         self.hold_back(returning, iteration)
-        self.entry[returning] = STIFF_BOUND
         up = np.flatnonzero((confirmed & ~implicit) | plateau)
         return SwitchDecisions(up, plateau[up], np.minimum(ratio[up], STIFF_BOUND), back)
 

@@ -51,11 +51,12 @@ theta, y(theta) = (1 - theta) y0 + theta y1 + theta (1 - theta) P(theta).
 A piece is stored in the format of the RKF4(5) pieces (y_k, h s_k, y_k+1,
 h s_k+1, eta_3/5) with eta_3/5 = y(3/5) and the slopes s of y(theta) at
 the ends (:class:`RosenbrockStep`, from RosenbrockCoefficients.outputs);
-the quartic of seed eq. 4.57/4.58 through these data *is* y(theta).  Not f at the ends: at a
-stiff component f magnifies the local error by h |lambda| (on Robertson's
-kinetics the interpolated values were 40-100 times less accurate than the
-step ends with f).  So Store, switch location (Brent on the dense output)
-and output sensitivities work unchanged, for algebraic states too.
+the quartic of seed eq. 4.57/4.58 through these data *is* y(theta).  Not
+f at the ends: at a stiff component f magnifies the local error by
+h |lambda| (on Robertson's kinetics the interpolated values were 40-100
+times less accurate than the step ends with f).  So Store, switch
+location (Brent on the dense output) and output sensitivities work
+unchanged, for algebraic states too.
 
 Bad input: a W that is singular or not finite stops with a message naming
 the model, trajectory, time and step size (the algebraic part of a DAE with
